@@ -1,0 +1,1 @@
+"""torchrl-jepa: TorchRL components for value-guided JEPA world models."""
