@@ -1,0 +1,3 @@
+from torchrl_jepa.data.generate import main
+
+main()

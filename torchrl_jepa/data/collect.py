@@ -1,0 +1,212 @@
+"""Offline trajectory generators (paper appendix "Datasets").
+
+Wall: actions are heading random walks, ``theta_t = theta_{t-1} + VonMises(0, kappa = 5)``, with
+norms drawn from the preset's Gaussian and clipped to ``[norm_min, max_norm]``. Every trajectory
+has its own random layout and exactly half of them pass through the door:
+
+* *crossing* trajectories are door-anchored (as PLDM does): a door point and a crossing step ``k``
+  are drawn, the heading walk is grown forwards and backwards from a heading pointing through the
+  wall, and the start is placed so that the obstacle-free path reaches the door point at step
+  ``k``. They are simulated with the real dynamics and kept only if they end on the other side
+  of the wall from where they started;
+* *non-crossing* trajectories start uniformly in the free space and are kept only if they never
+  change side.
+
+Candidates are drawn in batches until both halves are full, so the 50/50 split is exact and
+verified on the simulated positions rather than assumed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from torchrl_jepa.envs import wall
+
+VON_MISES_KAPPA = 5.0
+
+
+def heading_walk_actions(
+    rng: np.random.Generator,
+    preset: wall.WallPreset,
+    n: int,
+    length: int,
+    anchor_step: np.ndarray | None = None,
+    anchor_heading: np.ndarray | None = None,
+) -> np.ndarray:
+    """Heading random-walk actions ``float32 [n, length, 2]``.
+
+    Without an anchor the initial heading is uniform. With ``anchor_step[i] = k`` and
+    ``anchor_heading[i] = h``, action ``k`` has heading ``h`` and the walk is grown from there in
+    both directions; the heading increments are VonMises(0, kappa) either way.
+    """
+    increments = rng.vonmises(0.0, VON_MISES_KAPPA, size=(n, length - 1))
+    if anchor_step is None:
+        theta0 = rng.uniform(0.0, 2 * math.pi, size=(n, 1))
+        heading = np.concatenate([theta0, theta0 + np.cumsum(increments, axis=1)], axis=1)
+    else:
+        cum = np.concatenate([np.zeros((n, 1)), np.cumsum(increments, axis=1)], axis=1)
+        heading = anchor_heading[:, None] + cum - cum[np.arange(n), anchor_step][:, None]
+    norm = np.clip(
+        rng.normal(preset.norm_mean, preset.norm_std, size=(n, length)),
+        preset.norm_min,
+        preset.max_norm,
+    )
+    actions = np.stack([norm * np.cos(heading), norm * np.sin(heading)], axis=-1)
+    return actions.astype(np.float32)
+
+
+def simulate(
+    start: torch.Tensor, actions: torch.Tensor, layouts: torch.Tensor, max_norm: float
+) -> torch.Tensor:
+    """Positions ``float [B, T+1, 2]`` of agents that start at ``start`` and apply ``actions [B, T, 2]``."""
+    positions = [start]
+    for t in range(actions.shape[1]):
+        positions.append(wall.step_positions(positions[-1], actions[:, t], layouts, max_norm))
+    return torch.stack(positions, dim=1)
+
+
+def _crossing_candidates(rng: np.random.Generator, preset: wall.WallPreset, n: int, length: int):
+    layouts = _layouts(rng, n)
+    door = np.stack(
+        [
+            layouts[:, 0] + rng.uniform(-wall._HALF_WALL, wall._HALF_WALL, n),
+            layouts[:, 1] + rng.uniform(-(wall._HALF_DOOR - 1), wall._HALF_DOOR - 1, n),
+        ],
+        axis=-1,
+    )
+    k = rng.integers(1, length, size=n)  # the agent is at the door point at frame k
+    direction = np.where(rng.random(n) < 0.5, 0.0, math.pi)  # through the wall, either way
+    heading = direction + rng.uniform(-math.pi / 4, math.pi / 4, n)
+    actions = heading_walk_actions(rng, preset, n, length, anchor_step=k, anchor_heading=heading)
+    before = np.arange(length)[None, :] < k[:, None]
+    start = door - (actions * before[..., None]).sum(axis=1)
+    return layouts, start.astype(np.float32), actions
+
+
+def _random_candidates(rng: np.random.Generator, preset: wall.WallPreset, n: int, length: int):
+    layouts = _layouts(rng, n)
+    start = rng.uniform(wall.FREE_LO, wall.FREE_HI, size=(n, 2)).astype(np.float32)
+    actions = heading_walk_actions(rng, preset, n, length)
+    return layouts, start, actions
+
+
+def _layouts(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.stack(
+        [rng.integers(*wall.WALL_X_RANGE, n), rng.integers(*wall.DOOR_Y_RANGE, n)], axis=-1
+    )
+
+
+def generate_wall_trajectories(
+    preset: str | wall.WallPreset,
+    num_trajectories: int = 1000,
+    seed: int = 0,
+    length: int = 64,
+    progress: bool = True,
+) -> tuple[TensorDict, dict]:
+    """Generate a WS/WB offline dataset.
+
+    Args:
+        preset: ``"ws"``, ``"wb"`` or a :class:`~torchrl_jepa.envs.wall.WallPreset`.
+        num_trajectories: number of trajectories; ``num_trajectories // 2`` of them cross the wall
+            and the others never change side.
+        seed: seed of every random draw; the same arguments give byte-identical arrays.
+        length: actions per trajectory (frames = ``length + 1``).
+        progress: show a tqdm progress bar.
+
+    Returns:
+        ``(data, stats)``: ``data`` is a flat TensorDict ``[num_trajectories * (length + 1)]`` with
+        ``pixels`` uint8 [2, 64, 64], ``action`` float [2] (zeros on the last frame), ``position``
+        float [2], ``layout`` long [2] ``(wall_x, door_y)``, ``episode``, ``step`` and
+        ``("next", "done")`` / ``("next", "truncated")`` True on the last frame of each trajectory.
+        ``stats`` holds the realised counts and action statistics.
+    """
+    preset = wall.get_preset(preset)
+    if num_trajectories < 2:
+        raise ValueError(f"num_trajectories must be >= 2, got {num_trajectories}")
+    if length < 1:
+        raise ValueError(f"length must be >= 1, got {length}")
+    rng = np.random.default_rng(seed)
+    want = {True: num_trajectories // 2, False: num_trajectories - num_trajectories // 2}
+    kept: dict[bool, list] = {True: [], False: []}
+    count = {True: 0, False: 0}
+    with tqdm(
+        total=num_trajectories, desc=f"{preset.name} trajectories", disable=not progress
+    ) as bar:
+        while count[True] < want[True] or count[False] < want[False]:
+            for crossing, make in ((True, _crossing_candidates), (False, _random_candidates)):
+                missing = want[crossing] - count[crossing]
+                if missing <= 0:
+                    continue
+                n = max(64, 3 * missing)
+                layouts, start, actions = (
+                    torch.from_numpy(x) for x in make(rng, preset, n, length)
+                )
+                ok = wall.is_free(start, layouts)
+                layouts, start, actions = layouts[ok], start[ok], actions[ok]
+                positions = simulate(start, actions, layouts, preset.max_norm)
+                side = wall.side_of_wall(positions, layouts[:, None])
+                if crossing:
+                    select = side[:, 0] != side[:, -1]
+                else:
+                    select = (side == side[:, :1]).all(dim=1)
+                idx = select.nonzero().squeeze(-1)[:missing]
+                kept[crossing].append((layouts[idx], actions[idx], positions[idx]))
+                count[crossing] += len(idx)
+                bar.update(len(idx))
+
+    layouts, actions, positions = (
+        torch.cat([p[i] for c in (True, False) for p in kept[c]]) for i in range(3)
+    )
+    # interleave crossing and non-crossing trajectories in a seeded random order
+    order = torch.from_numpy(rng.permutation(num_trajectories))
+    layouts, actions, positions = layouts[order], actions[order], positions[order]
+
+    side = wall.side_of_wall(positions, layouts[:, None])
+    crosses = side[:, 0] != side[:, -1]
+    never_changes = (side == side[:, :1]).all(dim=1)
+    if int(crosses.sum()) != want[True] or int((~crosses & never_changes).sum()) != want[False]:
+        raise RuntimeError("internal error: the realised crossing split is not the requested one")
+
+    frames = length + 1
+    data = _to_flat_tensordict(layouts, actions, positions)
+    norms = torch.linalg.vector_norm(actions, dim=-1)
+    stats = {
+        "num_trajectories": num_trajectories,
+        "frames_per_trajectory": frames,
+        "num_frames": num_trajectories * frames,
+        "crossing_count": int(crosses.sum()),
+        "crossing_fraction": float(crosses.float().mean()),
+        "action_norm_mean": float(norms.mean()),
+        "action_norm_std": float(norms.std()),
+    }
+    return data, stats
+
+
+def _to_flat_tensordict(
+    layouts: torch.Tensor, actions: torch.Tensor, positions: torch.Tensor
+) -> TensorDict:
+    n, frames = positions.shape[:2]
+    pad = torch.zeros(n, 1, actions.shape[-1], dtype=actions.dtype)
+    last = torch.zeros(n, frames, 1, dtype=torch.bool)
+    last[:, -1] = True
+    flat_layouts = layouts[:, None].expand(n, frames, 2).reshape(-1, 2).contiguous()
+    flat_positions = positions.reshape(-1, 2).contiguous()
+    return TensorDict(
+        {
+            "pixels": wall.render(flat_positions, flat_layouts),
+            "action": torch.cat([actions, pad], dim=1).reshape(-1, actions.shape[-1]),
+            "position": flat_positions,
+            "layout": flat_layouts,
+            "episode": torch.arange(n)[:, None].expand(n, frames).reshape(-1).contiguous(),
+            "step": torch.arange(frames)[None].expand(n, frames).reshape(-1).contiguous(),
+            ("next", "done"): last.reshape(-1, 1),
+            ("next", "truncated"): last.reshape(-1, 1).clone(),
+            ("next", "terminated"): torch.zeros(n * frames, 1, dtype=torch.bool),
+        },
+        batch_size=[n * frames],
+    )
