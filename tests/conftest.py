@@ -1,0 +1,32 @@
+"""Shared fixtures: tiny Wall datasets generated once per test session."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("WANDB_MODE", "offline")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from torchrl_jepa.data import generate_dataset  # noqa: E402
+
+torch.set_num_threads(min(2, torch.get_num_threads()))
+
+
+@pytest.fixture(scope="session")
+def tiny_ws(tmp_path_factory):
+    """A 16-trajectory WS dataset (65 frames each) on disk."""
+    return generate_dataset("ws", tmp_path_factory.mktemp("data") / "ws", num_trajectories=16, seed=0, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_wb(tmp_path_factory):
+    """A 16-trajectory WB dataset (65 frames each) on disk."""
+    return generate_dataset("wb", tmp_path_factory.mktemp("data") / "wb", num_trajectories=16, seed=1, progress=False)
+
+
+@pytest.fixture
+def window(tiny_ws):
+    """One ``[4, 17]`` window batch from the tiny WS dataset."""
+    rb = tiny_ws.replay_buffer(batch_size=4, slice_len=17, generator=torch.Generator().manual_seed(0))
+    return rb.sample()

@@ -1,0 +1,248 @@
+"""Wall goal-reaching environments over the batched simulator of :mod:`torchrl_jepa.envs.wall`.
+
+* :class:`WallEnv` — a gymnasium env (``gymnasium.make("torchrl_jepa/Wall-v0", preset="ws")``),
+  usable through TorchRL's ``GymEnv`` / ``GymWrapper``;
+* :class:`WallBatchEnv` — a TorchRL ``EnvBase`` with ``batch_size=[B]`` that runs B episodes at
+  once (vectorised MPC evaluation).
+
+Both sample tasks with :func:`sample_tasks` and step with the same ``step_positions``, so they
+agree with each other and with the datasets.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_jepa.envs import wall
+
+OBS_SHAPE = (2, wall.SIZE, wall.SIZE)
+
+
+def sample_tasks(
+    n: int, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``n`` goal-reaching problems: ``(layouts long [n, 2], start float [n, 2], goal float [n, 2])``.
+
+    Each has its own random layout; start and goal lie in opposite rooms, at least
+    ``wall.TASK_MARGIN`` from any wall.
+    """
+    layouts = wall.sample_layouts(n, generator)
+    start, goal = wall.sample_start_goal(layouts, generator)
+    return layouts, start, goal
+
+
+def to_rgb(pixels: np.ndarray | torch.Tensor, goal: np.ndarray | torch.Tensor | None = None) -> np.ndarray:
+    """An ``uint8 [64, 64, 3]`` picture of an observation: walls grey, agent red, goal green."""
+    pixels = np.asarray(pixels)
+    rgb = np.repeat(pixels[1, :, :, None] // 2, 3, axis=-1)
+    rgb[..., 0] = np.maximum(rgb[..., 0], pixels[0])
+    if goal is not None:
+        rgb[..., 1] = np.maximum(rgb[..., 1], np.asarray(goal)[0])
+    return rgb
+
+
+class WallEnv(gym.Env):
+    """Gymnasium Wall goal-reaching env (paper §4.1).
+
+    Each ``reset`` draws a new layout (wall x, door y), a start and a goal on opposite sides of
+    the wall. Observations are ``{"pixels", "goal_pixels"}``, both uint8 [2, 64, 64]; actions are
+    displacements whose norm is clipped to the preset's bound. The episode terminates on success
+    (``||position - goal|| < success_threshold``) and is truncated at ``episode_length`` steps.
+
+    Args:
+        preset: ``"ws"`` or ``"wb"`` (action bound and default episode length).
+        episode_length: time limit; defaults to the preset's (200 for WS, 64 for WB).
+        success_threshold: success radius in pixels.
+        layout: fix the layout ``(wall_x, door_y)`` instead of sampling one per reset.
+        render_mode: ``None`` or ``"rgb_array"``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        preset: str = "ws",
+        episode_length: int | None = None,
+        success_threshold: float = 1.41,
+        layout: tuple[int, int] | None = None,
+        render_mode: str | None = None,
+    ):
+        self.preset = wall.get_preset(preset)
+        self.episode_length = episode_length or self.preset.episode_length
+        if self.episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+        self.success_threshold = success_threshold
+        self.fixed_layout = None if layout is None else wall.check_layouts(torch.tensor([layout]))
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        image = gym.spaces.Box(0, 255, OBS_SHAPE, dtype=np.uint8)
+        self.observation_space = gym.spaces.Dict({"pixels": image, "goal_pixels": image})
+        m = self.preset.max_norm
+        self.action_space = gym.spaces.Box(-m, m, (2,), dtype=np.float32)
+        self._layout = self._pos = self._goal = self._goal_pixels = None
+        self._t = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        generator = torch.Generator().manual_seed(int(self.np_random.integers(2**62)))
+        layouts, start, goal = sample_tasks(1, generator)
+        if self.fixed_layout is not None:
+            layouts = self.fixed_layout
+            start, goal = wall.sample_start_goal(layouts, generator)
+        self._layout, self._pos, self._goal = layouts, start, goal
+        self._goal_pixels = wall.render(goal, layouts)[0].numpy()
+        self._t = 0
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self._pos is None:
+            raise RuntimeError("call reset() before step()")
+        action = torch.as_tensor(np.asarray(action, dtype=np.float32))
+        if action.shape != (2,):
+            raise ValueError(f"action must have shape [2], got {list(action.shape)}")
+        self._pos = wall.step_positions(self._pos, action[None], self._layout, self.preset.max_norm)
+        self._t += 1
+        success = bool(wall.is_success(self._pos, self._goal, self.success_threshold)[0])
+        truncated = self._t >= self.episode_length and not success
+        return self._obs(), float(success), success, truncated, self._info(success)
+
+    def set_position(self, position) -> None:
+        """Teleport the agent (tests, demos); the position must be free."""
+        pos = torch.as_tensor(np.asarray(position, dtype=np.float32)).reshape(1, 2)
+        if not wall.is_free(pos, self._layout).all():
+            raise ValueError(f"position {pos[0].tolist()} is inside a wall")
+        self._pos = pos
+
+    def render(self):
+        return to_rgb(self._obs()["pixels"], self._goal_pixels)
+
+    def _obs(self) -> dict:
+        return {"pixels": wall.render(self._pos, self._layout)[0].numpy(), "goal_pixels": self._goal_pixels}
+
+    def _info(self, success: bool | None = None) -> dict:
+        if success is None:
+            success = bool(wall.is_success(self._pos, self._goal, self.success_threshold)[0])
+        return {
+            "position": self._pos[0].numpy().copy(),
+            "goal_position": self._goal[0].numpy().copy(),
+            "layout": self._layout[0].numpy().copy(),
+            "is_success": np.bool_(success),
+        }
+
+
+class WallBatchEnv(EnvBase):
+    """B Wall goal-reaching episodes at once, as a TorchRL env with ``batch_size=[B]``.
+
+    Observation keys: ``pixels`` and ``goal_pixels`` uint8 [B, 2, 64, 64], ``position`` and
+    ``goal_position`` float [B, 2], ``layout`` long [B, 2], ``is_success`` bool [B, 1].
+    Reward is 1 on success. Partial resets (``"_reset"``) draw new problems for the masked
+    episodes only; problems are reproducible from :meth:`set_seed`.
+
+    Args:
+        num_envs: B.
+        preset: ``"ws"`` or ``"wb"``.
+        episode_length: time limit (default: the preset's).
+        success_threshold: success radius in pixels.
+        seed: seed of the problem generator.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        preset: str = "ws",
+        episode_length: int | None = None,
+        success_threshold: float = 1.41,
+        seed: int | None = None,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        super().__init__(batch_size=torch.Size([num_envs]))
+        self.preset = wall.get_preset(preset)
+        self.episode_length = episode_length or self.preset.episode_length
+        self.success_threshold = success_threshold
+        b = (num_envs,)
+        image = Bounded(0, 255, b + OBS_SHAPE, dtype=torch.uint8)
+        self.observation_spec = Composite(
+            pixels=image,
+            goal_pixels=image.clone(),
+            position=Unbounded(b + (2,)),
+            goal_position=Unbounded(b + (2,)),
+            layout=Unbounded(b + (2,), dtype=torch.int64),
+            is_success=Binary(shape=b + (1,), dtype=torch.bool),
+            shape=b,
+        )
+        m = self.preset.max_norm
+        self.action_spec = Bounded(-m, m, b + (2,))
+        self.reward_spec = Unbounded(b + (1,))
+        flag = Binary(shape=b + (1,), dtype=torch.bool)
+        self.full_done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=b)
+        self._generator = torch.Generator()
+        self._set_seed(seed)
+        self._layout = torch.zeros(num_envs, 2, dtype=torch.long)
+        self._pos = torch.zeros(num_envs, 2)
+        self._goal = torch.zeros(num_envs, 2)
+        self._goal_pixels = torch.zeros((num_envs,) + OBS_SHAPE, dtype=torch.uint8)
+        self._t = torch.zeros(num_envs, dtype=torch.long)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._generator.manual_seed(seed if seed is not None else torch.seed() % 2**62)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        idx = torch.arange(self.batch_size[0]) if mask is None else mask.reshape(-1).nonzero().squeeze(-1)
+        layouts, start, goal = sample_tasks(len(idx), self._generator)
+        self._layout[idx], self._pos[idx], self._goal[idx] = layouts, start, goal
+        self._goal_pixels[idx] = wall.render(goal, layouts)
+        self._t[idx] = 0
+        return self._observation(torch.zeros(self.batch_size[0], dtype=torch.bool))
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        self._pos = wall.step_positions(self._pos, action, self._layout, self.preset.max_norm)
+        self._t += 1
+        success = wall.is_success(self._pos, self._goal, self.success_threshold)
+        out = self._observation(success)
+        out.set("reward", success.float()[:, None])
+        return out
+
+    def _observation(self, success: torch.Tensor) -> TensorDict:
+        truncated = (self._t >= self.episode_length) & ~success
+        done = success | truncated
+        return TensorDict(
+            {
+                "pixels": wall.render(self._pos, self._layout),
+                "goal_pixels": self._goal_pixels.clone(),
+                "position": self._pos.clone(),
+                "goal_position": self._goal.clone(),
+                "layout": self._layout.clone(),
+                "is_success": success[:, None],
+                "done": done[:, None],
+                "terminated": success[:, None],
+                "truncated": truncated[:, None],
+            },
+            batch_size=self.batch_size,
+        )
+
+
+def wall_info_reader():
+    """An info-dict reader that exposes ``position``, ``goal_position`` and ``is_success``.
+
+    Example:
+        >>> from torchrl.envs import GymEnv
+        >>> env = GymEnv("torchrl_jepa/Wall-v0", preset="ws")
+        >>> env = env.set_info_dict_reader(wall_info_reader())
+    """
+    from torchrl.envs.libs.gym import default_info_dict_reader
+
+    spec = Composite(
+        position=Unbounded((2,)),
+        goal_position=Unbounded((2,)),
+        is_success=Binary(shape=(), dtype=torch.bool),
+    )
+    return default_info_dict_reader(list(spec.keys()), spec=spec)

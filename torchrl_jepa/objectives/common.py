@@ -1,0 +1,104 @@
+"""What the encoder losses share: window validation and (target) encoding of a window.
+
+Every loss of :mod:`torchrl_jepa.objectives` reads TensorDict windows ``[B, T+1]`` sampled by
+:meth:`torchrl_jepa.data.OfflineDataset.replay_buffer`:
+
+* ``pixels``: uint8 [B, T+1, C, H, W]; ``action``: float [B, T+1, A] (``action[:, t]`` leads from
+  frame ``t`` to ``t+1``); ``episode``, ``step``: long [B, T+1]; optionally ``velocity`` (Maze);
+* ``latent`` (optional): online latents float [B, T+1, D] already computed by the caller with
+  gradient. When several losses share one encoder (the joint approaches), the trainer encodes a
+  window once and every loss reuses it instead of encoding again.
+
+The encoder is held through ``convert_to_functional`` so ``encoder_params`` are the very
+``nn.Parameter`` objects of the module (shared between losses built on the same encoder), and
+``target_encoder_params`` are the EMA copies moved by :class:`torchrl.objectives.SoftUpdate`.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictParams
+from torch import nn
+from torchrl.objectives import LossModule
+
+REDUCTIONS = ("mean", "sum", "none")
+
+
+def check_open_unit(name: str, value: float) -> float:
+    """Return ``value`` if it lies in (0, 1), else raise a ``ValueError`` naming ``name``."""
+    if not 0.0 < float(value) < 1.0:
+        raise ValueError(f"{name} must lie in (0, 1), got {value}")
+    return float(value)
+
+
+def check_reduction(reduction: str | None) -> str:
+    reduction = "mean" if reduction is None else reduction
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+    return reduction
+
+
+def reduce(loss: torch.Tensor, reduction: str) -> torch.Tensor:
+    """Reduce a per-sample loss ``[B, ...]`` to a scalar (or keep it for ``"none"``)."""
+    if reduction == "mean":
+        return loss.mean()
+    if reduction == "sum":
+        return loss.sum()
+    return loss
+
+
+class WindowLoss(LossModule):
+    """Base of the losses that encode ``[B, T+1]`` windows with a (possibly shared) encoder.
+
+    Subclasses call :meth:`_init_encoder` and read latents with :meth:`online_latents` /
+    :meth:`target_latents`. Their ``_AcceptedKeys`` must define ``pixels``, ``proprio`` and
+    ``latent``.
+    """
+
+    encoder: nn.Module
+    encoder_params: TensorDictParams
+    target_encoder_params: TensorDictParams
+
+    def _init_encoder(self, encoder: nn.Module, target: bool) -> None:
+        self.convert_to_functional(encoder, "encoder", create_target_params=target)
+        self.has_target = target
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def uses_proprio(self) -> bool:
+        return getattr(self.encoder, "proprio_dim", 0) > 0
+
+    def check_window(self, td: TensorDictBase, min_frames: int = 2) -> None:
+        """Raise a clear error unless ``td`` is a ``[B, T+1]`` window with ``T+1 >= min_frames``."""
+        if td.batch_dims != 2:
+            raise ValueError(f"expected a [B, T+1] window TensorDict, got batch_size {list(td.batch_size)}")
+        if td.shape[1] < min_frames:
+            raise ValueError(f"windows must have at least {min_frames} frames, got {td.shape[1]}")
+        pixels = td.get(self.tensor_keys.pixels, None)
+        if pixels is None and td.get(self.tensor_keys.latent, None) is None:
+            raise KeyError(f"the window has neither {self.tensor_keys.pixels!r} nor {self.tensor_keys.latent!r}")
+        if pixels is not None and pixels.is_floating_point() and not torch.isfinite(pixels).all():
+            raise ValueError(f"{self.tensor_keys.pixels!r} contains NaN or inf")
+
+    def _encode(self, td: TensorDictBase, params: TensorDictParams) -> torch.Tensor:
+        pixels = td.get(self.tensor_keys.pixels)
+        proprio = td.get(self.tensor_keys.proprio) if self.uses_proprio else None
+        with params.to_module(self.encoder):
+            return self.encoder(pixels, proprio) if proprio is not None else self.encoder(pixels)
+
+    def online_latents(self, td: TensorDictBase) -> torch.Tensor:
+        """float [B, T+1, D]: ``td[latent]`` if given, else the online encoder's output."""
+        latent = td.get(self.tensor_keys.latent, None)
+        if latent is not None:
+            return latent
+        return self._encode(td, self.encoder_params)
+
+    @torch.no_grad()
+    def target_latents(self, td: TensorDictBase) -> torch.Tensor:
+        """float [B, T+1, D] from the EMA target encoder, without gradient."""
+        if not self.has_target:
+            raise RuntimeError(f"{type(self).__name__} was built without target parameters")
+        return self._encode(td, self.target_encoder_params)
