@@ -16,17 +16,23 @@ torch.set_num_threads(min(2, torch.get_num_threads()))
 @pytest.fixture(scope="session")
 def tiny_ws(tmp_path_factory):
     """A 16-trajectory WS dataset (65 frames each) on disk."""
-    return generate_dataset("ws", tmp_path_factory.mktemp("data") / "ws", num_trajectories=16, seed=0, progress=False)
+    return generate_dataset(
+        "ws", tmp_path_factory.mktemp("data") / "ws", num_trajectories=16, seed=0, progress=False
+    )
 
 
 @pytest.fixture(scope="session")
 def tiny_wb(tmp_path_factory):
     """A 16-trajectory WB dataset (65 frames each) on disk."""
-    return generate_dataset("wb", tmp_path_factory.mktemp("data") / "wb", num_trajectories=16, seed=1, progress=False)
+    return generate_dataset(
+        "wb", tmp_path_factory.mktemp("data") / "wb", num_trajectories=16, seed=1, progress=False
+    )
 
 
 @pytest.fixture
 def window(tiny_ws):
     """One ``[4, 17]`` window batch from the tiny WS dataset."""
-    rb = tiny_ws.replay_buffer(batch_size=4, slice_len=17, generator=torch.Generator().manual_seed(0))
+    rb = tiny_ws.replay_buffer(
+        batch_size=4, slice_len=17, generator=torch.Generator().manual_seed(0)
+    )
     return rb.sample()

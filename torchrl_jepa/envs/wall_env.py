@@ -36,7 +36,9 @@ def sample_tasks(
     return layouts, start, goal
 
 
-def to_rgb(pixels: np.ndarray | torch.Tensor, goal: np.ndarray | torch.Tensor | None = None) -> np.ndarray:
+def to_rgb(
+    pixels: np.ndarray | torch.Tensor, goal: np.ndarray | torch.Tensor | None = None
+) -> np.ndarray:
     """An ``uint8 [64, 64, 3]`` picture of an observation: walls grey, agent red, goal green."""
     pixels = np.asarray(pixels)
     rgb = np.repeat(pixels[1, :, :, None] // 2, 3, axis=-1)
@@ -123,7 +125,10 @@ class WallEnv(gym.Env):
         return to_rgb(self._obs()["pixels"], self._goal_pixels)
 
     def _obs(self) -> dict:
-        return {"pixels": wall.render(self._pos, self._layout)[0].numpy(), "goal_pixels": self._goal_pixels}
+        return {
+            "pixels": wall.render(self._pos, self._layout)[0].numpy(),
+            "goal_pixels": self._goal_pixels.copy(),
+        }
 
     def _info(self, success: bool | None = None) -> dict:
         if success is None:
@@ -181,7 +186,9 @@ class WallBatchEnv(EnvBase):
         self.action_spec = Bounded(-m, m, b + (2,))
         self.reward_spec = Unbounded(b + (1,))
         flag = Binary(shape=b + (1,), dtype=torch.bool)
-        self.full_done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=b)
+        self.full_done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=b
+        )
         self._generator = torch.Generator()
         self._set_seed(seed)
         self._layout = torch.zeros(num_envs, 2, dtype=torch.long)
@@ -195,12 +202,41 @@ class WallBatchEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        idx = torch.arange(self.batch_size[0]) if mask is None else mask.reshape(-1).nonzero().squeeze(-1)
+        idx = (
+            torch.arange(self.batch_size[0])
+            if mask is None
+            else mask.reshape(-1).nonzero().squeeze(-1)
+        )
         layouts, start, goal = sample_tasks(len(idx), self._generator)
         self._layout[idx], self._pos[idx], self._goal[idx] = layouts, start, goal
         self._goal_pixels[idx] = wall.render(goal, layouts)
         self._t[idx] = 0
         return self._observation(torch.zeros(self.batch_size[0], dtype=torch.bool))
+
+    def reset_to(
+        self, layouts: torch.Tensor, start: torch.Tensor, goal: torch.Tensor
+    ) -> TensorDictBase:
+        """Start all B episodes from given problems (e.g. a fixed evaluation set).
+
+        Args:
+            layouts: long [B, 2]; start, goal: float [B, 2], free positions.
+        """
+        n = self.batch_size[0]
+        layouts = wall.check_layouts(layouts)
+        for name, x in (("layouts", layouts), ("start", start), ("goal", goal)):
+            if x.shape != (n, 2):
+                raise ValueError(f"{name} must have shape [{n}, 2], got {list(x.shape)}")
+        for name, x in (("start", start), ("goal", goal)):
+            if not wall.is_free(x, layouts).all():
+                raise ValueError(f"every {name} position must be free (outside the walls)")
+        self._layout, self._pos, self._goal = (
+            layouts.clone(),
+            start.float().clone(),
+            goal.float().clone(),
+        )
+        self._goal_pixels = wall.render(self._goal, self._layout)
+        self._t.zero_()
+        return self._observation(torch.zeros(n, dtype=torch.bool))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
