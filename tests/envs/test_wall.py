@@ -122,7 +122,7 @@ def test_rasterizer_blob_centroid_and_peak():
 def test_walls_channel_matches_layout():
     layouts = torch.tensor([[20, 10], [43, 53], [31, 30]])
     walls = wall.render(torch.full((3, 2), 10.0), layouts)[:, 1]
-    for img, (wx, dy) in zip(walls, layouts.tolist()):
+    for img, (wx, dy) in zip(walls, layouts.tolist(), strict=True):
         expected = torch.zeros(64, 64, dtype=torch.uint8)
         expected[0, :] = expected[-1, :] = expected[:, 0] = expected[:, -1] = 255
         for x in range(wx - 1, wx + 2):

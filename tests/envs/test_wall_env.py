@@ -44,11 +44,12 @@ def test_random_policy_episode_ends_at_time_limit():
     env = gym.make(WALL_ENV_ID, preset="wb")
     env.reset(seed=0)
     env.action_space.seed(0)
-    for t in range(1, 1000):
-        _, _, terminated, truncated, info = env.step(env.action_space.sample())
-        if terminated or truncated:
-            break
-    assert truncated and not terminated and t == 64
+    steps = 0
+    terminated = truncated = False
+    while not (terminated or truncated) and steps < 1000:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        steps += 1
+    assert truncated and not terminated and steps == 64
 
 
 def test_success_when_agent_is_put_on_the_goal():

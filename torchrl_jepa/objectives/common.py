@@ -74,12 +74,16 @@ class WindowLoss(LossModule):
     def check_window(self, td: TensorDictBase, min_frames: int = 2) -> None:
         """Raise a clear error unless ``td`` is a ``[B, T+1]`` window with ``T+1 >= min_frames``."""
         if td.batch_dims != 2:
-            raise ValueError(f"expected a [B, T+1] window TensorDict, got batch_size {list(td.batch_size)}")
+            raise ValueError(
+                f"expected a [B, T+1] window TensorDict, got batch_size {list(td.batch_size)}"
+            )
         if td.shape[1] < min_frames:
             raise ValueError(f"windows must have at least {min_frames} frames, got {td.shape[1]}")
         pixels = td.get(self.tensor_keys.pixels, None)
         if pixels is None and td.get(self.tensor_keys.latent, None) is None:
-            raise KeyError(f"the window has neither {self.tensor_keys.pixels!r} nor {self.tensor_keys.latent!r}")
+            raise KeyError(
+                f"the window has neither {self.tensor_keys.pixels!r} nor {self.tensor_keys.latent!r}"
+            )
         if pixels is not None and pixels.is_floating_point() and not torch.isfinite(pixels).all():
             raise ValueError(f"{self.tensor_keys.pixels!r} contains NaN or inf")
 
