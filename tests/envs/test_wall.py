@@ -159,3 +159,57 @@ def test_layout_ranges_are_covered():
         layouts[:, 1].min() == wall.DOOR_Y_RANGE[0]
         and layouts[:, 1].max() == wall.DOOR_Y_RANGE[1] - 1
     )
+
+
+def _brute_force_geodesic(p, q, layout):
+    """Shortest free polyline p -> (door corners, any order) -> q, visibility by dense sampling."""
+    import itertools
+    import math
+
+    corners = wall.door_corners(layout[None])[0].tolist()
+    lay = layout[None]
+
+    def visible(a, b):
+        t = torch.linspace(0, 1, 400)[:, None]
+        pts = torch.tensor(a) + t * (torch.tensor(b) - torch.tensor(a))
+        # shrink the walls by 1e-3 so that grazing a corner or a face counts as free
+        wx, dy = layout.tolist()
+        in_x = (pts[:, 0] - wx).abs() < wall.WALL_THICKNESS / 2 - 1e-3
+        in_wall = in_x & ((pts[:, 1] - dy).abs() > wall.DOOR_HEIGHT / 2 + 1e-3)
+        return not in_wall.any()
+
+    best = math.inf
+    for r in range(0, 5):
+        for seq in itertools.permutations(corners, r):
+            path = [p, *seq, q]
+            if all(visible(a, b) for a, b in zip(path[:-1], path[1:], strict=True)):
+                best = min(
+                    best, sum(math.dist(a, b) for a, b in zip(path[:-1], path[1:], strict=True))
+                )
+    del lay
+    return best
+
+
+def test_geodesic_distance_matches_brute_force_and_hand_cases():
+    layouts = torch.tensor([[30, 20]])
+    straight = wall.geodesic_distance(
+        torch.tensor([10.0, 20.0]), torch.tensor([50.0, 20.0]), layouts[0]
+    )
+    assert straight.item() == pytest.approx(40.0)  # level with the door: a straight line
+    around = wall.geodesic_distance(
+        torch.tensor([10.0, 50.0]), torch.tensor([50.0, 50.0]), layouts[0]
+    )
+    import math
+
+    hand = math.dist((10, 50), (28.5, 24.5)) + 3 + math.dist((31.5, 24.5), (50, 50))
+    assert around.item() == pytest.approx(hand, rel=1e-5)
+    g = torch.Generator().manual_seed(0)
+    lay = wall.sample_layouts(30, g)
+    p = wall.sample_free_positions(lay, g)
+    q = wall.sample_free_positions(lay, g)
+    geo = wall.geodesic_distance(p, q, lay)
+    assert (geo >= torch.linalg.vector_norm(p - q, dim=-1) - 1e-4).all()
+    assert torch.allclose(geo, wall.geodesic_distance(q, p, lay), atol=1e-4)  # symmetric
+    for i in range(30):
+        ref = _brute_force_geodesic(p[i].tolist(), q[i].tolist(), lay[i])
+        assert geo[i].item() == pytest.approx(ref, rel=1e-4, abs=1e-3)

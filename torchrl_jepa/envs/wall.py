@@ -206,6 +206,48 @@ def _first_contact(
     return t_min, speed.gather(-1, box[..., None]).squeeze(-1)
 
 
+def door_corners(layouts: torch.Tensor) -> torch.Tensor:
+    """The four corners of the door opening ``float [..., 4, 2]`` (the only bends of a shortest path)."""
+    wx = layouts[..., 0].float()
+    dy = layouts[..., 1].float()
+    xs = torch.stack([wx - _HALF_WALL, wx + _HALF_WALL], -1)
+    ys = torch.stack([dy - _HALF_DOOR, dy + _HALF_DOOR], -1)
+    return torch.stack(torch.broadcast_tensors(xs[..., :, None], ys[..., None, :]), -1).flatten(
+        -3, -2
+    )
+
+
+def geodesic_distance(p: torch.Tensor, q: torch.Tensor, layouts: torch.Tensor) -> torch.Tensor:
+    """Length of the shortest obstacle-free path from ``p`` to ``q`` (around the wall, through the door).
+
+    Exact for the arena: a shortest path bends only at the door corners, so it is found by
+    Floyd-Warshall on the visibility graph of ``{p, q}`` and the four corners.
+
+    Args:
+        p, q: float [..., 2] free positions; layouts: long [..., 2]; all broadcast together.
+
+    Returns:
+        float [...] path lengths in pixels.
+    """
+    p, q, layouts = torch.broadcast_tensors(p.float(), q.float(), layouts)
+    shape = p.shape[:-1]
+    p, q, layouts = p.reshape(-1, 2), q.reshape(-1, 2), layouts.reshape(-1, 2)
+    nodes = torch.cat([p[:, None], q[:, None], door_corners(layouts)], dim=1)  # [N, 6, 2]
+    n, k = nodes.shape[:2]
+    a = nodes[:, :, None].expand(n, k, k, 2).reshape(-1, 2)
+    b = nodes[:, None, :].expand(n, k, k, 2).reshape(-1, 2)
+    boxes = obstacle_boxes(layouts)[:, 4:]  # the two wall pieces; the arena itself is convex
+    eps = 1e-4  # segments may graze a face or a corner
+    boxes = boxes + torch.tensor([eps, eps, -eps, -eps])
+    boxes = boxes[:, None].expand(n, k * k, 2, 4).reshape(-1, 2, 4)
+    t_hit, _ = _first_contact(a, b - a, boxes)
+    dist = torch.linalg.vector_norm(b - a, dim=-1)
+    dist = torch.where(t_hit > 1.0, dist, torch.full_like(dist, math.inf)).reshape(n, k, k)
+    for m in range(k):
+        dist = torch.minimum(dist, dist[:, :, m : m + 1] + dist[:, m : m + 1, :])
+    return dist[:, 0, 1].reshape(shape)
+
+
 # --------------------------------------------------------------------------------------------
 # Rendering
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,318 @@
+"""Training a JEPA world model with one of the paper's approaches (a small offline loop).
+
+:class:`WorldModelTrainer` builds the loss modules of an :class:`~torchrl_jepa.approaches.Approach`,
+runs its phases (Sep: encoder then predictor; joint: one phase) with Adam + warm-up/cosine
+learning rate, optional bf16 autocast, gradient clipping and ``SoftUpdate`` target steps, and
+exposes a ``state_dict`` that captures everything needed to resume bit-for-bit.
+
+The window is encoded once per step by the trainer (with gradient when the phase trains the
+encoder) and handed to every loss under the ``latent`` key, so joint approaches do not pay for an
+encoder pass per loss.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.objectives import LossModule, SoftUpdate
+from tqdm.auto import tqdm
+
+from torchrl_jepa.approaches import Approach, get_approach
+from torchrl_jepa.objectives import (
+    ContrastiveLoss,
+    JEPAPredictionLoss,
+    RegressiveLoss,
+    ValueDistanceLoss,
+    VCRegLoss,
+)
+
+# the paper's value-loss hyperparameters per distance (appendix "Experiment settings")
+VALUE_DEFAULTS = {"euclidean": {"gamma": 0.98, "expectile": 0.80}, "iqe": {"gamma": 0.93, "expectile": 0.60}}
+
+
+@dataclass
+class TrainConfig:
+    """Hyperparameters of :class:`WorldModelTrainer` (the recipe's ``train`` group mirrors it).
+
+    ``steps`` counts gradient steps *per phase*: Sep approaches run ``steps`` encoder steps, then
+    ``predictor_steps`` (default: ``steps``) predictor steps.
+    """
+
+    steps: int = 1000
+    predictor_steps: int | None = None
+    lr: float = 0.0028
+    warmup_steps: int = 50
+    min_lr_fraction: float = 0.0
+    weight_decay: float = 0.0
+    grad_clip: float | None = 1.0
+    bf16: bool = False
+    value_target_tau: float = 0.005
+    prediction_target_tau: float = 0.01
+    gamma: float | None = None
+    expectile: float | None = None
+    num_random_goals: int = 16
+    vcreg_std_coeff: float = 1.0
+    vcreg_cov_coeff: float = 0.04
+    vcreg_over: str = "batch"
+    contrastive_temperature: float = 1.0
+    teacher_forcing: bool = False
+
+    def __post_init__(self):
+        for name in ("steps", "warmup_steps", "num_random_goals"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.predictor_steps is not None and self.predictor_steps < 0:
+            raise ValueError(f"predictor_steps must be >= 0, got {self.predictor_steps}")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        for name in ("gamma", "expectile"):
+            value = getattr(self, name)
+            if value is not None and not 0 < value < 1:
+                raise ValueError(f"{name} must lie in (0, 1), got {value}")
+
+
+@dataclass
+class Phase:
+    """One training phase: its losses, what it trains and for how long."""
+
+    name: str
+    losses: nn.ModuleDict
+    trains_encoder: bool
+    steps: int
+
+
+def lr_factor(step: int, total: int, warmup: int, min_fraction: float = 0.0) -> float:
+    """Linear warm-up over ``warmup`` steps, then cosine decay to ``min_fraction``."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return min_fraction + (1 - min_fraction) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+class WorldModelTrainer:
+    """Trains ``encoder``, ``predictor`` (and a learnable distance) with an approach's losses.
+
+    Args:
+        approach: an approach name of Table 1 or an :class:`Approach`.
+        encoder: the state encoder, ``encoder(pixels[, proprio]) -> z [..., D]``.
+        predictor: the predictor, ``predictor(z, a) -> z_next``.
+        distance: the value distance of L_VF (ignored by approaches without it).
+        config: the hyperparameters.
+
+    Example:
+        >>> trainer = WorldModelTrainer("VF_quasi", encoder, predictor, IQE(), TrainConfig(steps=10))
+        >>> trainer.fit(lambda: replay_buffer.sample())
+    """
+
+    def __init__(
+        self,
+        approach: str | Approach,
+        encoder: nn.Module,
+        predictor: nn.Module,
+        distance: nn.Module | None = None,
+        config: TrainConfig | None = None,
+    ):
+        self.approach = get_approach(approach)
+        self.config = config or TrainConfig()
+        if self.approach.uses_value and distance is None:
+            raise ValueError(f"approach {self.approach.name} needs a value distance module")
+        self.encoder, self.predictor, self.distance = encoder, predictor, distance
+        self.phases = self._build_phases()
+        self.phase_index = 0
+        self.step_in_phase = 0
+        self.history: list[dict[str, float]] = []
+        self._start_phase()
+
+    # ---------------------------------------------------------------- construction
+    def _encoder_losses(self) -> dict[str, LossModule]:
+        cfg, a = self.config, self.approach
+        losses: dict[str, LossModule] = {}
+        if a.uses_value:
+            defaults = VALUE_DEFAULTS[a.value_distance]
+            losses["value"] = ValueDistanceLoss(
+                self.encoder,
+                self.distance,
+                gamma=cfg.gamma if cfg.gamma is not None else defaults["gamma"],
+                expectile=cfg.expectile if cfg.expectile is not None else defaults["expectile"],
+                num_random_goals=cfg.num_random_goals,
+            )
+        if "vcreg" in a.encoder_losses:
+            losses["vcreg"] = VCRegLoss(
+                self.encoder, std_coeff=cfg.vcreg_std_coeff, cov_coeff=cfg.vcreg_cov_coeff, over=cfg.vcreg_over
+            )
+        if "contrastive" in a.encoder_losses:
+            losses["contrastive"] = ContrastiveLoss(self.encoder, temperature=cfg.contrastive_temperature)
+        if "regressive" in a.encoder_losses:
+            losses["regressive"] = RegressiveLoss(self.encoder)
+        return losses
+
+    def _build_phases(self) -> list[Phase]:
+        cfg, a = self.config, self.approach
+        if a.sep:
+            predictor_loss = JEPAPredictionLoss(
+                self.encoder, self.predictor, target="detach", train_encoder=False, teacher_forcing=cfg.teacher_forcing
+            )
+            return [
+                Phase("encoder", nn.ModuleDict(self._encoder_losses()), True, cfg.steps),
+                Phase(
+                    "predictor",
+                    nn.ModuleDict({"pred": predictor_loss}),
+                    False,
+                    cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps,
+                ),
+            ]
+        pred = JEPAPredictionLoss(
+            self.encoder, self.predictor, target=a.prediction_target, teacher_forcing=cfg.teacher_forcing
+        )
+        return [Phase("joint", nn.ModuleDict({"pred": pred, **self._encoder_losses()}), True, cfg.steps)]
+
+    def _start_phase(self) -> None:
+        if self.done:
+            return
+        phase = self.phase
+        params: dict[int, nn.Parameter] = {}
+        for loss in phase.losses.values():
+            for p in loss.parameters():
+                params.setdefault(id(p), p)
+        if not phase.trains_encoder:
+            encoder_ids = {id(p) for p in self.encoder.parameters()}
+            params = {k: p for k, p in params.items() if k not in encoder_ids}
+        self.params = list(params.values())
+        self.optimizer = torch.optim.Adam(self.params, lr=self.config.lr, weight_decay=self.config.weight_decay)
+        total, warmup = phase.steps, min(self.config.warmup_steps, phase.steps)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda s: lr_factor(s, total, warmup, self.config.min_lr_fraction)
+        )
+        self.updaters = []
+        for name, loss in phase.losses.items():
+            if any(name.startswith("target_") for name, _ in loss.named_buffers()):
+                tau = self.config.prediction_target_tau if name == "pred" else self.config.value_target_tau
+                self.updaters.append(SoftUpdate(loss, tau=tau))
+
+    # ---------------------------------------------------------------- training
+    @property
+    def phase(self) -> Phase:
+        return self.phases[self.phase_index]
+
+    @property
+    def done(self) -> bool:
+        return self.phase_index >= len(self.phases)
+
+    @property
+    def total_steps(self) -> int:
+        return sum(p.steps for p in self.phases)
+
+    @property
+    def global_step(self) -> int:
+        return sum(p.steps for p in self.phases[: self.phase_index]) + self.step_in_phase
+
+    def _encode(self, batch: TensorDictBase, grad: bool) -> torch.Tensor:
+        proprio_dim = getattr(self.encoder, "proprio_dim", 0)
+        args = (batch["pixels"],) + ((batch["velocity"],) if proprio_dim else ())
+        with torch.set_grad_enabled(grad):
+            return self.encoder(*args)
+
+    def train_step(self, batch: TensorDictBase) -> dict[str, float]:
+        """One gradient step of the current phase on a ``[B, T+1]`` window batch."""
+        if self.done:
+            raise RuntimeError("training is finished")
+        phase = self.phase
+        self.encoder.train(phase.trains_encoder)
+        self.predictor.train()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
+            td = batch.copy()
+            td.set("latent", self._encode(batch, grad=phase.trains_encoder))
+            outputs = {name: loss(td) for name, loss in phase.losses.items()}
+        total = 0.0
+        metrics: dict[str, float] = {}
+        for name, out in outputs.items():
+            for key, value in out.items():
+                if key.startswith("loss_"):
+                    if not torch.isfinite(value):
+                        raise FloatingPointError(
+                            f"{key} of the {name} loss is {value.item()} at step {self.global_step} "
+                            f"(phase {phase.name}); stopping"
+                        )
+                    total = total + value
+                    metrics[key] = value.item()
+                else:
+                    metrics[f"{name}/{key}"] = value.float().mean().item()
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if self.config.grad_clip:
+            metrics["grad_norm"] = torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip).item()
+        self.optimizer.step()
+        self.scheduler.step()
+        for updater in self.updaters:
+            updater.step()
+        metrics.update(loss=float(total), lr=self.optimizer.param_groups[0]["lr"], step=self.global_step)
+        metrics["phase"] = float(self.phase_index)
+        self.step_in_phase += 1
+        if self.step_in_phase >= phase.steps:
+            self.phase_index += 1
+            self.step_in_phase = 0
+            self._start_phase()
+        self.history.append(metrics)
+        return metrics
+
+    def fit(
+        self,
+        sample: Callable[[], TensorDictBase],
+        progress: bool = True,
+        on_step: Callable[[WorldModelTrainer, dict[str, float]], None] | None = None,
+    ) -> list[dict[str, float]]:
+        """Train until every phase is done (continuing from the current step after a resume)."""
+        with tqdm(total=self.total_steps, initial=self.global_step, desc=f"train {self.approach.name}",
+                  disable=not progress) as bar:
+            while not self.done:
+                phase_name = self.phase.name
+                metrics = self.train_step(sample())
+                bar.set_postfix(phase=phase_name, loss=f"{metrics['loss']:.4g}", refresh=False)
+                bar.update()
+                if on_step is not None:
+                    on_step(self, metrics)
+        self.encoder.eval()
+        self.predictor.eval()
+        return self.history
+
+    # ---------------------------------------------------------------- checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """Everything to resume: models, every phase's losses (target params), optimizer,
+        scheduler, position, history and the global torch RNG state."""
+        return {
+            "approach": self.approach.name,
+            "config": asdict(self.config),
+            "encoder": self.encoder.state_dict(),
+            "predictor": self.predictor.state_dict(),
+            "distance": None if self.distance is None else self.distance.state_dict(),
+            "losses": [p.losses.state_dict() for p in self.phases],
+            "phase_index": self.phase_index,
+            "step_in_phase": self.step_in_phase,
+            "optimizer": None if self.done else self.optimizer.state_dict(),
+            "scheduler": None if self.done else self.scheduler.state_dict(),
+            "history": list(self.history),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["approach"] != self.approach.name:
+            raise ValueError(f"checkpoint is for approach {state['approach']!r}, not {self.approach.name!r}")
+        self.encoder.load_state_dict(state["encoder"])
+        self.predictor.load_state_dict(state["predictor"])
+        if self.distance is not None and state["distance"] is not None:
+            self.distance.load_state_dict(state["distance"])
+        for phase, losses in zip(self.phases, state["losses"], strict=True):
+            phase.losses.load_state_dict(losses)
+        self.phase_index, self.step_in_phase = state["phase_index"], state["step_in_phase"]
+        self.history = list(state["history"])
+        self._start_phase()
+        if not self.done:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
