@@ -46,9 +46,13 @@ class Approach:
         if ("value" in self.encoder_losses) != (self.value_distance is not None):
             raise ValueError("value_distance must be set exactly when the value loss is used")
         if self.prediction_target not in PREDICTION_TARGETS:
-            raise ValueError(f"prediction_target must be one of {PREDICTION_TARGETS}, got {self.prediction_target!r}")
+            raise ValueError(
+                f"prediction_target must be one of {PREDICTION_TARGETS}, got {self.prediction_target!r}"
+            )
         if self.planning_distance not in DISTANCES:
-            raise ValueError(f"planning_distance must be one of {DISTANCES}, got {self.planning_distance!r}")
+            raise ValueError(
+                f"planning_distance must be one of {DISTANCES}, got {self.planning_distance!r}"
+            )
 
     @property
     def uses_value(self) -> bool:
@@ -56,7 +60,9 @@ class Approach:
 
 
 def _vf(name: str, distance: str, extra: tuple[str, ...] = (), sep: bool = True) -> Approach:
-    return Approach(name, ("value", *extra), sep, value_distance=distance, planning_distance=distance)
+    return Approach(
+        name, ("value", *extra), sep, value_distance=distance, planning_distance=distance
+    )
 
 
 APPROACHES: dict[str, Approach] = {

@@ -33,7 +33,10 @@ from torchrl_jepa.objectives import (
 )
 
 # the paper's value-loss hyperparameters per distance (appendix "Experiment settings")
-VALUE_DEFAULTS = {"euclidean": {"gamma": 0.98, "expectile": 0.80}, "iqe": {"gamma": 0.93, "expectile": 0.60}}
+VALUE_DEFAULTS = {
+    "euclidean": {"gamma": 0.98, "expectile": 0.80},
+    "iqe": {"gamma": 0.93, "expectile": 0.60},
+}
 
 
 @dataclass
@@ -57,8 +60,8 @@ class TrainConfig:
     gamma: float | None = None
     expectile: float | None = None
     num_random_goals: int = 16
-    vcreg_std_coeff: float = 1.0
-    vcreg_cov_coeff: float = 0.04
+    vcreg_std_coeff: float | None = None  # None: VCRegLoss's defaults (PLDM's Wall values)
+    vcreg_cov_coeff: float | None = None
     vcreg_over: str = "batch"
     contrastive_temperature: float = 1.0
     teacher_forcing: bool = False
@@ -143,11 +146,13 @@ class WorldModelTrainer:
                 num_random_goals=cfg.num_random_goals,
             )
         if "vcreg" in a.encoder_losses:
-            losses["vcreg"] = VCRegLoss(
-                self.encoder, std_coeff=cfg.vcreg_std_coeff, cov_coeff=cfg.vcreg_cov_coeff, over=cfg.vcreg_over
-            )
+            coeffs = {"std_coeff": cfg.vcreg_std_coeff, "cov_coeff": cfg.vcreg_cov_coeff}
+            coeffs = {k: v for k, v in coeffs.items() if v is not None}
+            losses["vcreg"] = VCRegLoss(self.encoder, over=cfg.vcreg_over, **coeffs)
         if "contrastive" in a.encoder_losses:
-            losses["contrastive"] = ContrastiveLoss(self.encoder, temperature=cfg.contrastive_temperature)
+            losses["contrastive"] = ContrastiveLoss(
+                self.encoder, temperature=cfg.contrastive_temperature
+            )
         if "regressive" in a.encoder_losses:
             losses["regressive"] = RegressiveLoss(self.encoder)
         return losses
@@ -156,7 +161,11 @@ class WorldModelTrainer:
         cfg, a = self.config, self.approach
         if a.sep:
             predictor_loss = JEPAPredictionLoss(
-                self.encoder, self.predictor, target="detach", train_encoder=False, teacher_forcing=cfg.teacher_forcing
+                self.encoder,
+                self.predictor,
+                target="detach",
+                train_encoder=False,
+                teacher_forcing=cfg.teacher_forcing,
             )
             return [
                 Phase("encoder", nn.ModuleDict(self._encoder_losses()), True, cfg.steps),
@@ -168,9 +177,14 @@ class WorldModelTrainer:
                 ),
             ]
         pred = JEPAPredictionLoss(
-            self.encoder, self.predictor, target=a.prediction_target, teacher_forcing=cfg.teacher_forcing
+            self.encoder,
+            self.predictor,
+            target=a.prediction_target,
+            teacher_forcing=cfg.teacher_forcing,
         )
-        return [Phase("joint", nn.ModuleDict({"pred": pred, **self._encoder_losses()}), True, cfg.steps)]
+        return [
+            Phase("joint", nn.ModuleDict({"pred": pred, **self._encoder_losses()}), True, cfg.steps)
+        ]
 
     def _start_phase(self) -> None:
         if self.done:
@@ -184,7 +198,9 @@ class WorldModelTrainer:
             encoder_ids = {id(p) for p in self.encoder.parameters()}
             params = {k: p for k, p in params.items() if k not in encoder_ids}
         self.params = list(params.values())
-        self.optimizer = torch.optim.Adam(self.params, lr=self.config.lr, weight_decay=self.config.weight_decay)
+        self.optimizer = torch.optim.Adam(
+            self.params, lr=self.config.lr, weight_decay=self.config.weight_decay
+        )
         total, warmup = phase.steps, min(self.config.warmup_steps, phase.steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: lr_factor(s, total, warmup, self.config.min_lr_fraction)
@@ -192,7 +208,11 @@ class WorldModelTrainer:
         self.updaters = []
         for name, loss in phase.losses.items():
             if any(name.startswith("target_") for name, _ in loss.named_buffers()):
-                tau = self.config.prediction_target_tau if name == "pred" else self.config.value_target_tau
+                tau = (
+                    self.config.prediction_target_tau
+                    if name == "pred"
+                    else self.config.value_target_tau
+                )
                 self.updaters.append(SoftUpdate(loss, tau=tau))
 
     # ---------------------------------------------------------------- training
@@ -246,12 +266,16 @@ class WorldModelTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if self.config.grad_clip:
-            metrics["grad_norm"] = torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip).item()
+            metrics["grad_norm"] = torch.nn.utils.clip_grad_norm_(
+                self.params, self.config.grad_clip
+            ).item()
         self.optimizer.step()
         self.scheduler.step()
         for updater in self.updaters:
             updater.step()
-        metrics.update(loss=float(total), lr=self.optimizer.param_groups[0]["lr"], step=self.global_step)
+        metrics.update(
+            loss=total.item(), lr=self.optimizer.param_groups[0]["lr"], step=self.global_step
+        )
         metrics["phase"] = float(self.phase_index)
         self.step_in_phase += 1
         if self.step_in_phase >= phase.steps:
@@ -268,8 +292,12 @@ class WorldModelTrainer:
         on_step: Callable[[WorldModelTrainer, dict[str, float]], None] | None = None,
     ) -> list[dict[str, float]]:
         """Train until every phase is done (continuing from the current step after a resume)."""
-        with tqdm(total=self.total_steps, initial=self.global_step, desc=f"train {self.approach.name}",
-                  disable=not progress) as bar:
+        with tqdm(
+            total=self.total_steps,
+            initial=self.global_step,
+            desc=f"train {self.approach.name}",
+            disable=not progress,
+        ) as bar:
             while not self.done:
                 phase_name = self.phase.name
                 metrics = self.train_step(sample())
@@ -302,16 +330,18 @@ class WorldModelTrainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state["approach"] != self.approach.name:
-            raise ValueError(f"checkpoint is for approach {state['approach']!r}, not {self.approach.name!r}")
+            raise ValueError(
+                f"checkpoint is for approach {state['approach']!r}, not {self.approach.name!r}"
+            )
         self.encoder.load_state_dict(state["encoder"])
         self.predictor.load_state_dict(state["predictor"])
         if self.distance is not None and state["distance"] is not None:
             self.distance.load_state_dict(state["distance"])
-        for phase, losses in zip(self.phases, state["losses"], strict=True):
-            phase.losses.load_state_dict(losses)
         self.phase_index, self.step_in_phase = state["phase_index"], state["step_in_phase"]
         self.history = list(state["history"])
-        self._start_phase()
+        self._start_phase()  # before loading targets: SoftUpdate's constructor re-initialises them
+        for phase, losses in zip(self.phases, state["losses"], strict=True):
+            phase.losses.load_state_dict(losses)
         if not self.done:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])

@@ -290,3 +290,8 @@ def test_errors() -> None:
         IQE(4, 8).pairwise(torch.randn(2, 3, 32), torch.randn(3, 32))
     with pytest.raises(ValueError, match="chunk_size"):
         IQE(4, 8).pairwise(x, x, chunk_size=0)
+
+
+def test_euclidean_propagates_nan_instead_of_hiding_it():
+    x = torch.full((3, 4), float("nan"))
+    assert torch.isnan(EuclideanDistance()(x, torch.zeros(3, 4))).all()

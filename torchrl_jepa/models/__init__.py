@@ -1,0 +1,23 @@
+"""Networks of the JEPA world model and the (quasi-)distances of its representation space."""
+
+from torchrl_jepa.models.distances import IQE, EuclideanDistance, SquaredDistance, make_distance
+from torchrl_jepa.models.encoders import (
+    StateEncoder,
+    count_parameters,
+    encoder_module,
+    make_encoder,
+)
+from torchrl_jepa.models.predictor import Predictor, predictor_module
+
+__all__ = [
+    "IQE",
+    "EuclideanDistance",
+    "Predictor",
+    "SquaredDistance",
+    "StateEncoder",
+    "count_parameters",
+    "encoder_module",
+    "make_distance",
+    "make_encoder",
+    "predictor_module",
+]

@@ -93,7 +93,7 @@ class EuclideanDistance(_Distance):
         """x: float [..., D], y: float [..., D] (broadcastable) -> float [...] (>= float32)."""
         x, y = _prepare(x, y)
         sq = (x - y).pow(2).sum(-1)
-        nonzero = sq > 0
+        nonzero = sq != 0  # NaN compares unequal, so NaN inputs propagate instead of giving 0
         # Double where: sqrt never sees 0, so its NaN/inf gradient never enters the graph.
         safe = torch.where(nonzero, sq, torch.ones_like(sq))
         return torch.where(nonzero, safe.sqrt(), torch.zeros_like(sq))

@@ -1,0 +1,187 @@
+"""The approaches table and the training loop."""
+
+import copy
+
+import pytest
+import torch
+
+from torchrl_jepa.approaches import APPROACHES, get_approach
+from torchrl_jepa.models import IQE, EuclideanDistance, Predictor, StateEncoder
+from torchrl_jepa.training import TrainConfig, WorldModelTrainer, lr_factor
+
+PAPER_NAMES = [
+    "Contrastive",
+    "Regressive",
+    "pred_VCReg",
+    "pred_EMA",
+    "VF",
+    "VF_pred",
+    "VF_quasi",
+    "VF_quasi_pred",
+    "VF_VCReg",
+    "VF_VCReg_pred",
+]
+
+
+def _models(approach, latent_dim=64):
+    torch.manual_seed(0)
+    encoder = StateEncoder(in_channels=2, widths=(8, 16, 16, 16), latent_dim=latent_dim)
+    predictor = Predictor(latent_dim=latent_dim, hidden_dims=(64,))
+    a = get_approach(approach)
+    distance = (
+        IQE(num_components=latent_dim // 8, dim_per_component=8)
+        if a.value_distance == "iqe"
+        else EuclideanDistance()
+    )
+    return encoder, predictor, distance
+
+
+def test_table_has_the_papers_ten_approaches():
+    assert list(APPROACHES) == PAPER_NAMES
+    sep = {n for n, a in APPROACHES.items() if a.sep}
+    assert sep == {"Contrastive", "Regressive", "VF", "VF_quasi", "VF_VCReg"}
+    assert (
+        APPROACHES["VF_quasi"].value_distance == "iqe"
+        and APPROACHES["VF_quasi_pred"].planning_distance == "iqe"
+    )
+    assert APPROACHES["pred_EMA"].prediction_target == "ema"
+    assert APPROACHES["Regressive"].encoder_losses == ("regressive", "vcreg")
+    with pytest.raises(
+        ValueError, match="unknown approach 'VFquasi'; valid approaches: Contrastive, Regressive"
+    ):
+        get_approach("VFquasi")
+
+
+@pytest.mark.parametrize("name", PAPER_NAMES)
+def test_every_approach_runs_two_steps_per_phase_on_tiny_wall_data(name, tiny_ws):
+    encoder, predictor, distance = _models(name)
+    trainer = WorldModelTrainer(
+        name, encoder, predictor, distance, TrainConfig(steps=2, warmup_steps=1, bf16=True)
+    )
+    rb = tiny_ws.replay_buffer(
+        batch_size=4, slice_len=9, generator=torch.Generator().manual_seed(0)
+    )
+    before_enc = copy.deepcopy(encoder.state_dict())
+    before_pred = copy.deepcopy(predictor.state_dict())
+    history = trainer.fit(rb.sample, progress=False)
+    a = get_approach(name)
+    assert len(history) == (4 if a.sep else 2) and trainer.done
+    assert all(torch.isfinite(torch.tensor(m["loss"])) for m in history)
+    losses = {k for m in history for k in m if k.startswith("loss_")}
+    expected = {"loss_pred"}
+    expected |= {"loss_value"} if a.uses_value else set()
+    expected |= {"loss_vcreg_std", "loss_vcreg_cov"} if "vcreg" in a.encoder_losses else set()
+    expected |= {"loss_contrastive"} if "contrastive" in a.encoder_losses else set()
+    expected |= {"loss_regressive"} if "regressive" in a.encoder_losses else set()
+    assert losses == expected
+    changed = lambda before, module: any(  # noqa: E731
+        not torch.equal(before[k], v)
+        for k, v in module.state_dict().items()
+        if v.is_floating_point()
+    )
+    assert changed(before_enc, encoder) and changed(before_pred, predictor)
+
+
+def test_sep_phase_two_freezes_the_encoder(tiny_ws):
+    encoder, predictor, distance = _models("VF")
+    trainer = WorldModelTrainer(
+        "VF", encoder, predictor, distance, TrainConfig(steps=2, warmup_steps=0)
+    )
+    rb = tiny_ws.replay_buffer(
+        batch_size=4, slice_len=5, generator=torch.Generator().manual_seed(0)
+    )
+    predictor_before = copy.deepcopy(predictor.state_dict())
+    for _ in range(2):  # phase 1: encoder only
+        trainer.train_step(rb.sample())
+    assert all(torch.equal(predictor_before[k], v) for k, v in predictor.state_dict().items())
+    assert trainer.phase.name == "predictor"
+    encoder_after_phase1 = copy.deepcopy(encoder.state_dict())
+    for _ in range(2):
+        trainer.train_step(rb.sample())
+    assert all(torch.equal(encoder_after_phase1[k], v) for k, v in encoder.state_dict().items()), (
+        "phase 2 must change neither encoder weights nor BatchNorm statistics"
+    )
+    assert not all(torch.equal(predictor_before[k], v) for k, v in predictor.state_dict().items())
+
+
+def test_target_parameters_follow_online_ones_by_soft_update(tiny_ws):
+    encoder, predictor, distance = _models("pred_EMA")
+    trainer = WorldModelTrainer(
+        "pred_EMA", encoder, predictor, distance, TrainConfig(steps=3, prediction_target_tau=0.5)
+    )
+    loss = trainer.phase.losses["pred"]
+    target0 = loss.target_encoder_params.clone()
+    rb = tiny_ws.replay_buffer(
+        batch_size=4, slice_len=5, generator=torch.Generator().manual_seed(0)
+    )
+    trainer.train_step(rb.sample())
+    online = loss.encoder_params
+    moved = (
+        (loss.target_encoder_params["stem", "0", "weight"] - target0["stem", "0", "weight"])
+        .abs()
+        .sum()
+    )
+    assert moved > 0
+    gap = (
+        (loss.target_encoder_params["stem", "0", "weight"] - online["stem", "0", "weight"])
+        .abs()
+        .sum()
+    )
+    assert gap < (target0["stem", "0", "weight"] - online["stem", "0", "weight"]).abs().sum()
+
+
+def test_nan_loss_stops_training_with_the_term_named(tiny_ws):
+    encoder, predictor, distance = _models("VF")
+    trainer = WorldModelTrainer("VF", encoder, predictor, distance, TrainConfig(steps=2))
+    batch = tiny_ws.replay_buffer(batch_size=4, slice_len=5).sample()
+    with torch.no_grad():
+        encoder.head.weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="loss_value of the value loss is nan at step 0"):
+        trainer.train_step(batch)
+
+
+def test_resume_from_state_dict_is_exact(tiny_ws):
+    def run(split):
+        encoder, predictor, distance = _models("VF_quasi_pred")
+        cfg = TrainConfig(steps=4, warmup_steps=1)
+        trainer = WorldModelTrainer("VF_quasi_pred", encoder, predictor, distance, cfg)
+        gen = torch.Generator().manual_seed(0)
+        rb = tiny_ws.replay_buffer(batch_size=4, slice_len=5, generator=gen)
+        torch.manual_seed(123)
+        for _ in range(split):
+            trainer.train_step(rb.sample())
+        if split < 4:  # "interrupt": rebuild everything from the checkpoint
+            state = copy.deepcopy(trainer.state_dict())
+            gen_state = gen.get_state()
+            encoder, predictor, distance = _models("VF_quasi_pred")
+            trainer = WorldModelTrainer("VF_quasi_pred", encoder, predictor, distance, cfg)
+            trainer.load_state_dict(state)
+            gen = torch.Generator()
+            gen.set_state(gen_state)
+            rb = tiny_ws.replay_buffer(batch_size=4, slice_len=5, generator=gen)
+            while not trainer.done:
+                trainer.train_step(rb.sample())
+        return trainer.history, encoder.state_dict()
+
+    hist_a, enc_a = run(4)
+    hist_b, enc_b = run(2)
+    assert [m["loss"] for m in hist_a] == [m["loss"] for m in hist_b]
+    assert all(torch.equal(enc_a[k], enc_b[k]) for k in enc_a)
+
+
+def test_lr_schedule_warmup_then_cosine():
+    assert lr_factor(0, 100, 10) == pytest.approx(0.1)
+    assert lr_factor(9, 100, 10) == pytest.approx(1.0)
+    assert lr_factor(10, 100, 10) == pytest.approx(1.0)
+    assert lr_factor(55, 100, 10) == pytest.approx(0.5)
+    assert lr_factor(100, 100, 10) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_bad_config_is_rejected():
+    with pytest.raises(ValueError, match="steps must be >= 0, got -1"):
+        TrainConfig(steps=-1)
+    with pytest.raises(ValueError, match=r"expectile must lie in \(0, 1\), got 1.5"):
+        TrainConfig(expectile=1.5)
+    encoder, predictor, _ = _models("VF")
+    with pytest.raises(ValueError, match="needs a value distance"):
+        WorldModelTrainer("VF", encoder, predictor, None)
