@@ -1,0 +1,88 @@
+"""Evaluation metrics: success-rate intervals and the value-quality correlation (beyond the paper)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+
+from torchrl_jepa.envs import wall
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (well-behaved at 0 and 1)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def pearson(x: torch.Tensor, y: torch.Tensor) -> float:
+    """Pearson correlation of two 1-D tensors."""
+    x, y = x.double() - x.double().mean(), y.double() - y.double().mean()
+    return float((x * y).sum() / (x.norm() * y.norm()).clamp_min(1e-300))
+
+
+def _ranks(x: torch.Tensor) -> torch.Tensor:
+    """Average ranks (ties share the mean rank), as in Spearman's definition."""
+    x = x.double()
+    order = torch.argsort(x)
+    ranks = torch.empty_like(x)
+    ranks[order] = torch.arange(len(x), dtype=torch.double)
+    _, inverse, counts = torch.unique(x, return_inverse=True, return_counts=True)
+    sums = torch.zeros(len(counts), dtype=torch.double).index_add_(0, inverse, ranks)
+    return (sums / counts)[inverse]
+
+
+def spearman(x: torch.Tensor, y: torch.Tensor) -> float:
+    """Spearman rank correlation of two 1-D tensors."""
+    return pearson(_ranks(x), _ranks(y))
+
+
+@torch.no_grad()
+def wall_value_quality(
+    encode: Callable[[torch.Tensor], torch.Tensor],
+    distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    num_pairs: int = 2000,
+    seed: int = 12345,
+    batch_size: int = 500,
+) -> dict[str, float]:
+    """Correlation between the planning distance d(E(s), E(g)) = −V(s, g) and the true
+    shortest-path distance, on random held-out (state, goal) pairs of random layouts.
+
+    Args:
+        encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``.
+        distance: ``(z_s [N, D], z_g [N, D]) -> d [N]``.
+        num_pairs: number of pairs; half of them are forced onto opposite sides of the wall.
+        seed: seed of the pairs (keep it apart from the training data seed).
+
+    Returns:
+        ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
+        the pairs on opposite sides of the wall, plus ``num_pairs``.
+    """
+    g = torch.Generator().manual_seed(seed)
+    layouts = wall.sample_layouts(num_pairs, g)
+    s = wall.sample_free_positions(layouts, g)
+    goal = wall.sample_free_positions(layouts, g)
+    half = num_pairs // 2  # the second half: start/goal in opposite rooms
+    s[half:], goal[half:] = wall.sample_start_goal(layouts[half:], g, margin=0.5)
+    true = wall.geodesic_distance(s, goal, layouts)
+    learned = []
+    for i in range(0, num_pairs, batch_size):
+        sl = slice(i, i + batch_size)
+        zs = encode(wall.render(s[sl], layouts[sl]))
+        zg = encode(wall.render(goal[sl], layouts[sl]))
+        learned.append(distance(zs, zg).float())
+    learned = torch.cat(learned)
+    cross = wall.side_of_wall(s, layouts) != wall.side_of_wall(goal, layouts)
+    return {
+        "spearman": spearman(learned, true),
+        "pearson": pearson(learned, true),
+        "spearman_cross": spearman(learned[cross], true[cross]),
+        "pearson_cross": pearson(learned[cross], true[cross]),
+        "num_pairs": num_pairs,
+    }
