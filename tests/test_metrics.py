@@ -42,5 +42,7 @@ def test_value_quality_of_oracles():
     exact = wall_value_quality(_oracle_encode, geo, num_pairs=400, seed=1)
     naive = wall_value_quality(_oracle_encode, euclid, num_pairs=400, seed=1)
     assert exact["spearman"] > 0.999 and exact["spearman_cross"] > 0.999
-    assert naive["spearman_cross"] < exact["spearman_cross"] - 0.02  # straight lines ignore the wall
+    assert (
+        naive["spearman_cross"] < exact["spearman_cross"] - 0.2
+    )  # straight lines ignore the wall (0.64)
     assert exact["num_pairs"] == 400

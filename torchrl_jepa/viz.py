@@ -1,0 +1,152 @@
+"""Plots a person would rather look at: trajectories, value landscapes, training curves (PNG)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from torchrl_jepa.envs import wall  # noqa: E402
+
+
+def _save(fig, path: str | os.PathLike) -> str:
+    path = os.fspath(path)
+    tmp = f"{path}.tmp.png"
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _draw_walls(ax, layout: torch.Tensor) -> None:
+    walls = wall.render_walls(layout.reshape(1, 2))[0].numpy()
+    ax.imshow(
+        np.ma.masked_equal(walls, 0),
+        cmap="Greys",
+        vmin=0,
+        vmax=300,
+        origin="upper",
+        extent=(-0.5, 63.5, 63.5, -0.5),
+    )
+    ax.set_xlim(-0.5, 63.5)
+    ax.set_ylim(63.5, -0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def plot_wall_trajectories(
+    positions: torch.Tensor,
+    layouts: torch.Tensor,
+    goals: torch.Tensor,
+    success: torch.Tensor,
+    path: str | os.PathLike,
+    max_episodes: int = 16,
+    title: str = "",
+) -> str:
+    """Episodes drawn over their layouts: start (circle), goal (star), path; green = success.
+
+    Args:
+        positions: float [E, T+1, 2]; layouts: long [E, 2]; goals: float [E, 2]; success: bool [E].
+    """
+    n = min(max_episodes, len(positions))
+    cols = min(4, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.6 * rows), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        _draw_walls(ax, layouts[i])
+        color = "tab:green" if bool(success[i]) else "tab:red"
+        p = positions[i].numpy()
+        ax.plot(p[:, 0], p[:, 1], "-", color=color, lw=1.2)
+        ax.plot(p[0, 0], p[0, 1], "o", color="tab:blue", ms=5)
+        ax.plot(goals[i, 0], goals[i, 1], "*", color="gold", mec="k", ms=10)
+        ax.set_title("success" if bool(success[i]) else "failure", fontsize=8, color=color)
+    rate = float(success.float().mean())
+    fig.suptitle(
+        f"{title} success {rate:.2f} over {len(success)} episodes (first {n} shown)", fontsize=10
+    )
+    return _save(fig, path)
+
+
+@torch.no_grad()
+def plot_value_landscape(
+    encode: Callable[[torch.Tensor], torch.Tensor],
+    distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    layout: Sequence[int] | torch.Tensor,
+    goals: torch.Tensor,
+    path: str | os.PathLike,
+    step: float = 1.0,
+) -> str:
+    """−V(s, g) = d(E(s), E(g)) over a grid of agent positions, beside the true shortest-path
+    distance, for each goal; walls drawn. It shows whether the learned distance goes around
+    the wall through the door.
+
+    Args:
+        encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``; distance: ``(z_s, z_g) -> d [N]``.
+        layout: ``(wall_x, door_y)``; goals: float [G, 2] free positions.
+    """
+    layout = torch.as_tensor(layout).reshape(1, 2)
+    coords = torch.arange(wall.FREE_LO + 0.5, wall.FREE_HI, step)
+    xx, yy = torch.meshgrid(coords, coords, indexing="xy")
+    grid = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
+    free = wall.is_free(grid, layout.expand(len(grid), 2))
+    lay = layout.expand(len(grid), 2)
+    z = torch.cat(
+        [
+            encode(wall.render(grid[i : i + 1024], lay[i : i + 1024]))
+            for i in range(0, len(grid), 1024)
+        ]
+    )
+    fig, axes = plt.subplots(len(goals), 2, figsize=(7, 3.2 * len(goals)), squeeze=False)
+    extent = (
+        coords[0] - step / 2,
+        coords[-1] + step / 2,
+        coords[-1] + step / 2,
+        coords[0] - step / 2,
+    )
+    for row, goal in enumerate(goals):
+        zg = encode(wall.render(goal.reshape(1, 2), layout))
+        learned = distance(z, zg.expand_as(z)).float()
+        true = wall.geodesic_distance(grid, goal.expand_as(grid), lay)
+        for col, (values, name) in enumerate(
+            ((learned, "learned −V(s, g)"), (true, "true shortest path"))
+        ):
+            ax = axes[row, col]
+            img = np.ma.masked_array(
+                values.reshape(xx.shape).numpy(), ~free.reshape(xx.shape).numpy()
+            )
+            im = ax.imshow(img, cmap="viridis", extent=extent, origin="upper")
+            ax.contour(coords.numpy(), coords.numpy(), img, levels=12, colors="w", linewidths=0.5)
+            _draw_walls(ax, layout[0])
+            ax.plot(goal[0], goal[1], "*", color="gold", mec="k", ms=12)
+            ax.set_title(name, fontsize=9)
+            fig.colorbar(im, ax=ax, fraction=0.046)
+    return _save(fig, path)
+
+
+def plot_training_curves(history: Sequence[dict[str, float]], path: str | os.PathLike) -> str:
+    """Every ``loss_*`` term (log scale where positive) and the learning rate against the step."""
+    keys = sorted({k for m in history for k in m if k.startswith("loss")})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    steps = np.array([m["step"] for m in history])
+    for k in keys:
+        vals = np.array([m.get(k, np.nan) for m in history], dtype=float)
+        axes[0].plot(steps, vals, label=k, lw=1)
+    if all(np.nanmin([m.get(k, np.nan) for m in history]) > 0 for k in keys if k != "loss"):
+        axes[0].set_yscale("log")
+    axes[0].set_xlabel("gradient step")
+    axes[0].legend(fontsize=7)
+    axes[0].set_title("losses")
+    axes[1].plot(steps, [m["lr"] for m in history], color="k", lw=1)
+    axes[1].set_xlabel("gradient step")
+    axes[1].set_title("learning rate (per phase)")
+    return _save(fig, path)
