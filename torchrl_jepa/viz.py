@@ -68,7 +68,7 @@ def plot_wall_trajectories(
         p = positions[i].numpy()
         ax.plot(p[:, 0], p[:, 1], "-", color=color, lw=1.2)
         ax.plot(p[0, 0], p[0, 1], "o", color="tab:blue", ms=5)
-        ax.plot(goals[i, 0], goals[i, 1], "*", color="gold", mec="k", ms=10)
+        ax.plot(float(goals[i, 0]), float(goals[i, 1]), "*", color="gold", mec="k", ms=10)
         ax.set_title("success" if bool(success[i]) else "failure", fontsize=8, color=color)
     rate = float(success.float().mean())
     fig.suptitle(
@@ -107,12 +107,8 @@ def plot_value_landscape(
         ]
     )
     fig, axes = plt.subplots(len(goals), 2, figsize=(7, 3.2 * len(goals)), squeeze=False)
-    extent = (
-        coords[0] - step / 2,
-        coords[-1] + step / 2,
-        coords[-1] + step / 2,
-        coords[0] - step / 2,
-    )
+    lo, hi = float(coords[0]) - step / 2, float(coords[-1]) + step / 2
+    extent = (lo, hi, hi, lo)
     for row, goal in enumerate(goals):
         zg = encode(wall.render(goal.reshape(1, 2), layout))
         learned = distance(z, zg.expand_as(z)).float()
@@ -127,7 +123,7 @@ def plot_value_landscape(
             im = ax.imshow(img, cmap="viridis", extent=extent, origin="upper")
             ax.contour(coords.numpy(), coords.numpy(), img, levels=12, colors="w", linewidths=0.5)
             _draw_walls(ax, layout[0])
-            ax.plot(goal[0], goal[1], "*", color="gold", mec="k", ms=12)
+            ax.plot(float(goal[0]), float(goal[1]), "*", color="gold", mec="k", ms=12)
             ax.set_title(name, fontsize=9)
             fig.colorbar(im, ax=ax, fraction=0.046)
     return _save(fig, path)

@@ -29,14 +29,24 @@ class ContrastiveLoss(WindowLoss):
     is an anchor ``a``; its positive is its successor ``p = s_{b,t+1}`` in the same window, and its
     candidates ``C(a)`` are all ``B * (T+1)`` frames of the batch minus
 
-    * the anchor itself and every frame holding the *same state* as the anchor, and
-    * every other copy of the positive's state (the positive is counted exactly once),
+    * the anchor itself and every frame holding the *same state* as the anchor,
+    * every other copy of the positive's state (the positive is counted exactly once), and
+    * with ``exclude_predecessor=True`` (default), every frame holding the anchor's predecessor
+      ``s_{t-1}`` (same episode, step - 1),
 
     where "same state" means the same ``(episode, step)`` index, never float equality of pixels or
     latents (two windows drawn from one trajectory can overlap; a false negative identical to the
-    anchor or the positive would be pushed away as hard as the positive is pulled in). Other frames
-    of the anchor's own window, its predecessor included, stay negatives: the paper contrasts
-    successive states with random pairs of states. The loss of one anchor is
+    anchor or the positive would be pushed away as hard as the positive is pulled in). All other
+    frames, those of the anchor's own window included, are negatives: the paper contrasts
+    successive states with random pairs of states.
+
+    Why the predecessor is left out by default: both similarities are symmetric, so
+    ``(s_{t-1}, s_t)`` is the positive pair of the anchor ``s_{t-1}``; also counting ``s_{t-1}`` as a
+    negative of ``s_t`` pulls and pushes the same pair. The result is a space that is not shaped
+    like a distance: on a 1-D chain of states, edges far from the end of the trajectories, pushed
+    by more anchors, end up several times longer than the last ones (with
+    ``exclude_predecessor=False`` one-step distances spread from 1 to 8 on a 10-state chain; with
+    the default they stay within a factor of about 2). The loss of one anchor is
 
     .. math::
 
@@ -60,6 +70,8 @@ class ContrastiveLoss(WindowLoss):
             target copy); its parameters are shared with other losses built on the same module.
         temperature: ``tau > 0`` dividing the similarities. Defaults to ``1.0``.
         similarity: ``"neg_sq_dist"`` (default) or ``"cosine"``.
+        exclude_predecessor: leave the anchor's predecessor out of its negatives (see above).
+            Defaults to ``True``.
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` (per-anchor loss ``[B, T]``) over
             the anchors.
 
@@ -128,6 +140,7 @@ class ContrastiveLoss(WindowLoss):
         *,
         temperature: float = 1.0,
         similarity: str = "neg_sq_dist",
+        exclude_predecessor: bool = True,
         reduction: str | None = None,
     ) -> None:
         temperature = float(temperature)
@@ -139,6 +152,7 @@ class ContrastiveLoss(WindowLoss):
         self._init_encoder(encoder, target=False)
         self.temperature = temperature
         self.similarity = similarity
+        self.exclude_predecessor = bool(exclude_predecessor)
         self.reduction = check_reduction(reduction)
 
     @property
@@ -195,17 +209,21 @@ class ContrastiveLoss(WindowLoss):
                 zn = nn.functional.normalize(z, dim=-1, eps=1e-8)
                 logits = (zn[anchor] @ zn.T) / self.temperature
 
-            # Exclusions by (episode, step): the anchor's state and other copies of the positive.
+            # Exclusions by (episode, step): the anchor's state, other copies of the positive
+            # and, optionally, the anchor's predecessor.
             episode, step = episode.reshape(-1), step.reshape(-1)
 
-            def same_state(rows: torch.Tensor) -> torch.Tensor:
-                return (episode[rows, None] == episode[None, :]) & (
-                    step[rows, None] == step[None, :]
-                )
+            def holds(rows: torch.Tensor, offset: int = 0) -> torch.Tensor:
+                """[M, N]: frame n holds the state ``offset`` steps after frame ``rows[m]``."""
+                same_episode = episode[rows, None] == episode[None, :]
+                return same_episode & (step[rows, None] + offset == step[None, :])
 
             is_positive = torch.zeros_like(logits, dtype=torch.bool)
             is_positive[torch.arange(anchor.numel(), device=z.device), positive] = True
-            excluded = (same_state(anchor) | same_state(positive)) & ~is_positive
+            excluded = holds(anchor) | holds(positive)
+            if self.exclude_predecessor:
+                excluded |= holds(anchor, -1)
+            excluded &= ~is_positive
             logits = logits.masked_fill(excluded, -math.inf)
 
             positive_logit = logits.gather(1, positive[:, None]).squeeze(1)

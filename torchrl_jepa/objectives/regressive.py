@@ -154,5 +154,7 @@ def _checked_latents(z: torch.Tensor, td: TensorDictBase, key: NestedKey) -> tor
             f"{td.shape[1]}, D], got {list(z.shape)}"
         )
     if not z.is_floating_point():
-        raise TypeError(f"latents ({key!r} or the encoder output) must be floating point, got {z.dtype}")
+        raise TypeError(
+            f"latents ({key!r} or the encoder output) must be floating point, got {z.dtype}"
+        )
     return z
