@@ -33,7 +33,7 @@ def vcreg_terms(
     z: torch.Tensor,
     over: str = "batch",
     eps: float = 1e-4,
-    cov_normalization: str = "dim",
+    cov_normalization: str = "dim_pairs",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Unweighted VCReg terms of latents ``z [B, T+1, D]``, computed in float32.
 
@@ -116,9 +116,9 @@ class VCRegLoss(WindowLoss):
             value (Maze uses 11.925). PLDM normalises the covariance sum by ``D (D - 1)``, not
             ``D``: see ``cov_normalization``.
         over (str): ``"batch"`` (default, Wall) or ``"batch_time"`` (Maze).
-        cov_normalization (str): ``"dim"`` (default): ``sum_{i != j} C_ij^2 / D`` as in VICReg;
-            ``"dim_pairs"``: ``/ (D (D - 1))`` as PLDM's ``adjust_cov``, which the PLDM
-            coefficients were tuned with (for ``D = 512`` the penalty is 511x smaller).
+        cov_normalization (str): ``"dim_pairs"`` (default): ``sum_{i != j} C_ij^2 / (D (D - 1))``
+            as PLDM's ``adjust_cov``, which the default (PLDM) coefficients were tuned with;
+            ``"dim"``: ``/ D`` as in VICReg (for ``D = 512``, 511x stronger).
         reduction (str, optional): how the per-frame terms (``over="batch"``) are combined:
             ``"mean"`` (default) over frames, ``"sum"``, or ``"none"`` (shape ``[T+1]``). With
             ``over="batch_time"`` there is a single term and the three coincide.
@@ -180,15 +180,14 @@ class VCRegLoss(WindowLoss):
         std_coeff: float = WALL_STD_COEFF,
         cov_coeff: float = WALL_COV_COEFF,
         over: str = "batch",
-        cov_normalization: str = "dim",
+        cov_normalization: str = "dim_pairs",
         reduction: str | None = None,
     ) -> None:
         if over not in OVER:
             raise ValueError(f"over must be one of {OVER}, got {over!r}")
         if cov_normalization not in COV_NORMALIZATIONS:
             raise ValueError(
-                f"cov_normalization must be one of {COV_NORMALIZATIONS}, "
-                f"got {cov_normalization!r}"
+                f"cov_normalization must be one of {COV_NORMALIZATIONS}, got {cov_normalization!r}"
             )
         super().__init__()
         self._init_encoder(encoder, target=False)

@@ -1,0 +1,2 @@
+# Table 1 row; losses and phases come from torchrl_jepa.approaches.APPROACHES
+name: VF_quasi

@@ -1,0 +1,3 @@
+backend: csv
+mode: offline
+project: torchrl-jepa

@@ -1,0 +1,66 @@
+# Main recipe: train a (value-guided) JEPA world model on offline Wall data, then plan with MPPI.
+#   python recipes/offline_vf_jepa.py task=wb approach=VF seed=3 train.steps=2000
+defaults:
+  - _self_
+  - task: wb
+  - approach: VF_quasi
+  - scale: default
+  - logger: wandb
+
+seed: 0
+# Re-running the same command resumes in the same run directory (or reports the finished run).
+resume: true
+force: false  # re-run even if metrics.json says the run is finished
+run_dir: outputs/${task.name}/${approach.name}/${scale_name}-seed${seed}
+
+data:
+  root: datasets  # cached datasets (relative to the launch directory)
+  seed: 0  # training data seed; evaluation uses eval.seed, disjoint
+  num_trajectories: 1000
+  length: 64
+
+model:
+  encoder: small  # big (2.2 M, the paper's) | small (365 k) | tiny (tests)
+  latent_dim: 512
+  predictor_hidden: [1024, 512]
+  predictor_residual: false
+  iqe_dim_per_component: 8
+
+train:
+  steps: 1000  # per phase (Sep: encoder phase, then predictor_steps predictor steps)
+  predictor_steps: null  # null: same as steps
+  batch_size: 64  # windows per step
+  slice_len: 17  # frames per window (16 transitions, the paper's segments)
+  lr: 0.0028
+  warmup_steps: 50
+  grad_clip: 1.0
+  bf16: true
+  gamma: null  # null: the paper's (0.98 Euclidean, 0.93 IQE)
+  expectile: null  # null: the paper's (0.80 Euclidean, 0.60 IQE)
+  num_random_goals: 16
+  value_target_tau: 0.005
+  prediction_target_tau: 0.01
+  checkpoint_every: 100
+  threads: 2
+
+planner:
+  preset: ${task.planner_preset}
+  num_samples: null  # null: the preset's value
+  horizon: null
+  iterations: null
+  bf16: true
+
+eval:
+  seed: 1000003  # evaluation problems; disjoint from data.seed by construction
+  episodes: 50
+  replan_every: 1
+  chunk: 50  # episodes planned per call
+  value_pairs: 2000
+  plots: true
+
+hydra:
+  run:
+    dir: ${run_dir}
+  job:
+    chdir: false
+  output_subdir: hydra

@@ -1,0 +1,183 @@
+"""Train a value-guided JEPA world model on offline Wall data, then plan with MPPI.
+
+    python recipes/offline_vf_jepa.py                       # VF_quasi on WB, scale=default
+    python recipes/offline_vf_jepa.py task=ws approach=VF seed=3 train.steps=2000
+    python recipes/offline_vf_jepa.py scale=cpu logger=csv
+
+Pipeline: dataset (generated and cached if missing) -> training (Sep or joint, per the approach)
+-> closed-loop MPC evaluation -> value-quality metric -> plots and ``metrics.json``. Re-running
+the same command resumes from the last checkpoint of its run directory (``resume=true``), also
+after ``kill -9``; a finished run is reported, not redone (``force=true`` redoes it).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from utils import (  # noqa: E402
+    atomic_torch_save,
+    atomic_write_json,
+    make_dataset,
+    make_encode,
+    make_models,
+    make_planner,
+    make_trainer,
+    validate_config,
+)
+
+from torchrl_jepa.metrics import wall_value_quality  # noqa: E402
+from torchrl_jepa.planners.mpc import evaluate_wall  # noqa: E402
+from torchrl_jepa.viz import plot_training_curves, plot_value_landscape, plot_wall_trajectories  # noqa: E402
+
+
+def make_loggers(cfg: DictConfig, run_dir: Path):
+    """torchrl.record loggers: wandb (offline by default) and/or CSV, per ``cfg.logger``."""
+    from torchrl.record.loggers import get_logger
+
+    loggers = []
+    name = f"{cfg.task.name}-{cfg.approach.name}-{cfg.scale_name}-seed{cfg.seed}"
+    if cfg.logger.backend in ("wandb", "csv"):
+        loggers.append(get_logger("csv", logger_name=str(run_dir / "logs"), experiment_name=name))
+    if cfg.logger.backend == "wandb":
+        wandb_kwargs = {"mode": cfg.logger.mode, "project": cfg.logger.project, "dir": str(run_dir),
+                        "id": name.replace(".", "_"), "resume": "allow"}
+        loggers.append(get_logger("wandb", logger_name=str(run_dir), experiment_name=name, wandb_kwargs=wandb_kwargs))
+    for logger in loggers:
+        logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
+    return loggers
+
+
+def summary(metrics: dict, run_dir: Path) -> str:
+    m, b = metrics["mpc"], metrics["budget"]
+    vq = metrics.get("value_quality", {})
+    lines = [
+        f"{metrics['approach']} on {metrics['task'].upper()} (scale={metrics['scale']}, seed={metrics['seed']})",
+        f"  success rate   {m['success_rate']:.3f}  (95% CI {m['success_ci95_low']:.3f}-{m['success_ci95_high']:.3f},"
+        f" {m['episodes']} episodes)",
+        f"  final distance {m['mean_final_distance']:.2f} px; steps to success {m['mean_steps_to_success']:.1f}",
+        f"  value quality  Spearman {vq.get('spearman', float('nan')):.3f} (opposite sides"
+        f" {vq.get('spearman_cross', float('nan')):.3f}), Pearson {vq.get('pearson', float('nan')):.3f}",
+        f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder; {b['train_steps']} steps x"
+        f" {b['batch_size']} windows; MPPI {b['planner']}",
+        "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
+        f"  outputs        {run_dir}/ (metrics.json, plots/*.png, checkpoints/)",
+    ]
+    return "\n".join(lines)
+
+
+@hydra.main(config_path="config", config_name="offline_vf_jepa", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    approach = validate_config(cfg)
+    torch.set_num_threads(cfg.train.threads)
+    run_dir = Path(cfg.run_dir)
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    metrics_path = run_dir / "metrics.json"
+    if metrics_path.exists() and cfg.resume and not cfg.force:
+        import json
+
+        metrics = json.loads(metrics_path.read_text())
+        print(f"finished run found (force=true to redo it)\n{summary(metrics, run_dir)}")
+        return metrics
+    seconds: dict[str, float] = {}
+
+    # ---- data
+    tic = time.perf_counter()
+    dataset = make_dataset(cfg)
+    seconds["data"] = time.perf_counter() - tic
+
+    # ---- models and training (resumable)
+    torch.manual_seed(cfg.seed)
+    encoder, predictor, value_distance, planning_distance = make_models(cfg, approach)
+    trainer = make_trainer(cfg, approach, encoder, predictor, value_distance)
+    sampler_rng = torch.Generator().manual_seed(cfg.seed)
+    ckpt_path = run_dir / "checkpoints" / "last.pt"
+    if cfg.resume and ckpt_path.exists():
+        state = torch.load(ckpt_path, weights_only=False)
+        trainer.load_state_dict(state["trainer"])
+        sampler_rng.set_state(state["sampler_rng"])
+        seconds["train_before_resume"] = state["train_seconds"]
+        print(f"resuming from {ckpt_path} at step {trainer.global_step}/{trainer.total_steps}")
+    replay_buffer = dataset.replay_buffer(cfg.train.batch_size, cfg.train.slice_len, generator=sampler_rng)
+    loggers = make_loggers(cfg, run_dir)
+    tic = time.perf_counter()
+    elapsed_before = seconds.pop("train_before_resume", 0.0)
+
+    def on_step(trainer, step_metrics):
+        step = trainer.global_step
+        if step % 10 == 0 or trainer.done:
+            for logger in loggers:
+                logger.log_metrics({f"train/{k}": v for k, v in step_metrics.items()}, step)
+        if step % cfg.train.checkpoint_every == 0 and not trainer.done:
+            state = {"trainer": trainer.state_dict(), "sampler_rng": sampler_rng.get_state(),
+                     "train_seconds": elapsed_before + time.perf_counter() - tic}
+            atomic_torch_save(state, ckpt_path)
+
+    trainer.fit(replay_buffer.sample, on_step=on_step)
+    seconds["train"] = elapsed_before + time.perf_counter() - tic
+    atomic_torch_save({"trainer": trainer.state_dict(), "sampler_rng": sampler_rng.get_state(),
+                       "train_seconds": seconds["train"]}, ckpt_path)
+
+    # ---- closed-loop MPC evaluation
+    tic = time.perf_counter()
+    encode = make_encode(encoder, cfg.train.bf16)
+    planner = make_planner(cfg, predictor, planning_distance, seed=cfg.seed)
+    result = evaluate_wall(encode, planner, preset=cfg.task.preset, episodes=cfg.eval.episodes, seed=cfg.eval.seed,
+                           replan_every=cfg.eval.replan_every, episode_length=cfg.task.episode_length,
+                           chunk=cfg.eval.chunk)
+    seconds["eval"] = time.perf_counter() - tic
+
+    # ---- value quality: -V(s, g) against the true shortest-path distance on held-out pairs
+    tic = time.perf_counter()
+    quality = wall_value_quality(encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1)
+    seconds["value_quality"] = time.perf_counter() - tic
+
+    # ---- plots
+    tic = time.perf_counter()
+    plots = run_dir / "plots"
+    plots.mkdir(exist_ok=True)
+    if cfg.eval.plots:
+        title = f"{approach.name} {cfg.task.name.upper()}"
+        plot_wall_trajectories(result.positions, result.layouts, result.goals, result.success,
+                               plots / "trajectories.png", title=title)
+        goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
+        plot_value_landscape(encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0)
+        plot_training_curves(trainer.history, plots / "training_curves.png")
+    seconds["plots"] = time.perf_counter() - tic
+
+    planner_cfg = planner.config
+    metrics = {
+        "task": cfg.task.name,
+        "approach": approach.name,
+        "scale": cfg.scale_name,
+        "seed": cfg.seed,
+        "mpc": result.metrics(),
+        "value_quality": quality,
+        "final_train": {k: v for k, v in trainer.history[-1].items()} if trainer.history else {},
+        "budget": {
+            "num_trajectories": cfg.data.num_trajectories,
+            "encoder": cfg.model.encoder,
+            "train_steps": trainer.total_steps,
+            "batch_size": cfg.train.batch_size,
+            "planner": f"K={planner_cfg.num_samples} H={planner_cfg.horizon} I={planner_cfg.iterations}"
+            f" replan every {cfg.eval.replan_every}",
+        },
+        "seconds": seconds,
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
+    for logger in loggers:
+        logger.log_metrics({f"eval/{k}": v for k, v in {**result.metrics(), **quality}.items()}, trainer.global_step)
+    atomic_write_json(metrics_path, metrics)
+    print(summary(metrics, run_dir))
+    return metrics
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""Builders of the main recipe (TorchRL ``sota-implementations`` style: the script stays short)."""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+
+from torchrl_jepa.approaches import APPROACHES, Approach, get_approach
+from torchrl_jepa.data import OfflineDataset, generate_dataset, load_dataset
+from torchrl_jepa.envs import wall
+from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.models import IQE, EuclideanDistance, Predictor, SquaredDistance, StateEncoder
+from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
+from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.training import TrainConfig, WorldModelTrainer
+
+TASKS = ("ws", "wb")
+ENCODER_WIDTHS = {"big": (32, 64, 128, 176), "small": (16, 32, 64, 32), "tiny": (8, 16, 16, 16)}
+
+
+# ------------------------------------------------------------------------------------ config
+def validate_config(cfg: DictConfig) -> Approach:
+    """Fail before any work, with a message naming the offending key."""
+    if cfg.task.name not in TASKS:
+        raise ValueError(f"task={cfg.task.name!r} is not a known task; valid: {list(TASKS)}")
+    if cfg.approach.name not in APPROACHES:
+        raise ValueError(f"approach={cfg.approach.name!r} is unknown; valid: {list(APPROACHES)}")
+    for key in ("train.steps", "train.batch_size", "data.num_trajectories", "eval.episodes", "eval.replan_every"):
+        value = OmegaConf.select(cfg, key)
+        if value is None or value < (0 if key == "train.steps" else 1):
+            raise ValueError(f"{key} must be {'>= 0' if key == 'train.steps' else '>= 1'}, got {value}")
+    if cfg.train.predictor_steps is not None and cfg.train.predictor_steps < 0:
+        raise ValueError(f"train.predictor_steps must be >= 0, got {cfg.train.predictor_steps}")
+    for key in ("train.gamma", "train.expectile"):
+        value = OmegaConf.select(cfg, key)
+        if value is not None and not 0 < value < 1:
+            raise ValueError(f"{key} must lie in (0, 1), got {value}")
+    if cfg.model.encoder not in ENCODER_WIDTHS:
+        raise ValueError(f"model.encoder={cfg.model.encoder!r}; valid: {list(ENCODER_WIDTHS)}")
+    if cfg.planner.preset not in PLANNER_PRESETS:
+        raise ValueError(f"planner.preset={cfg.planner.preset!r}; valid: {sorted(PLANNER_PRESETS)}")
+    if not 2 <= cfg.train.slice_len <= cfg.data.length + 1:
+        raise ValueError(f"train.slice_len must lie in [2, data.length + 1], got {cfg.train.slice_len}")
+    return get_approach(cfg.approach.name)
+
+
+# ------------------------------------------------------------------------------------ data
+def dataset_path(cfg: DictConfig) -> Path:
+    root = Path(cfg.data.root)
+    return root / f"{cfg.task.preset}-n{cfg.data.num_trajectories}-len{cfg.data.length}-seed{cfg.data.seed}"
+
+
+def make_dataset(cfg: DictConfig, progress: bool = True) -> OfflineDataset:
+    """Load the task's dataset, generating and caching it first if it is missing."""
+    path = dataset_path(cfg)
+    if not path.exists():
+        generate_dataset(cfg.task.preset, path, num_trajectories=cfg.data.num_trajectories, seed=cfg.data.seed,
+                         length=cfg.data.length, progress=progress)
+    ds = load_dataset(path)
+    if ds.meta.get("preset") != cfg.task.preset:
+        raise ValueError(f"dataset {path} is of preset {ds.meta.get('preset')!r}, but task={cfg.task.name!r}")
+    return ds
+
+
+# ------------------------------------------------------------------------------------ models
+def make_models(cfg: DictConfig, approach: Approach) -> tuple[nn.Module, nn.Module, nn.Module | None, nn.Module]:
+    """``(encoder, predictor, value_distance, planning_distance)``."""
+    d = cfg.model.latent_dim
+    encoder = StateEncoder(in_channels=cfg.task.in_channels, widths=ENCODER_WIDTHS[cfg.model.encoder],
+                           latent_dim=d, proprio_dim=cfg.task.proprio_dim)
+    predictor = Predictor(latent_dim=d, action_dim=2, hidden_dims=tuple(cfg.model.predictor_hidden),
+                          residual=cfg.model.predictor_residual)
+    k = cfg.model.iqe_dim_per_component
+    value_distance = {"euclidean": EuclideanDistance, "iqe": lambda: IQE(d // k, k), None: lambda: None}[
+        approach.value_distance
+    ]()
+    if approach.planning_distance == "squared":
+        planning_distance = SquaredDistance()
+    else:
+        planning_distance = value_distance if value_distance is not None else EuclideanDistance()
+    return encoder, predictor, value_distance, planning_distance
+
+
+def make_trainer(cfg: DictConfig, approach: Approach, encoder, predictor, value_distance) -> WorldModelTrainer:
+    t = cfg.train
+    config = TrainConfig(
+        steps=t.steps, predictor_steps=t.predictor_steps, lr=t.lr, warmup_steps=t.warmup_steps,
+        grad_clip=t.grad_clip, bf16=t.bf16, gamma=t.gamma, expectile=t.expectile,
+        num_random_goals=t.num_random_goals, value_target_tau=t.value_target_tau,
+        prediction_target_tau=t.prediction_target_tau, vcreg_over=cfg.task.vcreg_over,
+    )
+    return WorldModelTrainer(approach, encoder, predictor, value_distance, config)
+
+
+def make_encode(encoder: nn.Module, bf16: bool):
+    """``pixels -> z`` in eval mode, bf16 autocast on CPU when asked (latents come out float32)."""
+    encoder.eval()
+
+    def encode(pixels: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return encoder(pixels)
+
+    return encode
+
+
+def make_planner(cfg: DictConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int) -> MPPIPlanner:
+    predictor.eval()
+    env = LatentGoalEnv(predictor, planning_distance, latent_dim=cfg.model.latent_dim, action_dim=2,
+                        action_bound=wall.get_preset(cfg.task.preset).max_norm)
+    overrides = {k: cfg.planner[k] for k in ("num_samples", "horizon", "iterations") if cfg.planner[k] is not None}
+    return MPPIPlanner(env, cfg.planner.preset, seed=seed, replan_every=cfg.eval.replan_every,
+                       predictor_dtype=torch.bfloat16 if cfg.planner.bf16 else None, **overrides)
+
+
+# ------------------------------------------------------------------------------------ files
+def atomic_write_json(path: str | os.PathLike, payload: dict[str, Any]) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(payload, f, indent=2, sort_keys=True, default=float)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)

@@ -1,0 +1,523 @@
+"""Tests of JEPAPredictionLoss (L_pred), in the style of TorchRL's test/objectives/test_iql.py."""
+
+import contextlib
+import copy
+import warnings
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.objectives import SoftUpdate
+
+from torchrl_jepa.models.encoders import StateEncoder
+from torchrl_jepa.models.predictor import Predictor
+from torchrl_jepa.objectives.prediction import JEPAPredictionLoss
+from torchrl_jepa.objectives.vcreg import VCRegLoss
+
+torch.set_num_threads(min(2, torch.get_num_threads()))
+
+OBS, LATENT, ACT = 6, 3, 2
+
+
+class ToyEncoder(nn.Module):
+    """MLP with the encoder call signature ``encoder(pixels)`` on float "pixels" vectors."""
+
+    def __init__(self, obs_dim=OBS, latent_dim=LATENT, hidden=16, proprio_dim=0):
+        super().__init__()
+        self.proprio_dim = proprio_dim
+        self.latent_dim = latent_dim
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim + proprio_dim, hidden), nn.Tanh(), nn.Linear(hidden, latent_dim)
+        )
+
+    def forward(self, pixels, proprio=None):
+        if proprio is not None:
+            pixels = torch.cat([pixels, proprio], -1)
+        return self.net(pixels)
+
+
+def toy_predictor(latent_dim=LATENT, hidden=(16,), residual=False):
+    return Predictor(latent_dim=latent_dim, action_dim=ACT, hidden_dims=hidden, residual=residual)
+
+
+def toy_window(batch=4, frames=6, obs_dim=OBS, seed=0, proprio=False):
+    g = torch.Generator().manual_seed(seed)
+    td = TensorDict(
+        pixels=torch.randn(batch, frames, obs_dim, generator=g),
+        action=torch.randn(batch, frames, ACT, generator=g),
+        episode=torch.arange(batch)[:, None].expand(batch, frames).clone(),
+        step=torch.arange(frames).expand(batch, frames).clone(),
+        batch_size=[batch, frames],
+    )
+    if proprio:
+        td["velocity"] = torch.randn(batch, frames, 2, generator=g)
+    return td
+
+
+def make_loss(target="online", seed=0, **kwargs):
+    torch.manual_seed(seed)
+    return JEPAPredictionLoss(ToyEncoder(), toy_predictor(), target=target, **kwargs)
+
+
+@contextlib.contextmanager
+def check_td_steady(td):
+    before = td.clone()
+    yield
+    assert set(td.keys(True, True)) == set(before.keys(True, True))
+    assert (td == before).all(), "the loss modified its input"
+
+
+@contextlib.contextmanager
+def no_updater_warning():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="No target network updater")
+        yield
+
+
+def grads(params):
+    return [p.grad for p in params]
+
+
+def manual_rollout(predictor, z0, actions):
+    z, out = z0, []
+    for t in range(actions.shape[1]):
+        z = predictor(z, actions[:, t])
+        out.append(z)
+    return torch.stack(out, 1)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+@pytest.mark.parametrize("target", ["online", "detach", "ema"])
+@pytest.mark.parametrize("teacher_forcing", [False, True])
+def test_outputs_and_input_unchanged(target, teacher_forcing):
+    loss = make_loss(target, teacher_forcing=teacher_forcing)
+    td = toy_window()
+    with check_td_steady(td), no_updater_warning():
+        out = loss(td)
+    assert set(out.keys()) == set(loss.out_keys)
+    assert out.batch_size == torch.Size([])
+    for key in loss.out_keys:
+        assert out[key].shape == torch.Size([]) and torch.isfinite(out[key])
+    for key in ("pred_error_first", "pred_error_last", "latent_std"):
+        assert not out[key].requires_grad
+    assert out["loss_pred"].requires_grad
+    assert loss.in_keys == ["pixels", "action"]
+
+
+def test_parameters_unique_and_predictor_once():
+    loss = make_loss("ema")
+    params = list(loss.parameters())
+    assert len({id(p) for p in params}) == len(params)
+    names = [n for n, _ in loss.named_parameters()]
+    assert not any("target" in n for n in names)
+    pred_ids = [id(p) for p in loss.predictor.parameters()]
+    assert all(sum(id(p) == i for p in params) == 1 for i in pred_ids)
+    enc_ids = {id(p) for p in loss.encoder.parameters()}
+    assert enc_ids <= {id(p) for p in params}
+    assert len(params) == len(pred_ids) + len(enc_ids)
+    buffers = [id(b) for b in loss.buffers()]
+    assert len(set(buffers)) == len(buffers)
+
+
+# --------------------------------------------------------------------------- gradients
+
+
+def test_online_grad_reaches_encoder_and_predictor():
+    loss = make_loss("online")
+    loss(toy_window())["loss_pred"].backward()
+    for p in loss.parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize(
+    "target, teacher_forcing, has_grad",
+    [
+        # open loop: only z_0 enters the predictor; the targets z_1..z_T carry gradient iff online
+        ("online", False, [True] * 6),
+        ("detach", False, [True] + [False] * 5),
+        # teacher forcing: z_0..z_{T-1} are inputs; z_T only ever is a target
+        ("online", True, [True] * 6),
+        ("detach", True, [True] * 5 + [False]),
+    ],
+)
+def test_target_gradient_isolated(target, teacher_forcing, has_grad):
+    """With a precomputed leaf ``latent``, see which frames' latents receive a gradient."""
+    loss = make_loss(target, teacher_forcing=teacher_forcing)
+    td = toy_window()
+    latent = torch.randn(4, 6, LATENT, requires_grad=True)
+    td["latent"] = latent
+    loss(td)["loss_pred"].backward()
+    frame_has_grad = (latent.grad.abs().sum((0, 2)) > 0).tolist()
+    assert frame_has_grad == has_grad
+    # a given latent is used as-is: the encoder is not called
+    assert all(p.grad is None for p in loss.encoder.parameters())
+
+
+def test_detach_grads_match_manual():
+    loss = make_loss("detach")
+    td = toy_window()
+    loss(td)["loss_pred"].backward()
+    got = [p.grad.clone() for p in loss.parameters()]
+    loss.zero_grad()
+    z = loss.encoder(td["pixels"])
+    preds = manual_rollout(loss.predictor, z[:, 0], td["action"][:, :-1])
+    ((preds - z[:, 1:].detach()) ** 2).mean().backward()
+    for g, p in zip(got, loss.parameters(), strict=True):
+        torch.testing.assert_close(g, p.grad)
+
+
+def test_ema_target_gets_no_grad_and_soft_update_moves_it():
+    loss = make_loss("ema")
+    assert loss.has_target
+    with pytest.warns(UserWarning, match="No target network updater"):
+        loss(toy_window())
+    updater = SoftUpdate(loss, tau=0.25)
+    target = loss.target_encoder_params
+    online = loss.encoder_params
+    for key, value in target.items(True, True):
+        assert not value.requires_grad
+        torch.testing.assert_close(value, online.get(key).data)  # SoftUpdate.init_()
+    out = loss(toy_window())
+    out["loss_pred"].backward()
+    assert all(v.grad is None for v in target.values(True, True))
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.parameters())
+    # the targets come from the target copy: while it equals the online encoder, same as detach
+    ref = make_loss("detach")
+    torch.testing.assert_close(out["loss_pred"], ref(toy_window())["loss_pred"])
+
+    old = target.clone()
+    with torch.no_grad():
+        for p in loss.encoder.parameters():
+            p.add_(1.0)
+    updater.step()
+    for key, value in target.items(True, True):
+        expected = old.get(key) + 0.25 * (online.get(key).data - old.get(key))
+        torch.testing.assert_close(value, expected)
+    # now the EMA targets differ from the online ones
+    assert not torch.allclose(loss(toy_window())["loss_pred"], ref(toy_window())["loss_pred"])
+
+
+def test_ema_flag():
+    with pytest.raises(ValueError, match="ema"):
+        make_loss("ema", ema=False)
+    loss = make_loss("online")
+    assert not loss.has_target
+    with pytest.raises(RuntimeError, match="without target parameters"):
+        loss.target_latents(toy_window())
+    loss = make_loss("online", ema=True)  # an EMA copy the loss does not use
+    assert loss.has_target
+    SoftUpdate(loss, tau=0.1)
+    ref = make_loss("online")
+    torch.testing.assert_close(loss(toy_window())["loss_pred"], ref(toy_window())["loss_pred"])
+
+
+@pytest.mark.parametrize("target", ["online", "detach", "ema"])
+def test_frozen_encoder_only_predictor_trains(target):
+    loss = make_loss(target, train_encoder=False)
+    if target == "ema":
+        SoftUpdate(loss, tau=0.1)
+    td = toy_window()
+    td_lat = td.clone()
+    td_lat["latent"] = torch.randn(4, 6, LATENT, requires_grad=True)
+    for batch in (td, td_lat):
+        out = loss(batch)
+        out["loss_pred"].backward()
+        assert all(p.grad is None for p in loss.encoder.parameters())
+        assert all(
+            p.grad is not None and p.grad.abs().sum() > 0 for p in loss.predictor.parameters()
+        )
+        loss.zero_grad()
+    assert td_lat["latent"].grad is None
+    assert loss.encoder.training  # the mode is restored
+
+
+# --------------------------------------------------------------------------- hand computation
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_open_loop_matches_manual_loop(residual):
+    torch.manual_seed(0)
+    loss = JEPAPredictionLoss(ToyEncoder(), toy_predictor(residual=residual), reduction="none")
+    td = toy_window(batch=3, frames=5)
+    out = loss(td)
+    with torch.no_grad():
+        z = loss.encoder(td["pixels"])
+        z_hat = z[:, 0]
+        per_step = []
+        for t in range(4):  # T = 4 steps: actions a_0..a_3, the last frame's action is unused
+            z_hat = loss.predictor(z_hat, td["action"][:, t])
+            per_step.append(((z_hat - z[:, t + 1]) ** 2).mean(-1))
+        err = torch.stack(per_step, 1)
+    assert out["loss_pred"].shape == (3, 4)
+    torch.testing.assert_close(out["loss_pred"], err)
+    torch.testing.assert_close(out["pred_error_first"], err[:, 0].mean())
+    torch.testing.assert_close(out["pred_error_last"], err[:, -1].mean())
+    torch.testing.assert_close(out["latent_std"], z.std(0).mean())
+    # the last action never matters
+    td2 = td.clone()
+    td2["action"][:, -1] = 100.0
+    torch.testing.assert_close(loss(td2)["loss_pred"], err)
+
+
+def test_teacher_forcing_matches_manual():
+    loss = make_loss("online", teacher_forcing=True, reduction="none")
+    td = toy_window(batch=3, frames=5)
+    out = loss(td)
+    with torch.no_grad():
+        z = loss.encoder(td["pixels"])
+        err = torch.stack(
+            [
+                ((loss.predictor(z[:, t], td["action"][:, t]) - z[:, t + 1]) ** 2).mean(-1)
+                for t in range(4)
+            ],
+            1,
+        )
+    torch.testing.assert_close(out["loss_pred"], err)
+
+
+def test_reduction_consistent():
+    td = toy_window()
+    none = make_loss(reduction="none")(td)["loss_pred"]
+    mean = make_loss(reduction="mean")(td)["loss_pred"]
+    total = make_loss(reduction="sum")(td)["loss_pred"]
+    assert none.shape == (4, 5) and mean.shape == total.shape == ()
+    torch.testing.assert_close(none.mean(), mean)
+    torch.testing.assert_close(none.sum(), total)
+    with pytest.raises(ValueError, match="reduction"):
+        make_loss(reduction="max")
+
+
+def test_given_latent_used_as_is():
+    loss = make_loss("online", reduction="none")
+    td = toy_window()
+    latent = torch.randn(4, 6, LATENT)
+    td_lat = td.exclude("pixels").set("latent", latent)
+    out = loss(td_lat)
+    with torch.no_grad():
+        preds = manual_rollout(loss.predictor, latent[:, 0], td["action"][:, :-1])
+    torch.testing.assert_close(out["loss_pred"], ((preds - latent[:, 1:]) ** 2).mean(-1))
+
+
+# --------------------------------------------------------------------------- keys, state
+
+
+def test_set_keys():
+    loss = make_loss("online")
+    td = toy_window()
+    ref = loss(td)["loss_pred"]
+    loss.set_keys(pixels="obs", action=("agent", "act"))
+    assert loss.tensor_keys.pixels == "obs"
+    assert loss.in_keys == ["obs", ("agent", "act")]
+    renamed = TensorDict(
+        {"obs": td["pixels"], ("agent", "act"): td["action"]}, batch_size=td.batch_size
+    )
+    torch.testing.assert_close(loss(renamed)["loss_pred"], ref)
+    with pytest.raises(KeyError):
+        loss(td)
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(observation="obs")
+    loss.set_keys(pixels=None, action=None)  # back to the defaults
+    assert loss.tensor_keys.pixels == "pixels" and loss.tensor_keys.action == "action"
+    assert loss.tensor_keys.latent == "latent" and loss.tensor_keys.proprio == "velocity"
+
+
+def test_proprio_key():
+    torch.manual_seed(0)
+    loss = JEPAPredictionLoss(ToyEncoder(proprio_dim=2), toy_predictor())
+    td = toy_window(proprio=True)
+    assert loss.in_keys == ["pixels", "action", "velocity"]
+    ref = loss(td)["loss_pred"]
+    loss.set_keys(proprio="vel")
+    torch.testing.assert_close(loss(td.rename_key_("velocity", "vel"))["loss_pred"], ref)
+
+
+def test_state_dict_round_trip():
+    loss = make_loss("ema", seed=0)
+    updater = SoftUpdate(loss, tau=0.5)
+    with torch.no_grad():
+        for p in loss.parameters():
+            p.add_(0.1)
+    updater.step()
+    state = loss.state_dict()
+    assert any(k.startswith("target_encoder_params.") for k in state)
+    other = make_loss("ema", seed=1)
+    SoftUpdate(other, tau=0.5)
+    td = toy_window()
+    assert not torch.allclose(other(td)["loss_pred"], loss(td)["loss_pred"])
+    other.load_state_dict(state)
+    torch.testing.assert_close(other(td)["loss_pred"], loss(td)["loss_pred"])
+    for key, value in state.items():
+        torch.testing.assert_close(other.state_dict()[key], value)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_bad_inputs():
+    loss = make_loss("online")
+    with pytest.raises(ValueError, match="at least 2 frames, got 1"):
+        loss(toy_window(frames=1))
+    td = toy_window()
+    td["action"] = torch.randn(4, 6, 3)
+    with pytest.raises(ValueError, match=r"\[B, T\+1, A\] = \[4, 6, 2\], got \[4, 6, 3\]"):
+        loss(td)
+    td = toy_window()
+    td["pixels"][1, 2, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        loss(td)
+    with pytest.raises(ValueError, match="batch_size"):
+        loss(toy_window()[0])
+    with pytest.raises(KeyError, match="neither"):
+        loss(toy_window().exclude("pixels"))
+    with pytest.raises(KeyError, match="action"):
+        loss(toy_window().exclude("action"))
+    with pytest.raises(ValueError, match=r"one of \('online', 'detach', 'ema'\).*'stopgrad'"):
+        make_loss("stopgrad")
+    with pytest.raises(TypeError, match="rollout"):
+        JEPAPredictionLoss(ToyEncoder(), nn.Linear(3, 3))
+
+
+# --------------------------------------------------------------------------- real window
+
+
+def test_real_window_small_encoder(window):
+    torch.manual_seed(0)
+    encoder = StateEncoder.small()
+    predictor = Predictor(latent_dim=512, action_dim=window["action"].shape[-1])
+    loss = JEPAPredictionLoss(encoder, predictor)
+    with check_td_steady(window):
+        out = loss(window)
+    assert all(torch.isfinite(out[k]) for k in loss.out_keys)
+    out["loss_pred"].backward()
+    assert all(p.grad is not None for p in encoder.parameters())
+    assert all(p.grad is not None for p in predictor.parameters())
+    assert encoder.head.weight.grad.abs().sum() > 0
+
+    # Sep phase 2: the encoder is frozen, BatchNorm statistics included
+    frozen = JEPAPredictionLoss(encoder, predictor, train_encoder=False)
+    frozen.zero_grad()
+    stats = copy.deepcopy(dict(encoder.named_buffers()))
+    frozen(window)["loss_pred"].backward()
+    assert all(p.grad is None for p in encoder.parameters())
+    assert all(p.grad is not None for p in predictor.parameters())
+    for name, buf in encoder.named_buffers():
+        assert torch.equal(buf, stats[name]), name
+    assert encoder.training
+
+
+# --------------------------------------------------------------------------- learning
+
+
+class LinearToySystem:
+    """Hidden 2-D state ``s' = A s + B a`` observed through ``o = M s`` (8-D)."""
+
+    def __init__(self, obs_dim=8, seed=0):
+        self.g = torch.Generator().manual_seed(seed)
+        th = torch.tensor(0.3)
+        rot = torch.stack([torch.stack([th.cos(), -th.sin()]), torch.stack([th.sin(), th.cos()])])
+        self.A = 0.95 * rot
+        self.B = 0.5 * torch.eye(2)
+        self.M = torch.randn(obs_dim, 2, generator=self.g)
+
+    def sample(self, batch, steps):
+        s = torch.randn(batch, 2, generator=self.g)
+        a = torch.randn(batch, steps + 1, 2, generator=self.g)
+        states = [s]
+        for t in range(steps):
+            s = s @ self.A.T + a[:, t] @ self.B.T
+            states.append(s)
+        states = torch.stack(states, 1)
+        td = TensorDict(
+            pixels=states @ self.M.T,
+            action=a,
+            episode=torch.arange(batch)[:, None].expand(batch, steps + 1).clone(),
+            step=torch.arange(steps + 1).expand(batch, steps + 1).clone(),
+            batch_size=[batch, steps + 1],
+        )
+        return td, states
+
+
+@pytest.fixture
+def one_thread():
+    """Tiny models run faster on one thread (less sync overhead) and leave a core to others."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def train_toy(target, vcreg, steps, weight_decay, seed=0):
+    torch.manual_seed(seed)
+    system = LinearToySystem(seed=seed)
+    encoder = nn.Sequential(nn.Linear(8, 32), nn.ReLU(), nn.Linear(32, 2))
+    predictor = Predictor(latent_dim=2, action_dim=2, hidden_dims=(64,), residual=True)
+    pred_loss = JEPAPredictionLoss(encoder, predictor, target=target)
+    reg_loss = VCRegLoss(encoder) if vcreg else None  # PLDM Wall coefficients 3.0 / 6.9238
+    opt = torch.optim.Adam(pred_loss.parameters(), lr=3e-3, weight_decay=weight_decay)
+
+    def evaluate():
+        system.g.manual_seed(1234)
+        td, states = system.sample(512, 8)
+        with torch.no_grad():
+            err = pred_loss(td)["loss_pred"].item()
+            z = encoder(td["pixels"])
+        std = z.std(0).mean(0)  # per latent dim, averaged over time
+        # linear probe of the hidden state from the latents
+        x = torch.cat([z.reshape(-1, 2), torch.ones(z.shape[0] * z.shape[1], 1)], 1)
+        y = states.reshape(-1, 2)
+        sol = torch.linalg.lstsq(x, y).solution
+        r2 = 1 - ((x @ sol - y) ** 2).sum() / ((y - y.mean(0)) ** 2).sum()
+        return {"err": err, "norm_err": err / z.var(0).mean().item(), "std": std, "r2": r2.item()}
+
+    start = evaluate()
+    system.g.manual_seed(seed)
+    for _ in range(steps):
+        td, _ = system.sample(64, 8)
+        loss = pred_loss(td)["loss_pred"]
+        if reg_loss is not None:
+            out = reg_loss(td)
+            loss = loss + out["loss_vcreg_std"] + out["loss_vcreg_cov"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return start, evaluate()
+
+
+def _fmt(name, start, end):
+    return (
+        f"{name}: pred error {start['err']:.4f} -> {end['err']:.4f} "
+        f"(normalised by latent variance {start['norm_err']:.3f} -> {end['norm_err']:.4f}), "
+        f"latent std per dim {start['std'].tolist()} -> {end['std'].tolist()}, "
+        f"state probe R2 {start['r2']:.3f} -> {end['r2']:.3f}"
+    )
+
+
+@pytest.mark.slow
+def test_learning_vcreg_online_targets_no_collapse(one_thread):
+    start, end = train_toy("online", vcreg=True, steps=400, weight_decay=3e-2)
+    print(_fmt("L_pred + VCReg (online targets)", start, end))
+    assert end["err"] < 0.25 * start["err"]
+    assert end["norm_err"] < 0.1 < start["norm_err"]
+    assert end["std"].min() > 0.8
+    assert end["r2"] > 0.9
+
+
+@pytest.mark.slow
+def test_learning_detach_alone_collapses(one_thread):
+    # Same optimiser as above (Adam, weight decay 3e-2): with stop-gradient targets nothing in
+    # L_pred resists the shrinkage, and the latents collapse. (Without weight decay this
+    # deterministic, fully predictable toy system does not collapse under "detach".)
+    start, end = train_toy("detach", vcreg=False, steps=800, weight_decay=3e-2)
+    print(_fmt("L_pred alone (detach targets)", start, end))
+    assert end["std"].max() < 0.1 * start["std"].min()
+
+
+@pytest.mark.slow
+def test_learning_online_alone_collapses(one_thread):
+    # Gradient into the targets and no regulariser: the constant encoder is the optimum.
+    start, end = train_toy("online", vcreg=False, steps=400, weight_decay=0.0)
+    print(_fmt("L_pred alone (online targets)", start, end))
+    assert end["std"].max() < 0.1 * start["std"].min()

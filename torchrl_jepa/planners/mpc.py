@@ -1,0 +1,152 @@
+"""Closed-loop MPC evaluation of a world model on the real (batched) Wall environment.
+
+Each replanning step encodes the current observations of E episodes at once, plans with
+:meth:`MPPIPlanner.plan` (horizon ``min(H, steps left)``, warm-started from the previous plan
+shifted by the executed steps), executes the first ``replan_every`` actions, and repeats until
+success or the time limit.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from tqdm.auto import tqdm
+
+from torchrl_jepa.envs import wall
+from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
+from torchrl_jepa.metrics import wilson_interval
+from torchrl_jepa.planners.mppi import MPPIPlanner
+
+
+@dataclass
+class MPCResult:
+    """Outcome of an evaluation.
+
+    Attributes:
+        success: bool [E]; steps_to_success: long [E] (-1 on failure); final_distance: float [E]
+            (pixels, at success or at the time limit); positions: float [E, T+1, 2] (frozen
+            after success); layouts: long [E, 2]; goals: float [E, 2];
+        plan_seconds: total time spent encoding and planning; planner_calls: number of calls.
+    """
+
+    success: torch.Tensor
+    steps_to_success: torch.Tensor
+    final_distance: torch.Tensor
+    positions: torch.Tensor
+    layouts: torch.Tensor
+    goals: torch.Tensor
+    plan_seconds: float
+    planner_calls: int
+    episode_steps: int
+    extra: dict = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, float]:
+        """Success rate with its 95 % Wilson interval, mean final distance, steps to success and
+        planning seconds per (episode) step."""
+        n, k = len(self.success), int(self.success.sum())
+        lo, hi = wilson_interval(k, n)
+        steps = self.steps_to_success[self.success].float()
+        executed = torch.where(self.success, self.steps_to_success, torch.tensor(self.episode_steps)).sum()
+        return {
+            "success_rate": k / n,
+            "success_ci95_low": lo,
+            "success_ci95_high": hi,
+            "episodes": n,
+            "mean_final_distance": float(self.final_distance.mean()),
+            "mean_steps_to_success": float(steps.mean()) if k else float("nan"),
+            "plan_seconds_per_step": self.plan_seconds / max(1, int(executed)),
+            "planner_calls": self.planner_calls,
+        }
+
+
+def evaluation_problems(
+    episodes: int, seed: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The fixed evaluation set: ``(layouts, start, goal)`` from ``seed`` (see :func:`sample_tasks`)."""
+    return sample_tasks(episodes, torch.Generator().manual_seed(seed))
+
+
+@torch.no_grad()
+def evaluate_wall(
+    encode: Callable[[torch.Tensor], torch.Tensor],
+    planner: MPPIPlanner,
+    preset: str = "wb",
+    episodes: int = 200,
+    seed: int = 1_000_003,
+    replan_every: int = 1,
+    episode_length: int | None = None,
+    chunk: int = 50,
+    success_threshold: float = 1.41,
+    progress: bool = True,
+) -> MPCResult:
+    """Run MPC on ``episodes`` Wall problems, ``chunk`` of them at a time.
+
+    Args:
+        encode: ``pixels uint8 [E, 2, 64, 64] -> z [E, D]`` (the trained encoder in eval mode).
+        planner: an :class:`MPPIPlanner` over the model's :class:`LatentGoalEnv`.
+        preset: ``"ws"`` or ``"wb"`` (action bound, default time limit).
+        episodes: number of problems (paper: 200).
+        seed: seed of the evaluation problems (keep it apart from the dataset seeds).
+        replan_every: actions executed per plan (k).
+        episode_length: time limit (default: the preset's, 200 for WS and 64 for WB).
+        chunk: episodes simulated and planned together.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if replan_every < 1:
+        raise ValueError(f"replan_every must be >= 1, got {replan_every}")
+    p = wall.get_preset(preset)
+    steps = episode_length or p.episode_length
+    layouts, start, goal = evaluation_problems(episodes, seed)
+    out = {k: [] for k in ("success", "steps", "final", "positions")}
+    plan_seconds, calls = 0.0, 0
+    bar = tqdm(total=episodes * steps, desc=f"MPC {preset}", unit="step", disable=not progress)
+    for s in range(0, episodes, chunk):
+        sl = slice(s, s + chunk)
+        env = WallBatchEnv(len(layouts[sl]), preset=p.name, episode_length=steps, success_threshold=success_threshold)
+        td = env.reset_to(layouts[sl], start[sl], goal[sl])
+        e = td.batch_size[0]
+        z_goal = encode(td["goal_pixels"])
+        done = torch.zeros(e, dtype=torch.bool)
+        first = torch.full((e,), -1, dtype=torch.long)
+        positions = [td["position"].clone()]
+        plan = None
+        for t in range(steps):
+            if t % replan_every == 0:
+                tic = time.perf_counter()
+                z = encode(td["pixels"])
+                plan = planner.plan(z, z_goal, horizon=min(planner.horizon, steps - t), prev_plan=plan,
+                                    shift=replan_every)
+                plan_seconds += time.perf_counter() - tic
+                calls += 1
+            action = plan[:, t % replan_every] if t % replan_every < plan.shape[1] else torch.zeros(e, 2)
+            action = torch.where(done[:, None], torch.zeros_like(action), action)  # finished: stay
+            td = env.step(td.set("action", action))["next"]
+            hit = td["is_success"].reshape(-1) & ~done
+            first[hit] = t + 1
+            done |= hit
+            positions.append(td["position"].clone())
+            bar.update(e)
+            if done.all():
+                bar.update(e * (steps - t - 1))
+                positions.extend([td["position"].clone()] * (steps - t - 1))
+                break
+        out["success"].append(done)
+        out["steps"].append(first)
+        out["final"].append(torch.linalg.vector_norm(td["position"] - goal[sl], dim=-1))
+        out["positions"].append(torch.stack(positions, 1))
+    bar.close()
+    return MPCResult(
+        success=torch.cat(out["success"]),
+        steps_to_success=torch.cat(out["steps"]),
+        final_distance=torch.cat(out["final"]),
+        positions=torch.cat(out["positions"]),
+        layouts=layouts,
+        goals=goal,
+        plan_seconds=plan_seconds,
+        planner_calls=calls,
+        episode_steps=steps,
+    )
