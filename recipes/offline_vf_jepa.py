@@ -47,9 +47,18 @@ def make_loggers(cfg: DictConfig, run_dir: Path):
     if cfg.logger.backend in ("wandb", "csv"):
         loggers.append(get_logger("csv", logger_name=str(run_dir / "logs"), experiment_name=name))
     if cfg.logger.backend == "wandb":
-        wandb_kwargs = {"mode": cfg.logger.mode, "project": cfg.logger.project, "dir": str(run_dir),
-                        "id": name.replace(".", "_"), "resume": "allow"}
-        loggers.append(get_logger("wandb", logger_name=str(run_dir), experiment_name=name, wandb_kwargs=wandb_kwargs))
+        wandb_kwargs = {
+            "mode": cfg.logger.mode,
+            "project": cfg.logger.project,
+            "dir": str(run_dir),
+            "id": name.replace(".", "_"),
+            "resume": "allow",
+        }
+        loggers.append(
+            get_logger(
+                "wandb", logger_name=str(run_dir), experiment_name=name, wandb_kwargs=wandb_kwargs
+            )
+        )
     for logger in loggers:
         logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
     return loggers
@@ -62,7 +71,8 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f"{metrics['approach']} on {metrics['task'].upper()} (scale={metrics['scale']}, seed={metrics['seed']})",
         f"  success rate   {m['success_rate']:.3f}  (95% CI {m['success_ci95_low']:.3f}-{m['success_ci95_high']:.3f},"
         f" {m['episodes']} episodes)",
-        f"  final distance {m['mean_final_distance']:.2f} px; steps to success {m['mean_steps_to_success']:.1f}",
+        f"  final distance {m['mean_final_distance']:.2f} px; steps to success "
+        + ("-" if m["mean_steps_to_success"] is None else f"{m['mean_steps_to_success']:.1f}"),
         f"  value quality  Spearman {vq.get('spearman', float('nan')):.3f} (opposite sides"
         f" {vq.get('spearman_cross', float('nan')):.3f}), Pearson {vq.get('pearson', float('nan')):.3f}",
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder; {b['train_steps']} steps x"
@@ -105,7 +115,9 @@ def main(cfg: DictConfig) -> dict:
         sampler_rng.set_state(state["sampler_rng"])
         seconds["train_before_resume"] = state["train_seconds"]
         print(f"resuming from {ckpt_path} at step {trainer.global_step}/{trainer.total_steps}")
-    replay_buffer = dataset.replay_buffer(cfg.train.batch_size, cfg.train.slice_len, generator=sampler_rng)
+    replay_buffer = dataset.replay_buffer(
+        cfg.train.batch_size, cfg.train.slice_len, generator=sampler_rng
+    )
     loggers = make_loggers(cfg, run_dir)
     tic = time.perf_counter()
     elapsed_before = seconds.pop("train_before_resume", 0.0)
@@ -116,27 +128,45 @@ def main(cfg: DictConfig) -> dict:
             for logger in loggers:
                 logger.log_metrics({f"train/{k}": v for k, v in step_metrics.items()}, step)
         if step % cfg.train.checkpoint_every == 0 and not trainer.done:
-            state = {"trainer": trainer.state_dict(), "sampler_rng": sampler_rng.get_state(),
-                     "train_seconds": elapsed_before + time.perf_counter() - tic}
+            state = {
+                "trainer": trainer.state_dict(),
+                "sampler_rng": sampler_rng.get_state(),
+                "train_seconds": elapsed_before + time.perf_counter() - tic,
+            }
             atomic_torch_save(state, ckpt_path)
 
     trainer.fit(replay_buffer.sample, on_step=on_step)
     seconds["train"] = elapsed_before + time.perf_counter() - tic
-    atomic_torch_save({"trainer": trainer.state_dict(), "sampler_rng": sampler_rng.get_state(),
-                       "train_seconds": seconds["train"]}, ckpt_path)
+    atomic_torch_save(
+        {
+            "trainer": trainer.state_dict(),
+            "sampler_rng": sampler_rng.get_state(),
+            "train_seconds": seconds["train"],
+        },
+        ckpt_path,
+    )
 
     # ---- closed-loop MPC evaluation
     tic = time.perf_counter()
     encode = make_encode(encoder, cfg.train.bf16)
     planner = make_planner(cfg, predictor, planning_distance, seed=cfg.seed)
-    result = evaluate_wall(encode, planner, preset=cfg.task.preset, episodes=cfg.eval.episodes, seed=cfg.eval.seed,
-                           replan_every=cfg.eval.replan_every, episode_length=cfg.task.episode_length,
-                           chunk=cfg.eval.chunk)
+    result = evaluate_wall(
+        encode,
+        planner,
+        preset=cfg.task.preset,
+        episodes=cfg.eval.episodes,
+        seed=cfg.eval.seed,
+        replan_every=cfg.eval.replan_every,
+        episode_length=cfg.task.episode_length,
+        chunk=cfg.eval.chunk,
+    )
     seconds["eval"] = time.perf_counter() - tic
 
     # ---- value quality: -V(s, g) against the true shortest-path distance on held-out pairs
     tic = time.perf_counter()
-    quality = wall_value_quality(encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1)
+    quality = wall_value_quality(
+        encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1
+    )
     seconds["value_quality"] = time.perf_counter() - tic
 
     # ---- plots
@@ -145,10 +175,18 @@ def main(cfg: DictConfig) -> dict:
     plots.mkdir(exist_ok=True)
     if cfg.eval.plots:
         title = f"{approach.name} {cfg.task.name.upper()}"
-        plot_wall_trajectories(result.positions, result.layouts, result.goals, result.success,
-                               plots / "trajectories.png", title=title)
+        plot_wall_trajectories(
+            result.positions,
+            result.layouts,
+            result.goals,
+            result.success,
+            plots / "trajectories.png",
+            title=title,
+        )
         goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
-        plot_value_landscape(encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0)
+        plot_value_landscape(
+            encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0
+        )
         plot_training_curves(trainer.history, plots / "training_curves.png")
     seconds["plots"] = time.perf_counter() - tic
 
@@ -173,7 +211,10 @@ def main(cfg: DictConfig) -> dict:
         "config": OmegaConf.to_container(cfg, resolve=True),
     }
     for logger in loggers:
-        logger.log_metrics({f"eval/{k}": v for k, v in {**result.metrics(), **quality}.items()}, trainer.global_step)
+        scalars = {
+            f"eval/{k}": v for k, v in {**result.metrics(), **quality}.items() if v is not None
+        }
+        logger.log_metrics(scalars, trainer.global_step)
     atomic_write_json(metrics_path, metrics)
     print(summary(metrics, run_dir))
     return metrics

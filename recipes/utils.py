@@ -32,10 +32,18 @@ def validate_config(cfg: DictConfig) -> Approach:
         raise ValueError(f"task={cfg.task.name!r} is not a known task; valid: {list(TASKS)}")
     if cfg.approach.name not in APPROACHES:
         raise ValueError(f"approach={cfg.approach.name!r} is unknown; valid: {list(APPROACHES)}")
-    for key in ("train.steps", "train.batch_size", "data.num_trajectories", "eval.episodes", "eval.replan_every"):
+    for key in (
+        "train.steps",
+        "train.batch_size",
+        "data.num_trajectories",
+        "eval.episodes",
+        "eval.replan_every",
+    ):
         value = OmegaConf.select(cfg, key)
         if value is None or value < (0 if key == "train.steps" else 1):
-            raise ValueError(f"{key} must be {'>= 0' if key == 'train.steps' else '>= 1'}, got {value}")
+            raise ValueError(
+                f"{key} must be {'>= 0' if key == 'train.steps' else '>= 1'}, got {value}"
+            )
     if cfg.train.predictor_steps is not None and cfg.train.predictor_steps < 0:
         raise ValueError(f"train.predictor_steps must be >= 0, got {cfg.train.predictor_steps}")
     for key in ("train.gamma", "train.expectile"):
@@ -47,40 +55,65 @@ def validate_config(cfg: DictConfig) -> Approach:
     if cfg.planner.preset not in PLANNER_PRESETS:
         raise ValueError(f"planner.preset={cfg.planner.preset!r}; valid: {sorted(PLANNER_PRESETS)}")
     if not 2 <= cfg.train.slice_len <= cfg.data.length + 1:
-        raise ValueError(f"train.slice_len must lie in [2, data.length + 1], got {cfg.train.slice_len}")
+        raise ValueError(
+            f"train.slice_len must lie in [2, data.length + 1], got {cfg.train.slice_len}"
+        )
     return get_approach(cfg.approach.name)
 
 
 # ------------------------------------------------------------------------------------ data
 def dataset_path(cfg: DictConfig) -> Path:
     root = Path(cfg.data.root)
-    return root / f"{cfg.task.preset}-n{cfg.data.num_trajectories}-len{cfg.data.length}-seed{cfg.data.seed}"
+    return (
+        root
+        / f"{cfg.task.preset}-n{cfg.data.num_trajectories}-len{cfg.data.length}-seed{cfg.data.seed}"
+    )
 
 
 def make_dataset(cfg: DictConfig, progress: bool = True) -> OfflineDataset:
     """Load the task's dataset, generating and caching it first if it is missing."""
     path = dataset_path(cfg)
     if not path.exists():
-        generate_dataset(cfg.task.preset, path, num_trajectories=cfg.data.num_trajectories, seed=cfg.data.seed,
-                         length=cfg.data.length, progress=progress)
+        generate_dataset(
+            cfg.task.preset,
+            path,
+            num_trajectories=cfg.data.num_trajectories,
+            seed=cfg.data.seed,
+            length=cfg.data.length,
+            progress=progress,
+        )
     ds = load_dataset(path)
     if ds.meta.get("preset") != cfg.task.preset:
-        raise ValueError(f"dataset {path} is of preset {ds.meta.get('preset')!r}, but task={cfg.task.name!r}")
+        raise ValueError(
+            f"dataset {path} is of preset {ds.meta.get('preset')!r}, but task={cfg.task.name!r}"
+        )
     return ds
 
 
 # ------------------------------------------------------------------------------------ models
-def make_models(cfg: DictConfig, approach: Approach) -> tuple[nn.Module, nn.Module, nn.Module | None, nn.Module]:
+def make_models(
+    cfg: DictConfig, approach: Approach
+) -> tuple[nn.Module, nn.Module, nn.Module | None, nn.Module]:
     """``(encoder, predictor, value_distance, planning_distance)``."""
     d = cfg.model.latent_dim
-    encoder = StateEncoder(in_channels=cfg.task.in_channels, widths=ENCODER_WIDTHS[cfg.model.encoder],
-                           latent_dim=d, proprio_dim=cfg.task.proprio_dim)
-    predictor = Predictor(latent_dim=d, action_dim=2, hidden_dims=tuple(cfg.model.predictor_hidden),
-                          residual=cfg.model.predictor_residual)
+    encoder = StateEncoder(
+        in_channels=cfg.task.in_channels,
+        widths=ENCODER_WIDTHS[cfg.model.encoder],
+        latent_dim=d,
+        proprio_dim=cfg.task.proprio_dim,
+    )
+    predictor = Predictor(
+        latent_dim=d,
+        action_dim=2,
+        hidden_dims=tuple(cfg.model.predictor_hidden),
+        residual=cfg.model.predictor_residual,
+    )
     k = cfg.model.iqe_dim_per_component
-    value_distance = {"euclidean": EuclideanDistance, "iqe": lambda: IQE(d // k, k), None: lambda: None}[
-        approach.value_distance
-    ]()
+    value_distance = {
+        "euclidean": EuclideanDistance,
+        "iqe": lambda: IQE(d // k, k),
+        None: lambda: None,
+    }[approach.value_distance]()
     if approach.planning_distance == "squared":
         planning_distance = SquaredDistance()
     else:
@@ -88,13 +121,23 @@ def make_models(cfg: DictConfig, approach: Approach) -> tuple[nn.Module, nn.Modu
     return encoder, predictor, value_distance, planning_distance
 
 
-def make_trainer(cfg: DictConfig, approach: Approach, encoder, predictor, value_distance) -> WorldModelTrainer:
+def make_trainer(
+    cfg: DictConfig, approach: Approach, encoder, predictor, value_distance
+) -> WorldModelTrainer:
     t = cfg.train
     config = TrainConfig(
-        steps=t.steps, predictor_steps=t.predictor_steps, lr=t.lr, warmup_steps=t.warmup_steps,
-        grad_clip=t.grad_clip, bf16=t.bf16, gamma=t.gamma, expectile=t.expectile,
-        num_random_goals=t.num_random_goals, value_target_tau=t.value_target_tau,
-        prediction_target_tau=t.prediction_target_tau, vcreg_over=cfg.task.vcreg_over,
+        steps=t.steps,
+        predictor_steps=t.predictor_steps,
+        lr=t.lr,
+        warmup_steps=t.warmup_steps,
+        grad_clip=t.grad_clip,
+        bf16=t.bf16,
+        gamma=t.gamma,
+        expectile=t.expectile,
+        num_random_goals=t.num_random_goals,
+        value_target_tau=t.value_target_tau,
+        prediction_target_tau=t.prediction_target_tau,
+        vcreg_over=cfg.task.vcreg_over,
     )
     return WorldModelTrainer(approach, encoder, predictor, value_distance, config)
 
@@ -110,13 +153,30 @@ def make_encode(encoder: nn.Module, bf16: bool):
     return encode
 
 
-def make_planner(cfg: DictConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int) -> MPPIPlanner:
+def make_planner(
+    cfg: DictConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int
+) -> MPPIPlanner:
     predictor.eval()
-    env = LatentGoalEnv(predictor, planning_distance, latent_dim=cfg.model.latent_dim, action_dim=2,
-                        action_bound=wall.get_preset(cfg.task.preset).max_norm)
-    overrides = {k: cfg.planner[k] for k in ("num_samples", "horizon", "iterations") if cfg.planner[k] is not None}
-    return MPPIPlanner(env, cfg.planner.preset, seed=seed, replan_every=cfg.eval.replan_every,
-                       predictor_dtype=torch.bfloat16 if cfg.planner.bf16 else None, **overrides)
+    env = LatentGoalEnv(
+        predictor,
+        planning_distance,
+        latent_dim=cfg.model.latent_dim,
+        action_dim=2,
+        action_bound=wall.get_preset(cfg.task.preset).max_norm,
+    )
+    overrides = {
+        k: cfg.planner[k]
+        for k in ("num_samples", "horizon", "iterations")
+        if cfg.planner[k] is not None
+    }
+    return MPPIPlanner(
+        env,
+        cfg.planner.preset,
+        seed=seed,
+        replan_every=cfg.eval.replan_every,
+        predictor_dtype=torch.bfloat16 if cfg.planner.bf16 else None,
+        **overrides,
+    )
 
 
 # ------------------------------------------------------------------------------------ files

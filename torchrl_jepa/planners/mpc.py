@@ -49,14 +49,16 @@ class MPCResult:
         n, k = len(self.success), int(self.success.sum())
         lo, hi = wilson_interval(k, n)
         steps = self.steps_to_success[self.success].float()
-        executed = torch.where(self.success, self.steps_to_success, torch.tensor(self.episode_steps)).sum()
+        executed = torch.where(
+            self.success, self.steps_to_success, torch.tensor(self.episode_steps)
+        ).sum()
         return {
             "success_rate": k / n,
             "success_ci95_low": lo,
             "success_ci95_high": hi,
             "episodes": n,
             "mean_final_distance": float(self.final_distance.mean()),
-            "mean_steps_to_success": float(steps.mean()) if k else float("nan"),
+            "mean_steps_to_success": float(steps.mean()) if k else None,
             "plan_seconds_per_step": self.plan_seconds / max(1, int(executed)),
             "planner_calls": self.planner_calls,
         }
@@ -106,7 +108,12 @@ def evaluate_wall(
     bar = tqdm(total=episodes * steps, desc=f"MPC {preset}", unit="step", disable=not progress)
     for s in range(0, episodes, chunk):
         sl = slice(s, s + chunk)
-        env = WallBatchEnv(len(layouts[sl]), preset=p.name, episode_length=steps, success_threshold=success_threshold)
+        env = WallBatchEnv(
+            len(layouts[sl]),
+            preset=p.name,
+            episode_length=steps,
+            success_threshold=success_threshold,
+        )
         td = env.reset_to(layouts[sl], start[sl], goal[sl])
         e = td.batch_size[0]
         z_goal = encode(td["goal_pixels"])
@@ -118,11 +125,18 @@ def evaluate_wall(
             if t % replan_every == 0:
                 tic = time.perf_counter()
                 z = encode(td["pixels"])
-                plan = planner.plan(z, z_goal, horizon=min(planner.horizon, steps - t), prev_plan=plan,
-                                    shift=replan_every)
+                plan = planner.plan(
+                    z,
+                    z_goal,
+                    horizon=min(planner.horizon, steps - t),
+                    prev_plan=plan,
+                    shift=replan_every,
+                )
                 plan_seconds += time.perf_counter() - tic
                 calls += 1
-            action = plan[:, t % replan_every] if t % replan_every < plan.shape[1] else torch.zeros(e, 2)
+            action = (
+                plan[:, t % replan_every] if t % replan_every < plan.shape[1] else torch.zeros(e, 2)
+            )
             action = torch.where(done[:, None], torch.zeros_like(action), action)  # finished: stay
             td = env.step(td.set("action", action))["next"]
             hit = td["is_success"].reshape(-1) & ~done

@@ -1,6 +1,8 @@
 # @package _global_
 # Seconds: tiny data, tiny model, a few steps, 2 evaluation episodes (tests).
 scale_name: smoke
+task:
+  episode_length: 24
 data:
   num_trajectories: 16
 model:

@@ -1,0 +1,197 @@
+"""The main recipe end to end at smoke scale, resume after SIGKILL, and config validation."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "recipes" / "offline_vf_jepa.py"
+CONFIG_DIR = str(ROOT / "recipes" / "config")
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from torchrl_jepa.approaches import APPROACHES  # noqa: E402
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name="offline_vf_jepa", overrides=list(overrides))
+
+
+def _run_in_process(overrides):
+    import offline_vf_jepa
+
+    return offline_vf_jepa.main(_compose(*overrides))
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("recipe-data")
+
+
+def _check_outputs(run_dir: Path, approach: str, task: str):
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["approach"] == approach and metrics["task"] == task
+    mpc = metrics["mpc"]
+    assert mpc["episodes"] == 2 and 0.0 <= mpc["success_rate"] <= 1.0
+    assert mpc["success_ci95_low"] <= mpc["success_rate"] <= mpc["success_ci95_high"]
+    assert mpc["mean_final_distance"] >= 0
+    assert set(metrics["value_quality"]) >= {
+        "spearman",
+        "pearson",
+        "spearman_cross",
+        "pearson_cross",
+    }
+    assert set(metrics["seconds"]) >= {"data", "train", "eval", "value_quality", "plots"}
+    for name in ("trajectories", "value_landscape", "training_curves"):
+        assert (run_dir / "plots" / f"{name}.png").read_bytes()[:8] == PNG
+    assert (run_dir / "checkpoints" / "last.pt").stat().st_size > 0
+    assert (run_dir / "logs").is_dir()
+
+
+@pytest.mark.parametrize("task", ["ws", "wb"])
+@pytest.mark.parametrize("approach", list(APPROACHES))
+def test_every_approach_runs_end_to_end_at_smoke_scale(approach, task, data_root, tmp_path):
+    run_dir = tmp_path / "run"
+    metrics = _run_in_process(
+        [
+            f"task={task}",
+            f"approach={approach}",
+            "scale=smoke",
+            "logger=csv",
+            f"run_dir={run_dir}",
+            f"data.root={data_root}",
+        ]
+    )
+    assert metrics["budget"]["train_steps"] == (8 if APPROACHES[approach].sep else 4)
+    _check_outputs(run_dir, approach, task)
+
+
+def test_finished_run_is_reported_not_redone(data_root, tmp_path, capsys):
+    overrides = [
+        "scale=smoke",
+        "logger=none",
+        f"run_dir={tmp_path / 'run'}",
+        f"data.root={data_root}",
+    ]
+    first = _run_in_process(overrides)
+    mtime = (tmp_path / "run" / "metrics.json").stat().st_mtime_ns
+    second = _run_in_process(overrides)
+    assert second["mpc"] == first["mpc"]
+    assert (tmp_path / "run" / "metrics.json").stat().st_mtime_ns == mtime
+    assert "finished run found" in capsys.readouterr().out
+
+
+def test_wandb_offline_logger(data_root, tmp_path):
+    run_dir = tmp_path / "run"
+    _run_in_process(
+        [
+            "scale=smoke",
+            "logger=wandb",
+            f"run_dir={run_dir}",
+            f"data.root={data_root}",
+            "eval.plots=false",
+        ]
+    )
+    assert list(run_dir.glob("wandb/offline-run-*")), (
+        "an offline wandb run is written in the run directory"
+    )
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_matches_an_uninterrupted_run(data_root, tmp_path):
+    common = [
+        sys.executable,
+        str(RECIPE),
+        "scale=smoke",
+        "approach=VF_pred",
+        "logger=csv",
+        f"data.root={data_root}",
+        "train.steps=30",
+        "train.checkpoint_every=5",
+        "eval.plots=false",
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    reference = tmp_path / "reference"
+    subprocess.run(
+        [*common, f"run_dir={reference}"], check=True, env=env, capture_output=True, timeout=600
+    )
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [*common, f"run_dir={killed}"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    ckpt = killed / "checkpoints" / "last.pt"
+    deadline = time.time() + 300
+    while not ckpt.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "metrics.json").exists(), "the run was killed before finishing"
+    resumed = subprocess.run(
+        [*common, f"run_dir={killed}"],
+        check=True,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert "resuming from" in resumed.stdout
+    a = json.loads((reference / "metrics.json").read_text())
+    b = json.loads((killed / "metrics.json").read_text())
+    assert a["final_train"] == b["final_train"]
+    untimed = lambda m: {k: v for k, v in m.items() if k != "plan_seconds_per_step"}  # noqa: E731
+    assert untimed(a["mpc"]) == untimed(b["mpc"]) and a["value_quality"] == b["value_quality"]
+    assert b["budget"]["train_steps"] == 30 and len(b["final_train"]) > 0  # VF_pred is joint
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("train.steps=-3", "train.steps must be >= 0, got -3"),
+        ("train.expectile=1.2", r"train.expectile must lie in \(0, 1\), got 1.2"),
+        ("train.gamma=0", r"train.gamma must lie in \(0, 1\), got 0"),
+        ("model.encoder=huge", "model.encoder='huge'"),
+        ("eval.episodes=0", "eval.episodes must be >= 1, got 0"),
+    ],
+)
+def test_bad_config_values_fail_before_any_work(override, message, tmp_path):
+    from utils import validate_config
+
+    cfg = _compose("scale=smoke", override, f"run_dir={tmp_path}", f"data.root={tmp_path / 'data'}")
+    with pytest.raises(ValueError, match=message):
+        validate_config(cfg)
+    assert not (tmp_path / "data").exists()
+
+
+def test_unknown_approach_or_task_and_wrong_dataset_fail_clearly(data_root, tmp_path):
+    for override, message in (("approach=VFquasi", "approach"), ("task=maze9", "task")):
+        result = subprocess.run(
+            [sys.executable, str(RECIPE), override, f"run_dir={tmp_path}/x"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert (
+            result.returncode != 0
+            and message in result.stderr
+            and "Available options" in result.stderr
+        )
+    # a cached dataset of the wrong task
+    from utils import dataset_path, make_dataset
+
+    cfg = _compose("scale=smoke", "task=ws", f"data.root={tmp_path}")
+    wb_cfg = _compose("scale=smoke", "task=wb", f"data.root={tmp_path}")
+    make_dataset(wb_cfg, progress=False)
+    dataset_path(wb_cfg).rename(dataset_path(cfg))
+    with pytest.raises(ValueError, match="is of preset 'wb', but task='ws'"):
+        make_dataset(cfg, progress=False)

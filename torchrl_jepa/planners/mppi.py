@@ -1,0 +1,516 @@
+"""MPPI planning in a JEPA latent space, as a TorchRL ``MPCPlannerBase`` (paper §4.2, appendix).
+
+Per call and per problem, with mean plan ``U [H, A]`` and std ``s [H, A]`` (``Σ = diag(s²)``):
+
+1. warm start: ``U`` = the previous plan shifted by the number of executed steps and padded at the
+   end (zeros, or its last action); a fresh ``U = 0`` without a previous plan. ``s`` starts at the
+   configured noise std every call.
+2. ``I`` iterations of: ``K`` candidates ``a_k = proj(U + s * ε_k)``, ``ε_k ~ N(0, I)``, projected
+   onto the action set (norm ball); imagined through :meth:`LatentGoalEnv.imagine`; cost
+   ``c_k = Σ_t d(z_{t+1}, z_g)`` (or the terminal distance only, or a discounted sum); weights
+   ``w = softmax(-(c - min c) / λ)`` (optionally over the ``top_k`` best only); ``U ← Σ_k w_k a_k``
+   and ``s ← clamp(sqrt(Σ_k w_k (a_k - U)²), min_std, max_std)``.
+3. returns the full ``U`` (the plan); its first action is the MPC action.
+
+Differences from ``torchrl.modules.MPPIPlanner`` (see the torchrl notes §1): max-subtracted softmax
+(no NaN for costs of any size), warm start, min/max std, noise in the action set's units, no
+autograd graph, a fused imagination loop without TensorDicts, batched over problems in bounded
+row chunks, an optional bf16 predictor and an explicit ``torch.Generator``.
+
+Noise: PLDM (and so the paper's "standard deviation 12" and "5") sets ``Σ = noise_sigma · I``, i.e.
+``noise_sigma`` is a **variance** in PLDM's *normalised* action units. :class:`MPPIConfig` keeps the
+paper's number as ``noise_sigma`` and converts it to a std in env units with ``action_scale``
+(the env-unit size of one normalised action unit)::
+
+    std = sqrt(noise_sigma) * action_scale          (unless noise_std, in env units, is given)
+
+Wall: PLDM z-scores actions, per-axis action std ≈ 0.75 px for WS (norms ~ N(1, 0.4)) and ≈ 1.5 px
+for WB (norms ~ N(2, 0.8)), so ``std = sqrt(12) * 0.75 ≈ 2.6 px`` (WS, bound 1.8 px) and
+``sqrt(12) * 1.5 ≈ 5.2 px`` (WB, bound 3.6 px). Maze: raw units (PLDM's maze normaliser is the
+identity), ``std = sqrt(5) ≈ 2.24`` against an action bound of 1.
+
+Determinism: all sampling uses one ``torch.Generator`` (the planner's, or the one passed to
+:meth:`MPPIPlanner.plan`). Noise is drawn problem by problem, so planning ``E`` problems in one
+call gives exactly the plans of ``E`` consecutive single-problem calls that share the generator,
+whatever the chunking; the first problem of a batch gets the plan of a single call with the same
+seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.modules.planners.common import MPCPlannerBase
+
+from torchrl_jepa.envs.latent import LatentGoalEnv
+
+__all__ = [
+    "COST_MODES",
+    "MAZE",
+    "MPPIConfig",
+    "MPPIPlanner",
+    "PAD_MODES",
+    "PRESETS",
+    "WALL_WB",
+    "WALL_WS",
+    "get_config",
+    "shift_plan",
+]
+
+COST_MODES = ("sum", "terminal", "discounted")
+PAD_MODES = ("zero", "last")
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI settings. Sizes in samples/steps; stds in the env's action units.
+
+    Attributes:
+        num_samples: K candidate sequences per problem and iteration.
+        horizon: default planning horizon H (``plan(horizon=...)`` overrides it per call).
+        temperature: λ > 0 of ``softmax(-(c - min c) / λ)``; smaller is greedier.
+        iterations: I MPPI iterations per replan (PLDM and the paper: 1).
+        noise_sigma: PLDM's ``noise_sigma``, the noise **variance** in normalised action units
+            (the paper's "standard deviation 12" / "5"). Converted with ``action_scale``.
+        noise_std: the noise std directly in env units (exclusive with ``noise_sigma``).
+        action_scale: env units per normalised action unit (used with ``noise_sigma``, or as the
+            std when neither noise field is set).
+        min_std, max_std: clamp of the std after each iteration (and of the initial std);
+            ``max_std=None`` means the initial std.
+        top_k: weight only the ``top_k`` lowest-cost candidates (``None``: all, classic MPPI).
+        cost: ``"sum"`` (Σ_t d(z_t, g), PLDM/paper), ``"terminal"`` (d(z_H, g)) or
+            ``"discounted"`` (Σ_t discount^t d(z_t, g)).
+        discount: factor of ``"discounted"`` costs, in (0, 1].
+        control_cost: add the MPPI perturbation cost ``λ Σ_t U_t·ε_t / s_t²`` (PLDM's
+            ``pytorch_mppi`` has it; off by default).
+        pad: how the shifted warm-start plan is padded: ``"zero"`` or ``"last"`` (repeat the
+            last kept action).
+        chunk_size: rows (problems × samples) imagined per chunk; 2000-4000 is best on CPU.
+        episode_steps: evaluation length for the MPC loop (informational, not used here).
+        replan_every: steps executed per plan in the MPC loop (informational; pass as ``shift``).
+        name: preset name.
+    """
+
+    num_samples: int = 200
+    horizon: int = 32
+    temperature: float = 0.005
+    iterations: int = 1
+    noise_sigma: float | None = None
+    noise_std: float | None = None
+    action_scale: float = 1.0
+    min_std: float = 0.05
+    max_std: float | None = None
+    top_k: int | None = None
+    cost: str = "sum"
+    discount: float = 1.0
+    control_cost: bool = False
+    pad: str = "zero"
+    chunk_size: int = 4096
+    episode_steps: int | None = None
+    replan_every: int = 1
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        def positive_int(name: str) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+
+        for name in ("num_samples", "horizon", "iterations", "chunk_size", "replan_every"):
+            positive_int(name)
+        if self.episode_steps is not None:
+            positive_int("episode_steps")
+        if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
+            raise ValueError(f"temperature must be > 0, got {self.temperature!r}")
+        if self.noise_sigma is not None and self.noise_std is not None:
+            raise ValueError("give noise_sigma (PLDM variance) or noise_std, not both")
+        if self.noise_sigma is not None and not self.noise_sigma > 0:
+            raise ValueError(f"noise_sigma (a variance) must be > 0, got {self.noise_sigma}")
+        if self.noise_std is not None and not self.noise_std > 0:
+            raise ValueError(f"noise_std must be > 0, got {self.noise_std}")
+        if not self.action_scale > 0:
+            raise ValueError(f"action_scale must be > 0, got {self.action_scale}")
+        if not self.min_std >= 0:
+            raise ValueError(f"min_std must be >= 0, got {self.min_std}")
+        if self.max_std is not None and not self.max_std >= self.min_std:
+            raise ValueError(f"max_std ({self.max_std}) must be >= min_std ({self.min_std})")
+        if self.top_k is not None:
+            positive_int("top_k")
+            if self.top_k > self.num_samples:
+                raise ValueError(
+                    f"top_k ({self.top_k}) must be <= num_samples ({self.num_samples})"
+                )
+        if self.cost not in COST_MODES:
+            raise ValueError(f"cost must be one of {COST_MODES}, got {self.cost!r}")
+        if not 0 < self.discount <= 1:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount}")
+        if self.pad not in PAD_MODES:
+            raise ValueError(f"pad must be one of {PAD_MODES}, got {self.pad!r}")
+
+    @property
+    def init_std(self) -> float:
+        """Initial noise std in env units (before the ``[min_std, max_std]`` clamp)."""
+        if self.noise_std is not None:
+            return float(self.noise_std)
+        if self.noise_sigma is not None:
+            return math.sqrt(self.noise_sigma) * self.action_scale
+        return float(self.action_scale)
+
+    @property
+    def std_bounds(self) -> tuple[float, float]:
+        """``(min_std, max_std)`` with ``max_std=None`` resolved to the initial std."""
+        hi = self.init_std if self.max_std is None else float(self.max_std)
+        return float(self.min_std), max(hi, float(self.min_std))
+
+    def replace(self, **changes) -> MPPIConfig:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+#: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96, 200 steps.
+WALL_WS = MPPIConfig(
+    name="wall_ws",
+    num_samples=2000,
+    horizon=96,
+    temperature=0.005,
+    noise_sigma=12.0,
+    action_scale=0.75,
+    episode_steps=200,
+    replan_every=1,
+)
+#: Paper, Wall-WB: as WS with horizon 64 and 64 steps; actions twice as large (scale 1.5 px).
+WALL_WB = WALL_WS.replace(name="wall_wb", horizon=64, episode_steps=64, action_scale=1.5)
+#: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100, 200
+#: steps; PLDM replans every 4 steps in the maze.
+MAZE = MPPIConfig(
+    name="maze",
+    num_samples=500,
+    horizon=100,
+    temperature=0.0025,
+    noise_sigma=5.0,
+    action_scale=1.0,
+    episode_steps=200,
+    replan_every=4,
+)
+PRESETS: dict[str, MPPIConfig] = {c.name: c for c in (WALL_WS, WALL_WB, MAZE)}
+
+
+def get_config(config: MPPIConfig | str | None = None, **overrides) -> MPPIConfig:
+    """An :class:`MPPIConfig` from a preset name, a config or the defaults, with overrides."""
+    if config is None:
+        config = MPPIConfig()
+    elif isinstance(config, str):
+        if config not in PRESETS:
+            raise ValueError(f"unknown MPPI preset {config!r}; valid presets: {sorted(PRESETS)}")
+        config = PRESETS[config]
+    elif not isinstance(config, MPPIConfig):
+        raise TypeError(f"config must be an MPPIConfig, a preset name or None, got {config!r}")
+    return config.replace(**overrides) if overrides else config
+
+
+def shift_plan(
+    prev_plan: torch.Tensor, shift: int, horizon: int, pad: str = "zero"
+) -> torch.Tensor:
+    """Warm-start mean: drop the ``shift`` executed steps, then cut or pad to ``horizon``.
+
+    Args:
+        prev_plan: float [..., H', A], the previous mean plan (its step 0 was executed first).
+        shift: number of steps executed since that plan was made (>= 0).
+        horizon: length H of the new plan.
+        pad: ``"zero"`` pads with zeros; ``"last"`` repeats the last kept action (or the last
+            action of ``prev_plan`` when nothing is kept).
+
+    Returns:
+        float [..., H, A]: ``out[..., t, :] = prev_plan[..., t + shift, :]`` where that exists.
+    """
+    if shift < 0:
+        raise ValueError(f"shift must be >= 0, got {shift}")
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    if pad not in PAD_MODES:
+        raise ValueError(f"pad must be one of {PAD_MODES}, got {pad!r}")
+    kept = prev_plan[..., shift : shift + horizon, :]
+    missing = horizon - kept.shape[-2]
+    if missing == 0:
+        return kept.clone()
+    if pad == "zero" or prev_plan.shape[-2] == 0:
+        filler = prev_plan.new_zeros((*prev_plan.shape[:-2], missing, prev_plan.shape[-1]))
+    else:
+        last = kept[..., -1:, :] if kept.shape[-2] else prev_plan[..., -1:, :]
+        filler = last.expand(*last.shape[:-2], missing, last.shape[-1])
+    return torch.cat([kept, filler], dim=-2)
+
+
+def mppi_weights(costs: torch.Tensor, temperature: float, top_k: int | None = None) -> torch.Tensor:
+    """NaN-safe MPPI weights ``softmax(-(c - min c) / λ)`` over the last dim.
+
+    NaN costs count as +inf (weight 0); ``top_k`` keeps only the ``top_k`` lowest costs; a row
+    whose costs are all +inf/NaN gets uniform weights.
+    """
+    c = torch.nan_to_num(costs.float(), nan=math.inf, posinf=math.inf)
+    c = c.clamp_min(-torch.finfo(c.dtype).max)  # -inf -> most negative finite
+    if top_k is not None and top_k < c.shape[-1]:
+        idx = c.topk(top_k, dim=-1, largest=False).indices
+        keep = torch.zeros_like(c, dtype=torch.bool).scatter_(-1, idx, True)
+        c = torch.where(keep, c, torch.full_like(c, math.inf))
+    cmin = c.amin(-1, keepdim=True)
+    logits = -(c - cmin) / temperature
+    logits = torch.where(torch.isfinite(cmin), logits, torch.zeros_like(logits))
+    return torch.softmax(logits, dim=-1)
+
+
+class MPPIPlanner(MPCPlannerBase):
+    """MPPI over a :class:`~torchrl_jepa.envs.latent.LatentGoalEnv`, usable as a TorchRL policy.
+
+    Args:
+        env: the imagination env (predictor + planning distance + action bound).
+        config: an :class:`MPPIConfig`, a preset name (``"wall_ws"``, ``"wall_wb"``, ``"maze"``)
+            or ``None`` (defaults).
+        seed: seed of the planner's generator (``None``: a random seed).
+        generator: use this ``torch.Generator`` instead (exclusive with ``seed``).
+        action_key: where :meth:`forward` writes the first action.
+        plan_key: where :meth:`forward` writes the full mean plan ``[..., H, A]`` and reads the
+            previous one for the warm start.
+        shift: steps executed between two :meth:`forward` calls (1 for ``env.rollout``).
+        predictor_dtype: if given (e.g. ``torch.bfloat16``), switches the env to a planning copy
+            of the predictor in that dtype (:meth:`LatentGoalEnv.set_predictor_dtype`).
+        **overrides: :class:`MPPIConfig` fields replacing those of ``config``.
+
+    As a policy: ``planner(td)`` reads ``"latent"``, ``"goal_latent"`` (and ``"proprio"``) with
+    any batch dims ``[*B]``, warm-starts from ``td[plan_key]`` if present (rows with
+    ``td["is_init"]`` True start fresh), and writes ``td["action"] [*B, A]`` (the first action of
+    the plan) and ``td[plan_key] [*B, H, A]``. ``env.rollout(n, planner)`` carries the plan from
+    one step to the next. For closed-loop evaluation with several executed steps per plan, call
+    :meth:`plan` directly.
+
+    Example:
+        >>> planner = MPPIPlanner(env, "wall_wb", num_samples=200, horizon=32, seed=0)
+        >>> plan = planner.plan(z, z_goal)                        # [E, 32, 2]
+        >>> plan = planner.plan(z2, z_goal, prev_plan=plan, shift=4, horizon=28)
+    """
+
+    def __init__(
+        self,
+        env: LatentGoalEnv,
+        config: MPPIConfig | str | None = None,
+        *,
+        seed: int | None = None,
+        generator: torch.Generator | None = None,
+        action_key: NestedKey = "action",
+        plan_key: NestedKey = "plan",
+        shift: int = 1,
+        predictor_dtype: torch.dtype | None = None,
+        **overrides,
+    ) -> None:
+        if not callable(getattr(env, "imagine", None)):
+            raise TypeError(f"env must provide imagine() (a LatentGoalEnv), got {type(env)}")
+        super().__init__(env, action_key=action_key)
+        self.config = get_config(config, **overrides)
+        self.action_key = action_key
+        self.plan_key = plan_key
+        self.out_keys = [action_key, plan_key]
+        if shift < 0:
+            raise ValueError(f"shift must be >= 0, got {shift}")
+        self.shift = int(shift)
+        if predictor_dtype is not None:
+            env.set_predictor_dtype(predictor_dtype)
+        if generator is not None and seed is not None:
+            raise ValueError("give seed or generator, not both")
+        if generator is None:
+            generator = torch.Generator(device=env.device)
+            if seed is None:
+                generator.seed()
+            else:
+                generator.manual_seed(int(seed))
+        self.generator = generator
+
+    # ------------------------------------------------------------------ configuration
+    def set_seed(self, seed: int) -> None:
+        """Reseed the planner's generator."""
+        self.generator.manual_seed(int(seed))
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def num_samples(self) -> int:
+        return self.config.num_samples
+
+    # ------------------------------------------------------------------ planning
+    @torch.no_grad()
+    def plan(
+        self,
+        z: torch.Tensor,
+        goal: torch.Tensor,
+        horizon: int | None = None,
+        prev_plan: torch.Tensor | None = None,
+        shift: int = 1,
+        generator: torch.Generator | None = None,
+        return_info: bool = False,
+    ) -> torch.Tensor | tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Plan E problems at once.
+
+        Args:
+            z: float [E, S] current states (``S = latent_dim + proprio_dim``: the latent, with
+                the proprioception concatenated when the env has it), or [S] for one problem.
+            goal: float [E, D] goal latents, or [D] (shared by all problems).
+            horizon: plan length H (default: ``config.horizon``); may change from call to call,
+                e.g. ``min(H, steps left)``.
+            prev_plan: float [E, H', A], the plan returned by the previous call for the same
+                problems (or None: start from zeros). Any H'.
+            shift: steps of ``prev_plan`` executed since it was made (the MPC's ``replan_every``);
+                the warm start is ``prev_plan[:, shift:]`` padded to H (``config.pad``).
+            generator: sampling generator for this call (default: the planner's).
+            return_info: also return diagnostics.
+
+        Returns:
+            float32 [E, H, A] mean plans inside the action set (``[H, A]`` for unbatched ``z``);
+            execute ``plan[:, :shift]`` and call again with ``prev_plan=plan``. With
+            ``return_info``, also a dict of ``"std"`` [E, H, A], ``"min_cost"`` [E] (best sample),
+            ``"expected_cost"`` [E] (weighted mean sample cost) and ``"ess"`` [E] (effective
+            sample size ``1 / Σ w²``) of the last iteration.
+        """
+        cfg, env = self.config, self.env
+        horizon = cfg.horizon if horizon is None else horizon
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        if isinstance(shift, bool) or not isinstance(shift, int) or shift < 0:
+            raise ValueError(f"shift must be an int >= 0, got {shift!r}")
+        unbatched = z.ndim == 1
+        if unbatched:
+            z = z[None]
+            if prev_plan is not None and prev_plan.ndim == 2:
+                prev_plan = prev_plan[None]
+        if z.ndim != 2 or z.shape[-1] != env.state_dim:
+            raise ValueError(
+                f"z must have shape [E, {env.state_dim}] (latent_dim {env.latent_dim} + "
+                f"proprio_dim {env.proprio_dim}), got {list(z.shape)}"
+            )
+        e, a_dim = z.shape[0], env.action_dim
+        if goal.ndim not in (1, 2) or goal.shape[-1] != env.latent_dim:
+            raise ValueError(
+                f"goal latent must have shape [E, {env.latent_dim}] or [{env.latent_dim}], "
+                f"got {list(goal.shape)}"
+            )
+        if goal.ndim == 1 or goal.shape[0] == 1:
+            goal = goal.reshape(1, -1).expand(e, -1)
+        if goal.shape[0] != e:
+            raise ValueError(f"goal has {goal.shape[0]} rows for {e} problems")
+        if prev_plan is not None:
+            if prev_plan.ndim != 3 or prev_plan.shape[0] != e or prev_plan.shape[-1] != a_dim:
+                raise ValueError(
+                    f"prev_plan must have shape [{e}, H', {a_dim}], got {list(prev_plan.shape)}"
+                )
+            mean0 = shift_plan(prev_plan.float(), shift, horizon, cfg.pad)
+        else:
+            mean0 = z.new_zeros((e, horizon, a_dim), dtype=torch.float32)
+        mean0 = env.project_action(mean0.to(z.device))
+        gen = self.generator if generator is None else generator
+        z, goal = z.float(), goal.float()
+
+        per_chunk = max(1, cfg.chunk_size // cfg.num_samples)
+        plans, infos = [], []
+        for s in range(0, e, per_chunk):
+            sl = slice(s, s + per_chunk)
+            plan_c, info_c = self._optimize(z[sl], goal[sl], mean0[sl], gen)
+            plans.append(plan_c)
+            infos.append(info_c)
+        plan = torch.cat(plans, 0)
+        info = {k: torch.cat([i[k] for i in infos], 0) for k in infos[0]}
+        if unbatched:
+            plan = plan[0]
+            info = {k: v[0] for k, v in info.items()}
+        return (plan, info) if return_info else plan
+
+    def _optimize(
+        self, z: torch.Tensor, goal: torch.Tensor, mean: torch.Tensor, gen: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """MPPI iterations for one chunk of e problems: z [e, S], goal [e, D], mean [e, H, A]."""
+        cfg, env = self.config, self.env
+        e, horizon, a_dim = mean.shape
+        k, n_iter = cfg.num_samples, cfg.iterations
+        lo, hi = cfg.std_bounds
+        std = torch.full_like(mean, cfg.init_std).clamp_(lo, hi)
+        noise = torch.empty((e, n_iter, k, horizon, a_dim), device=mean.device)
+        for j in range(e):  # problem by problem: batched == sequential single-problem calls
+            noise[j].normal_(generator=gen)
+        z_rows = z[:, None].expand(e, k, z.shape[-1]).reshape(e * k, -1)
+        g_rows = goal[:, None].expand(e, k, goal.shape[-1]).reshape(e * k, -1)
+        if cfg.cost == "discounted":
+            step_w = cfg.discount ** torch.arange(horizon, device=mean.device, dtype=torch.float32)
+        for i in range(n_iter):
+            eps = std[:, None] * noise[:, i]
+            actions = env.project_action(mean[:, None] + eps)  # [e, K, H, A]
+            step_costs = env.imagine(
+                z_rows, actions.reshape(e * k, horizon, a_dim), g_rows, chunk_size=cfg.chunk_size
+            ).view(e, k, horizon)
+            if cfg.cost == "sum":
+                costs = step_costs.sum(-1)
+            elif cfg.cost == "terminal":
+                costs = step_costs[..., -1]
+            else:
+                costs = (step_costs * step_w).sum(-1)
+            if cfg.control_cost:
+                eps = actions - mean[:, None]
+                ctrl = (mean[:, None] * eps / std[:, None].pow(2).clamp_min(1e-12)).sum((-1, -2))
+                costs = costs + cfg.temperature * ctrl
+            w = mppi_weights(costs, cfg.temperature, cfg.top_k)  # [e, K]
+            new_mean = torch.einsum("ek,ekha->eha", w, actions)
+            var = torch.einsum("ek,ekha->eha", w, (actions - new_mean[:, None]).pow(2))
+            mean = env.project_action(new_mean)
+            std = var.clamp_min(0).sqrt().clamp_(lo, hi)
+        finite = torch.nan_to_num(costs, nan=math.inf)
+        info = {
+            "std": std,
+            "min_cost": finite.amin(-1),
+            "expected_cost": (w * torch.nan_to_num(costs, nan=0.0, posinf=0.0)).sum(-1),
+            "ess": 1.0 / w.pow(2).sum(-1),
+        }
+        return mean, info
+
+    # ------------------------------------------------------------------ TorchRL policy API
+    def _plan_td(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        env = self.env
+        state, goal = env._state_from_td(td)
+        batch = td.batch_size
+        if state.shape[:-1] != batch or goal.shape[:-1] != batch:
+            raise ValueError(
+                f"latent and goal_latent must have the td's batch dims {list(batch)}, got "
+                f"{list(state.shape)} and {list(goal.shape)}"
+            )
+        state = state.reshape(-1, state.shape[-1])
+        goal = goal.reshape(-1, goal.shape[-1])
+        prev = td.get(self.plan_key, None)
+        if prev is not None:
+            prev = prev.reshape(-1, *prev.shape[len(batch) :])
+            is_init = td.get("is_init", None)
+            if is_init is not None:  # episodes that were just reset start without warm start
+                prev = torch.where(is_init.reshape(-1, 1, 1), torch.zeros_like(prev), prev)
+        plan = self.plan(state, goal, prev_plan=prev, shift=self.shift)
+        plan = plan.reshape(*batch, *plan.shape[1:])
+        return plan[..., 0, :], plan
+
+    def planning(self, td: TensorDictBase) -> torch.Tensor:
+        """First action of the plan for every problem of ``td`` (``[*B, A]``)."""
+        return self._plan_td(td)[0]
+
+    def forward(
+        self,
+        tensordict: TensorDictBase,
+        tensordict_out: TensorDictBase | None = None,
+        **kwargs,
+    ) -> TensorDictBase:
+        """Write ``action_key`` ``[*B, A]`` and ``plan_key`` ``[*B, H, A]`` into the td."""
+        if "params" in kwargs or "vmap" in kwargs:
+            raise ValueError("MPPIPlanner does not support functional calls (params / vmap)")
+        action, plan = self._plan_td(tensordict)
+        action = self.action_spec.project(action)
+        out = tensordict if tensordict_out is None else tensordict_out
+        out.set(self.action_key, action)
+        out.set(self.plan_key, plan)
+        return out
