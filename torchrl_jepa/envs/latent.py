@@ -18,8 +18,10 @@ overridden as in ``DreamerEnv`` (imagined episodes never end), so rollouts pay n
 
 Fast path: :meth:`LatentGoalEnv.imagine` rolls ``N`` action sequences through the predictor and
 returns the per-step distances ``[N, H]`` without any TensorDict in the loop, in row chunks, under
-``torch.no_grad``; :class:`torchrl_jepa.planners.mppi.MPPIPlanner` uses it. ``_step`` uses the same
-predictor, distance and action projection, so ``env.rollout`` and ``imagine`` agree.
+``torch.no_grad``; :class:`torchrl_jepa.planners.mppi.MPPIPlanner` uses it. Euclidean and squared
+distances are evaluated there with two fused kernels per step (equal to the modules up to float
+rounding); other distances are called once per block of steps. ``_step`` uses the same predictor,
+distance module and action projection, so ``env.rollout`` and ``imagine`` agree.
 
 Actions are in the real env's units (pixels per step for Wall). ``action_bound`` is the bound of
 the action *norm* (``action_norm="l2"``, Wall and PLDM's maze) or of each coordinate
@@ -42,6 +44,8 @@ from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
+from torchrl_jepa.models.distances import EuclideanDistance, SquaredDistance
+
 __all__ = ["ACTION_NORMS", "LatentGoalEnv", "project_actions"]
 
 ACTION_NORMS = ("l2", "inf")
@@ -59,6 +63,20 @@ def project_actions(actions: torch.Tensor, bound: float, norm: str = "l2") -> to
     if norm == "inf":
         return actions.clamp(-bound, bound)
     raise ValueError(f"unknown action norm {norm!r}; valid: {ACTION_NORMS}")
+
+
+def _euclidean_into(x: torch.Tensor, y: torch.Tensor, out: torch.Tensor) -> None:
+    torch.linalg.vector_norm(x - y, dim=-1, out=out)
+
+
+def _squared_into(x: torch.Tensor, y: torch.Tensor, out: torch.Tensor) -> None:
+    torch.linalg.vector_norm(x - y, dim=-1, out=out)
+    out.square_()
+
+
+#: Distances that ``imagine`` evaluates with two fused kernels per step (same values as the
+#: modules up to float rounding; ``_step`` always calls the module itself).
+_FAST_DISTANCES = {EuclideanDistance: _euclidean_into, SquaredDistance: _squared_into}
 
 
 def _shape(t: torch.Tensor) -> list[int]:
@@ -99,8 +117,8 @@ class LatentGoalEnv(ModelBasedEnvBase):
         torch.Size([5, 3, 1])
     """
 
-    #: Size (in floats) of the buffer of predicted latents whose distances ``imagine`` computes
-    #: in one call (32 MiB: 8 steps of 2000 x 512 latents).
+    #: For distances without a fused kernel: size (in floats) of the buffer of predicted latents
+    #: whose distances ``imagine`` computes in one call (32 MiB: 8 steps of 2000 x 512 latents).
     distance_block_elems: int = 2**23
 
     def __init__(
@@ -317,6 +335,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
             )
         if goal.ndim == 1:
             goal = goal[None]
+        goal = goal.float()
         if goal.ndim != 2 or goal.shape[-1] != self.latent_dim or goal.shape[0] not in (1, n):
             raise ValueError(
                 f"goal must have shape [{n}, {self.latent_dim}] (or [1, {self.latent_dim}]), "
@@ -326,23 +345,29 @@ class LatentGoalEnv(ModelBasedEnvBase):
         if chunk < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         horizon = actions.shape[1]
-        costs = torch.empty(n, horizon, dtype=torch.float32, device=z0.device)
         d, dtype = self.latent_dim, self._predictor_dtype
+        fast = _FAST_DISTANCES.get(type(self.distance))
+        # fast distances: per step, on the freshly predicted (cache-hot) latents, written into a
+        # time-major buffer; other distances: once per block of steps (few large calls)
+        costs_t = torch.empty(horizon, n, dtype=torch.float32, device=z0.device)
         for s in range(0, n, chunk):
             z = z0[s : s + chunk]
             rows = z.shape[0]
             a = actions[s : s + chunk]
             if dtype is not None:
                 a = a.to(dtype)  # cast once, not once per step
-            g = (goal if goal.shape[0] == 1 else goal[s : s + chunk])[:, None]  # [rows|1, 1, D]
-            # Distances are computed for blocks of steps at once (few large ops instead of many
-            # small ones per step); the block buffer holds at most ``distance_block_elems`` floats.
+            g = goal if goal.shape[0] == 1 else goal[s : s + chunk]
+            if fast is not None:
+                for t in range(horizon):
+                    z = self._predict(z, a[:, t])
+                    fast(z[:, :d], g, out=costs_t[t, s : s + rows])
+                continue
             block = max(1, min(horizon, self.distance_block_elems // max(1, rows * d)))
-            zbuf = torch.empty(rows, block, d, dtype=torch.float32, device=z0.device)
+            zbuf = torch.empty(block, rows, d, dtype=torch.float32, device=z0.device)
             for t0 in range(0, horizon, block):
                 b = min(block, horizon - t0)
                 for j in range(b):
                     z = self._predict(z, a[:, t0 + j])
-                    zbuf[:, j] = z[:, :d]
-                costs[s : s + rows, t0 : t0 + b] = self.distance(zbuf[:, :b], g)
-        return costs
+                    zbuf[j] = z[:, :d]
+                costs_t[t0 : t0 + b, s : s + rows] = self.distance(zbuf[:b], g[None])
+        return costs_t.t().contiguous()

@@ -1,0 +1,27 @@
+"""MPPI planning on a learned world model and closed-loop MPC evaluation."""
+
+from torchrl_jepa.planners.mpc import MPCResult, evaluate_wall, evaluation_problems
+from torchrl_jepa.planners.mppi import (
+    MAZE,
+    PRESETS,
+    WALL_WB,
+    WALL_WS,
+    MPPIConfig,
+    MPPIPlanner,
+    get_config,
+    shift_plan,
+)
+
+__all__ = [
+    "MAZE",
+    "PRESETS",
+    "WALL_WB",
+    "WALL_WS",
+    "MPCResult",
+    "MPPIConfig",
+    "MPPIPlanner",
+    "evaluate_wall",
+    "evaluation_problems",
+    "get_config",
+    "shift_plan",
+]

@@ -1,0 +1,110 @@
+"""IQE union-length kernels side by side: forward + backward time at the training shapes.
+
+    python benchmarks/bench_iqe.py [--pairs 17408] [--components 64] [--dims 8] [--threads 2]
+
+Kernels (all exact):
+  sweep   sort the 2k endpoints, cumulative coverage (the notes' sweep line)
+  starts  sort the k starts only; union = sum_j relu(y_j - max(x_j, max_{i<j} y_i)) (cummax)
+  pairs   no sort: the same formula with "i before j" decided by pairwise comparisons, O(k^2)
+  network the starts formula with a Batcher sorting network of elementwise min/max/lerp
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+
+def sweep(x, y):
+    w = (x < y).to(x.dtype)
+    pts, order = torch.sort(torch.cat([x, y], -1), -1)
+    cover = torch.cumsum(torch.gather(torch.cat([w, -w], -1), -1, order), -1)[..., :-1]
+    return ((pts[..., 1:] - pts[..., :-1]) * (cover > 0.5).to(x.dtype)).sum(-1)
+
+
+def starts(x, y):
+    y = torch.maximum(x, y)  # empty intervals become [x, x]: no length, never extend the front
+    xs, order = torch.sort(x, -1)
+    ys = torch.gather(y, -1, order)
+    front = torch.cummax(ys, -1).values
+    prev = torch.cat([torch.full_like(front[..., :1], -torch.inf), front[..., :-1]], -1)
+    return torch.relu(ys - torch.maximum(xs, prev)).sum(-1)
+
+
+def pairs(x, y):
+    y = torch.maximum(x, y)
+    k = x.shape[-1]
+    xi, xj = x[..., :, None], x[..., None, :]  # i before j: x_i < x_j, ties broken by index
+    before = (xi < xj) | ((xi == xj) & torch.ones(k, k, dtype=torch.bool).triu(1))
+    prev = torch.where(before, y[..., :, None], torch.full_like(xi, -torch.inf)).amax(-2)
+    return torch.relu(y - torch.maximum(x, prev)).sum(-1)
+
+
+def _batcher(n):
+    pairs, p = [], 1
+    while p < n:
+        k = p
+        while k >= 1:
+            for j in range(k % p, n - k, 2 * k):
+                for i in range(min(k, n - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    return pairs
+
+
+def network(x, y):
+    y = torch.maximum(x, y)
+    k = x.shape[-1]
+    assert k & (k - 1) == 0, "power-of-two dims only"
+    xs = list(x.movedim(-1, 0).contiguous().unbind(0))
+    ys = list(y.movedim(-1, 0).contiguous().unbind(0))
+    for a, b in _batcher(k):
+        swap = (xs[a] > xs[b]).to(x.dtype)
+        xs[a], xs[b] = torch.minimum(xs[a], xs[b]), torch.maximum(xs[a], xs[b])
+        ya, yb = ys[a], ys[b]
+        ys[a], ys[b] = torch.lerp(ya, yb, swap), torch.lerp(yb, ya, swap)
+    total, front = ys[0] - xs[0], ys[0]
+    for j in range(1, k):
+        total = total + torch.relu(ys[j] - torch.maximum(xs[j], front))
+        front = torch.maximum(front, ys[j])
+    return total
+
+
+KERNELS = {"sweep": sweep, "starts": starts, "pairs": pairs, "network": network}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pairs", type=int, default=64 * 16 * 17, help="(state, goal) pairs (B*T*N)")
+    ap.add_argument("--components", type=int, default=64)
+    ap.add_argument("--dims", type=int, default=8)
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    g = torch.Generator().manual_seed(0)
+    shape = (args.pairs, args.components, args.dims)
+    x0, y0 = torch.randn(shape, generator=g), torch.randn(shape, generator=g)
+    ref = sweep(x0.double(), y0.double())
+    times = {}
+    for name, fn in KERNELS.items():
+        assert torch.allclose(fn(x0.double(), y0.double()), ref, atol=1e-9), f"{name} disagrees with sweep"
+        best = []
+        for _ in range(args.reps):
+            x, y = x0.clone().requires_grad_(), y0.clone().requires_grad_()
+            t = time.perf_counter()
+            fn(x, y).sum().backward()
+            best.append(time.perf_counter() - t)
+        times[name] = sorted(best)[len(best) // 2]
+    print(f"IQE forward+backward, {args.pairs} pairs x {args.components} components x {args.dims} dims, "
+          f"{args.threads} threads (median of {args.reps})")
+    for name, t in times.items():
+        print(f"  {name:7s} {t * 1e3:8.1f} ms   speed-up vs sweep {times['sweep'] / t:5.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""Closed-loop MPC evaluation on the real batched Wall env, with oracle world models."""
+
+import pytest
+import torch
+from oracles import GeodesicDistance, PositionDistance, WallDynamics
+
+from torchrl_jepa.envs import wall
+from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.planners.mpc import evaluate_wall, evaluation_problems
+from torchrl_jepa.planners.mppi import MPPIPlanner
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: a second thread only adds synchronisation
+    yield
+    torch.set_num_threads(threads)
+
+
+def oracle_encode(pixels: torch.Tensor) -> torch.Tensor:
+    """Pixels -> (x, y, wall_x, door_y, geodesic from each door corner to this position)."""
+    blob, walls = pixels[:, 0].float(), pixels[:, 1]
+    grid = torch.arange(64, dtype=torch.float32)
+    mass = blob.sum((1, 2))
+    pos = torch.stack([(blob.sum(1) * grid).sum(1) / mass, (blob.sum(2) * grid).sum(1) / mass], -1)
+    inner = walls[:, 1:-1, 1:-1] > 0
+    wall_x = inner.any(1).float().argmax(1) + 2  # first wall column (inner index + 1) + 1
+    door_y = (
+        (~inner[torch.arange(len(pixels)), :, wall_x - 1]).float().argmax(1)
+        + 1
+        + wall.DOOR_HEIGHT // 2
+    )
+    layouts = torch.stack([wall_x, door_y], -1)
+    c2p = wall.geodesic_distance(wall.door_corners(layouts), pos[:, None], layouts[:, None])
+    return torch.cat([pos, layouts.float(), c2p], -1)
+
+
+def _planner(distance, seed=0):
+    env = LatentGoalEnv(
+        WallDynamics(), distance, latent_dim=8, action_bound=wall.PRESETS["wb"].max_norm
+    )
+    return MPPIPlanner(env, "wall_wb", num_samples=200, horizon=16, seed=seed)
+
+
+def test_oracle_encoder_reads_the_state_back():
+    layouts, start, _ = evaluation_problems(50, seed=3)
+    z = oracle_encode(wall.render(start, layouts))
+    assert torch.allclose(z[:, :2], start, atol=0.1)
+    assert torch.equal(z[:, 2:4].long(), layouts)
+
+
+def test_geodesic_oracle_reaches_goals_and_euclidean_gets_stuck():
+    kw = dict(preset="wb", episodes=24, seed=11, replan_every=2, chunk=12, progress=False)
+    geo = evaluate_wall(oracle_encode, _planner(GeodesicDistance()), **kw)
+    euc = evaluate_wall(oracle_encode, _planner(PositionDistance()), **kw)
+    g, e = geo.metrics(), euc.metrics()
+    print(
+        f"MPC oracle on WB, 24 episodes: geodesic {g['success_rate']:.2f}, euclidean {e['success_rate']:.2f}"
+    )
+    assert g["success_rate"] >= 0.9
+    assert e["success_rate"] <= g["success_rate"] - 0.2
+    # metrics and trajectories are well formed
+    assert geo.positions.shape == (24, 65, 2) and geo.layouts.shape == (24, 2)
+    assert g["success_ci95_low"] <= g["success_rate"] <= g["success_ci95_high"]
+    assert (geo.steps_to_success[geo.success] >= 1).all() and (
+        geo.steps_to_success[~geo.success] == -1
+    ).all()
+    assert g["planner_calls"] > 0 and g["plan_seconds_per_step"] > 0
+    i = int(geo.success.nonzero()[0])  # after success the agent stays put
+    k = int(geo.steps_to_success[i])
+    assert torch.equal(
+        geo.positions[i, k:], geo.positions[i, k : k + 1].expand_as(geo.positions[i, k:])
+    )
+    assert (geo.final_distance[geo.success] < 1.41).all()
+    # every visited position is free: the real simulator ran the episodes
+    assert wall.is_free(geo.positions.reshape(-1, 2), geo.layouts.repeat_interleave(65, 0)).all()
+
+
+def test_evaluation_is_deterministic_and_chunking_does_not_matter():
+    kw = dict(preset="wb", episodes=6, seed=2, replan_every=4, progress=False, episode_length=20)
+    a = evaluate_wall(oracle_encode, _planner(GeodesicDistance(), seed=1), chunk=6, **kw)
+    b = evaluate_wall(oracle_encode, _planner(GeodesicDistance(), seed=1), chunk=6, **kw)
+    assert torch.equal(a.positions, b.positions)
+    la, sa, ga = evaluation_problems(10, seed=7)
+    lb, sb, gb = evaluation_problems(10, seed=7)
+    assert torch.equal(la, lb) and torch.equal(sa, sb) and torch.equal(ga, gb)
+    assert not torch.equal(sa, evaluation_problems(10, seed=8)[1])
+
+
+def test_bad_arguments():
+    planner = _planner(GeodesicDistance())
+    with pytest.raises(ValueError, match="episodes must be >= 1"):
+        evaluate_wall(oracle_encode, planner, episodes=0, progress=False)
+    with pytest.raises(ValueError, match="replan_every must be >= 1"):
+        evaluate_wall(oracle_encode, planner, episodes=2, replan_every=0, progress=False)
