@@ -24,9 +24,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[test]"
 	@touch $(STAMP)
 
-# Until the main recipe lands (recipes/offline_vf_jepa.py), the demo generates the WS dataset.
 demo: $(STAMP)
-	$(PY) -m torchrl_jepa.data generate --preset ws --num-trajectories 1000 --seed 0 --out datasets/ws-seed0 --overwrite
+	$(PY) recipes/offline_vf_jepa.py
 
 test: $(STAMP)
 	$(PY) -m pytest

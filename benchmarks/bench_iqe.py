@@ -78,7 +78,9 @@ KERNELS = {"sweep": sweep, "starts": starts, "pairs": pairs, "network": network}
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--pairs", type=int, default=64 * 16 * 17, help="(state, goal) pairs (B*T*N)")
     ap.add_argument("--components", type=int, default=64)
     ap.add_argument("--dims", type=int, default=8)
@@ -92,7 +94,9 @@ def main():
     ref = sweep(x0.double(), y0.double())
     times = {}
     for name, fn in KERNELS.items():
-        assert torch.allclose(fn(x0.double(), y0.double()), ref, atol=1e-9), f"{name} disagrees with sweep"
+        assert torch.allclose(fn(x0.double(), y0.double()), ref, atol=1e-9), (
+            f"{name} disagrees with sweep"
+        )
         best = []
         for _ in range(args.reps):
             x, y = x0.clone().requires_grad_(), y0.clone().requires_grad_()
@@ -100,8 +104,10 @@ def main():
             fn(x, y).sum().backward()
             best.append(time.perf_counter() - t)
         times[name] = sorted(best)[len(best) // 2]
-    print(f"IQE forward+backward, {args.pairs} pairs x {args.components} components x {args.dims} dims, "
-          f"{args.threads} threads (median of {args.reps})")
+    print(
+        f"IQE forward+backward, {args.pairs} pairs x {args.components} components x {args.dims} dims, "
+        f"{args.threads} threads (median of {args.reps})"
+    )
     for name, t in times.items():
         print(f"  {name:7s} {t * 1e3:8.1f} ms   speed-up vs sweep {times['sweep'] / t:5.2f}x")
 

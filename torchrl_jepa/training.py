@@ -20,7 +20,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torchrl.objectives import LossModule, SoftUpdate
+from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
 from tqdm.auto import tqdm
 
 from torchrl_jepa.approaches import Approach, get_approach
@@ -55,7 +55,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     grad_clip: float | None = 1.0
     bf16: bool = False
-    value_target_tau: float = 0.005
+    value_target_tau: float = 1.0
     prediction_target_tau: float = 0.01
     gamma: float | None = None
     expectile: float | None = None
@@ -213,7 +213,13 @@ class WorldModelTrainer:
                     if name == "pred"
                     else self.config.value_target_tau
                 )
-                self.updaters.append(SoftUpdate(loss, tau=tau))
+                # tau = 1: the target is a copy of the online net after every step (stop-gradient)
+                updater = (
+                    HardUpdate(loss, value_network_update_interval=1)
+                    if tau >= 1
+                    else SoftUpdate(loss, tau=tau)
+                )
+                self.updaters.append(updater)
 
     # ---------------------------------------------------------------- training
     @property

@@ -38,7 +38,7 @@ train:
   gamma: null  # null: the paper's (0.98 Euclidean, 0.93 IQE)
   expectile: null  # null: the paper's (0.80 Euclidean, 0.60 IQE)
   num_random_goals: 16
-  value_target_tau: 0.005
+  value_target_tau: 1.0  # 1.0: V_bar is a plain stop-gradient (the paper); HILP uses an EMA, 0.005
   prediction_target_tau: 0.01
   checkpoint_every: 100
   threads: 2

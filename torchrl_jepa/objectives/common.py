@@ -95,10 +95,20 @@ class WindowLoss(LossModule):
 
     def online_latents(self, td: TensorDictBase) -> torch.Tensor:
         """float [B, T+1, D]: ``td[latent]`` if given, else the online encoder's output."""
-        latent = td.get(self.tensor_keys.latent, None)
-        if latent is not None:
-            return latent
-        return self._encode(td, self.encoder_params)
+        z = td.get(self.tensor_keys.latent, None)
+        if z is None:
+            z = self._encode(td, self.encoder_params)
+        key = self.tensor_keys.latent
+        if z.ndim != 3 or z.shape[:2] != td.shape:
+            raise ValueError(
+                f"latents ({key!r} or the encoder output) must have shape [{td.shape[0]}, {td.shape[1]}, D], "
+                f"got {list(z.shape)}"
+            )
+        if not z.is_floating_point():
+            raise TypeError(
+                f"latents ({key!r} or the encoder output) must be floating point, got {z.dtype}"
+            )
+        return z
 
     @torch.no_grad()
     def target_latents(self, td: TensorDictBase) -> torch.Tensor:

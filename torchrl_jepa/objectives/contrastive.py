@@ -191,7 +191,7 @@ class ContrastiveLoss(WindowLoss):
         """Compute ``loss_contrastive`` and its diagnostics on a ``[B, T+1]`` window."""
         self.check_window(tensordict)
         episode, step = self._state_index(tensordict)
-        z = _checked_latents(self.online_latents(tensordict), tensordict, self.tensor_keys.latent)
+        z = self.online_latents(tensordict)
         B, T1, _ = z.shape
         with torch.autocast(device_type=z.device.type, enabled=False):
             z = z.float().reshape(B * T1, -1)
@@ -246,17 +246,3 @@ class ContrastiveLoss(WindowLoss):
             },
             batch_size=[],
         )
-
-
-def _checked_latents(z: torch.Tensor, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
-    """Check that the (given or encoded) latents are float ``[B, T+1, D]``."""
-    if z.ndim != 3 or z.shape[:2] != td.shape:
-        raise ValueError(
-            f"latents ({key!r} or the encoder output) must have shape [{td.shape[0]}, "
-            f"{td.shape[1]}, D], got {list(z.shape)}"
-        )
-    if not z.is_floating_point():
-        raise TypeError(
-            f"latents ({key!r} or the encoder output) must be floating point, got {z.dtype}"
-        )
-    return z

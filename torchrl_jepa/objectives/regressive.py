@@ -132,7 +132,7 @@ class RegressiveLoss(WindowLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute ``loss_regressive`` and ``one_step_distance`` on a ``[B, T+1]`` window."""
         self.check_window(tensordict)
-        z = _checked_latents(self.online_latents(tensordict), tensordict, self.tensor_keys.latent)
+        z = self.online_latents(tensordict)
         with torch.autocast(device_type=z.device.type, enabled=False):
             z = z.float()
             dist = safe_norm(z[:, 1:] - z[:, :-1])  # [B, T]
@@ -144,17 +144,3 @@ class RegressiveLoss(WindowLoss):
             },
             batch_size=[],
         )
-
-
-def _checked_latents(z: torch.Tensor, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
-    """Check that the (given or encoded) latents are float ``[B, T+1, D]``."""
-    if z.ndim != 3 or z.shape[:2] != td.shape:
-        raise ValueError(
-            f"latents ({key!r} or the encoder output) must have shape [{td.shape[0]}, "
-            f"{td.shape[1]}, D], got {list(z.shape)}"
-        )
-    if not z.is_floating_point():
-        raise TypeError(
-            f"latents ({key!r} or the encoder output) must be floating point, got {z.dtype}"
-        )
-    return z
