@@ -23,7 +23,7 @@ model:
   encoder: small  # big (2.2 M, the paper's) | small (365 k) | tiny (tests)
   latent_dim: 512
   predictor_hidden: [1024, 512]
-  predictor_residual: false
+  predictor_residual: true  # z_{t+1} = z_t + MLP(z_t, a_t): 1-step error 0.0023 vs 1.43 (see README)
   iqe_dim_per_component: 8
 
 train:
