@@ -34,7 +34,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_jepa.metrics import wall_value_quality  # noqa: E402
-from torchrl_jepa.planners.mpc import evaluate_wall  # noqa: E402
+from torchrl_jepa.planners.mpc import evaluate_wall, random_policy_success  # noqa: E402
 from torchrl_jepa.viz import plot_training_curves, plot_value_landscape, plot_wall_trajectories  # noqa: E402
 
 
@@ -70,7 +70,7 @@ def summary(metrics: dict, run_dir: Path) -> str:
     lines = [
         f"{metrics['approach']} on {metrics['task'].upper()} (scale={metrics['scale']}, seed={metrics['seed']})",
         f"  success rate   {m['success_rate']:.3f}  (95% CI {m['success_ci95_low']:.3f}-{m['success_ci95_high']:.3f},"
-        f" {m['episodes']} episodes)",
+        f" {m['episodes']} episodes; random actions: {m['random_policy_success_rate']:.3f})",
         f"  final distance {m['mean_final_distance']:.2f} px; steps to success "
         + ("-" if m["mean_steps_to_success"] is None else f"{m['mean_steps_to_success']:.1f}"),
         f"  value quality  Spearman {vq.get('spearman', float('nan')):.3f} (opposite sides"
@@ -160,6 +160,9 @@ def main(cfg: DictConfig) -> dict:
         episode_length=cfg.task.episode_length,
         chunk=cfg.eval.chunk,
     )
+    random_rate = random_policy_success(
+        cfg.task.preset, cfg.eval.episodes, cfg.eval.seed, cfg.task.episode_length
+    )
     seconds["eval"] = time.perf_counter() - tic
 
     # ---- value quality: -V(s, g) against the true shortest-path distance on held-out pairs
@@ -196,7 +199,7 @@ def main(cfg: DictConfig) -> dict:
         "approach": approach.name,
         "scale": cfg.scale_name,
         "seed": cfg.seed,
-        "mpc": result.metrics(),
+        "mpc": {**result.metrics(), "random_policy_success_rate": random_rate},
         "value_quality": quality,
         "final_train": {k: v for k, v in trainer.history[-1].items()} if trainer.history else {},
         "budget": {

@@ -94,3 +94,11 @@ def test_bad_arguments():
         evaluate_wall(oracle_encode, planner, episodes=0, progress=False)
     with pytest.raises(ValueError, match="replan_every must be >= 1"):
         evaluate_wall(oracle_encode, planner, episodes=2, replan_every=0, progress=False)
+
+
+def test_random_policy_floor_is_deterministic_and_low():
+    from torchrl_jepa.planners.mpc import random_policy_success
+
+    a = random_policy_success("wb", episodes=40, seed=3)
+    assert a == random_policy_success("wb", episodes=40, seed=3)
+    assert 0.0 <= a <= 0.1  # random displacements rarely cross the wall and stop on the goal

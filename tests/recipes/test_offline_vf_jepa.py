@@ -43,7 +43,7 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
     mpc = metrics["mpc"]
     assert mpc["episodes"] == 2 and 0.0 <= mpc["success_rate"] <= 1.0
     assert mpc["success_ci95_low"] <= mpc["success_rate"] <= mpc["success_ci95_high"]
-    assert mpc["mean_final_distance"] >= 0
+    assert mpc["mean_final_distance"] >= 0 and 0.0 <= mpc["random_policy_success_rate"] <= 1.0
     assert set(metrics["value_quality"]) >= {
         "spearman",
         "pearson",

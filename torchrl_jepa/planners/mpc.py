@@ -72,6 +72,33 @@ def evaluation_problems(
 
 
 @torch.no_grad()
+def random_policy_success(
+    preset: str = "wb",
+    episodes: int = 200,
+    seed: int = 1_000_003,
+    episode_length: int | None = None,
+    policy_seed: int = 0,
+) -> float:
+    """Success rate of uniformly random actions on the same evaluation problems (the floor that a
+    planner's success rate should be compared with)."""
+    p = wall.get_preset(preset)
+    steps = episode_length or p.episode_length
+    layouts, start, goal = evaluation_problems(episodes, seed)
+    env = WallBatchEnv(episodes, preset=p.name, episode_length=steps)
+    td = env.reset_to(layouts, start, goal)
+    gen = torch.Generator().manual_seed(policy_seed)
+    done = torch.zeros(episodes, dtype=torch.bool)
+    for _ in range(steps):
+        angle = torch.rand(episodes, generator=gen) * 2 * torch.pi
+        norm = torch.rand(episodes, generator=gen) * p.max_norm
+        action = torch.stack([norm * angle.cos(), norm * angle.sin()], -1)
+        action = torch.where(done[:, None], torch.zeros_like(action), action)
+        td = env.step(td.set("action", action))["next"]
+        done |= td["is_success"].reshape(-1)
+    return float(done.float().mean())
+
+
+@torch.no_grad()
 def evaluate_wall(
     encode: Callable[[torch.Tensor], torch.Tensor],
     planner: MPPIPlanner,
