@@ -328,7 +328,7 @@ def test_proprio_key():
     torch.manual_seed(0)
     loss = JEPAPredictionLoss(ToyEncoder(proprio_dim=2), toy_predictor())
     td = toy_window(proprio=True)
-    assert loss.in_keys == ["pixels", "action", "velocity"]
+    assert loss.in_keys == ["pixels", "velocity", "action"]
     ref = loss(td)["loss_pred"]
     loss.set_keys(proprio="vel")
     torch.testing.assert_close(loss(td.rename_key_("velocity", "vel"))["loss_pred"], ref)

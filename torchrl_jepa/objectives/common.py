@@ -71,6 +71,15 @@ class WindowLoss(LossModule):
     def uses_proprio(self) -> bool:
         return getattr(self.encoder, "proprio_dim", 0) > 0
 
+    @property
+    def in_keys(self) -> list:
+        """Keys read from the window: the frames and, if the encoder takes it, the proprioception
+        (a precomputed ``latent`` may replace both); subclasses append their own."""
+        keys = [self.tensor_keys.pixels]
+        if self.uses_proprio:
+            keys.append(self.tensor_keys.proprio)
+        return keys
+
     def check_window(self, td: TensorDictBase, min_frames: int = 2) -> None:
         """Raise a clear error unless ``td`` is a ``[B, T+1]`` window with ``T+1 >= min_frames``."""
         if td.batch_dims != 2:

@@ -158,10 +158,7 @@ class ContrastiveLoss(WindowLoss):
     @property
     def in_keys(self) -> list[NestedKey]:
         """Keys read from the window (``latent`` may replace ``pixels`` and ``proprio``)."""
-        keys = [self.tensor_keys.pixels]
-        if self.uses_proprio:
-            keys.append(self.tensor_keys.proprio)
-        return [*keys, self.tensor_keys.episode, self.tensor_keys.step]
+        return [*super().in_keys, self.tensor_keys.episode, self.tensor_keys.step]
 
     def _state_index(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """``(episode, step)`` long [B, T+1], checked to describe one trajectory per window."""

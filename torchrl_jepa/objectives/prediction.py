@@ -193,10 +193,7 @@ class JEPAPredictionLoss(WindowLoss):
 
     @property
     def in_keys(self) -> list[NestedKey]:
-        keys = [self.tensor_keys.pixels, self.tensor_keys.action]
-        if self.uses_proprio:
-            keys.append(self.tensor_keys.proprio)
-        return keys
+        return [*super().in_keys, self.tensor_keys.action]
 
     def _check_action(self, td: TensorDictBase) -> torch.Tensor:
         key = self.tensor_keys.action

@@ -121,14 +121,6 @@ class RegressiveLoss(WindowLoss):
         self.target_distance = target_distance
         self.reduction = check_reduction(reduction)
 
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        """Keys read from the window (``latent`` may replace them)."""
-        keys = [self.tensor_keys.pixels]
-        if self.uses_proprio:
-            keys.append(self.tensor_keys.proprio)
-        return keys
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute ``loss_regressive`` and ``one_step_distance`` on a ``[B, T+1]`` window."""
         self.check_window(tensordict)

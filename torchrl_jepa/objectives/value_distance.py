@@ -247,10 +247,7 @@ class ValueDistanceLoss(WindowLoss):
     @property
     def in_keys(self) -> list[NestedKey]:
         """Keys read by :meth:`forward` (``latent`` is optional and not listed)."""
-        keys = [self.tensor_keys.pixels]
-        if self.uses_proprio:
-            keys.append(self.tensor_keys.proprio)
-        return [*keys, self.tensor_keys.episode, self.tensor_keys.step]
+        return [*super().in_keys, self.tensor_keys.episode, self.tensor_keys.step]
 
     @property
     def num_goals(self) -> int:

@@ -197,13 +197,6 @@ class VCRegLoss(WindowLoss):
         self.cov_normalization = cov_normalization
         self.reduction = check_reduction(reduction)
 
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        keys = [self.tensor_keys.pixels]
-        if self.uses_proprio:
-            keys.append(self.tensor_keys.proprio)
-        return keys
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self.check_window(tensordict, min_frames=1)
         z = self.online_latents(tensordict)
