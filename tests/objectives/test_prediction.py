@@ -6,6 +6,7 @@ import warnings
 
 import pytest
 import torch
+from helpers import check_td_steady
 from tensordict import TensorDict
 from torch import nn
 from torchrl.objectives import SoftUpdate
@@ -58,14 +59,6 @@ def toy_window(batch=4, frames=6, obs_dim=OBS, seed=0, proprio=False):
 def make_loss(target="online", seed=0, **kwargs):
     torch.manual_seed(seed)
     return JEPAPredictionLoss(ToyEncoder(), toy_predictor(), target=target, **kwargs)
-
-
-@contextlib.contextmanager
-def check_td_steady(td):
-    before = td.clone()
-    yield
-    assert set(td.keys(True, True)) == set(before.keys(True, True))
-    assert (td == before).all(), "the loss modified its input"
 
 
 @contextlib.contextmanager

@@ -1,9 +1,8 @@
 """Tests of VCRegLoss, in the style of TorchRL's test/objectives/test_iql.py."""
 
-import contextlib
-
 import pytest
 import torch
+from helpers import check_td_steady
 from tensordict import TensorDict
 from torch import nn
 
@@ -36,14 +35,6 @@ def toy_window(batch=5, frames=3, seed=0):
 def make_loss(seed=0, **kwargs):
     torch.manual_seed(seed)
     return VCRegLoss(ToyEncoder(), **kwargs)
-
-
-@contextlib.contextmanager
-def check_td_steady(td):
-    before = td.clone()
-    yield
-    assert set(td.keys(True, True)) == set(before.keys(True, True))
-    assert (td == before).all(), "the loss modified its input"
 
 
 def manual_vcreg(z, over, pairs=False):

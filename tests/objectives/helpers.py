@@ -1,0 +1,12 @@
+"""Shared checks of the loss tests (TorchRL's test_iql.py style)."""
+
+import contextlib
+
+
+@contextlib.contextmanager
+def check_td_steady(td):
+    """The wrapped code must leave the TensorDict's keys and values unchanged."""
+    before = td.clone()
+    yield
+    assert set(td.keys(True, True)) == set(before.keys(True, True))
+    assert (td == before).all(), "the loss modified its input"
