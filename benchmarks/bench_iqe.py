@@ -1,4 +1,5 @@
-"""IQE union-length kernels side by side: forward + backward time at the training shapes.
+"""IQE union-length kernels side by side: forward + backward (training) and forward-only
+without autograd (planning) times.
 
     python benchmarks/bench_iqe.py [--pairs 17408] [--components 64] [--dims 8] [--threads 2]
 
@@ -92,24 +93,36 @@ def main():
     shape = (args.pairs, args.components, args.dims)
     x0, y0 = torch.randn(shape, generator=g), torch.randn(shape, generator=g)
     ref = sweep(x0.double(), y0.double())
-    times = {}
+    train, plan = {}, {}
     for name, fn in KERNELS.items():
         assert torch.allclose(fn(x0.double(), y0.double()), ref, atol=1e-9), (
             f"{name} disagrees with sweep"
         )
-        best = []
+        best, best_fwd = [], []
         for _ in range(args.reps):
             x, y = x0.clone().requires_grad_(), y0.clone().requires_grad_()
             t = time.perf_counter()
             fn(x, y).sum().backward()
             best.append(time.perf_counter() - t)
-        times[name] = sorted(best)[len(best) // 2]
+            with torch.no_grad():
+                t = time.perf_counter()
+                fn(x0, y0)
+                best_fwd.append(time.perf_counter() - t)
+        train[name] = sorted(best)[len(best) // 2]
+        plan[name] = sorted(best_fwd)[len(best_fwd) // 2]
     print(
-        f"IQE forward+backward, {args.pairs} pairs x {args.components} components x {args.dims} dims, "
+        f"IQE union length, {args.pairs} pairs x {args.components} components x {args.dims} dims, "
         f"{args.threads} threads (median of {args.reps})"
     )
-    for name, t in times.items():
-        print(f"  {name:7s} {t * 1e3:8.1f} ms   speed-up vs sweep {times['sweep'] / t:5.2f}x")
+    print(
+        f"  {'kernel':7s} {'fwd+bwd':>10s} {'vs sweep':>9s} {'fwd no-grad':>12s} {'vs sweep':>9s}"
+    )
+    for name in KERNELS:
+        print(
+            f"  {name:7s} {train[name] * 1e3:8.1f}ms {train['sweep'] / train[name]:8.2f}x "
+            f"{plan[name] * 1e3:10.1f}ms {plan['sweep'] / plan[name]:8.2f}x"
+        )
+    print("torchrl_jepa.models.IQE uses sweep with autograd and network without.")
 
 
 if __name__ == "__main__":

@@ -50,8 +50,10 @@ def _tie_free(batch: int, k_comp: int, k_dim: int, seed: int) -> tuple[torch.Ten
 # ----------------------------------------------------------------------------- IQE values
 
 
-@pytest.mark.parametrize("k", [1, 2, 8, 16])
-def test_iqe_components_match_brute_force(k: int) -> None:
+@pytest.mark.parametrize("with_grad", [True, False], ids=["sweep", "network"])
+@pytest.mark.parametrize("k", [1, 2, 3, 5, 8, 12, 16])
+def test_iqe_components_match_brute_force(k: int, with_grad: bool) -> None:
+    """Both kernels (sort sweep with autograd, sorting network without) are exact."""
     n, num_comp = 60, 3
     g = _gen(k)
     x = torch.randn(n, num_comp * k, generator=g, dtype=torch.float64)
@@ -59,9 +61,11 @@ def test_iqe_components_match_brute_force(k: int) -> None:
     # Some exact ties and some empty intervals.
     y[:5, :k] = x[:5, :k]
     x[5:10, 0] = y[5:10, 0]
-    comps = IQE(num_comp, k).components(x, y)
+    x[10:15, :] = x[10:15, :1]  # all starts tied
+    with torch.set_grad_enabled(with_grad):
+        comps = IQE(num_comp, k).components(x.requires_grad_(with_grad), y).detach()
     assert comps.shape == (n, num_comp)
-    xs = x.numpy().reshape(n, num_comp, k)
+    xs = x.detach().numpy().reshape(n, num_comp, k)
     ys = y.numpy().reshape(n, num_comp, k)
     expected = np.array(
         [[_union_length(xs[b, i], ys[b, i]) for i in range(num_comp)] for b in range(n)]

@@ -16,6 +16,8 @@ Distances:
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torch import Tensor, nn
 
@@ -108,13 +110,69 @@ class SquaredDistance(_Distance):
         return (x - y).pow(2).sum(-1)
 
 
+def _union_sweep(x: Tensor, y: Tensor) -> Tensor:
+    """Union length of the intervals ``[x_j, max(x_j, y_j)]``: x, y [..., k] -> [...].
+
+    Sort-based sweep line over the 2k endpoints (the fastest form with a backward pass here).
+    """
+    w = (x < y).to(x.dtype)  # starts weigh +1, ends -1 for non-empty intervals, else 0
+    points = torch.cat([x, y], dim=-1)  # [..., 2k]
+    weights = torch.cat([w, -w], dim=-1)
+    sorted_points, order = torch.sort(points, dim=-1)
+    # Coverage count on each gap between consecutive sorted endpoints. Within a tie the order
+    # is arbitrary, but the gaps there are 0 and the count after the tie is exact.
+    coverage = torch.cumsum(torch.gather(weights, -1, order), dim=-1)[..., :-1]
+    gaps = sorted_points[..., 1:] - sorted_points[..., :-1]
+    return (gaps * (coverage > 0.5).to(gaps.dtype)).sum(-1)
+
+
+@functools.cache
+def _batcher_pairs(n: int) -> tuple[tuple[int, int], ...]:
+    """Comparators of Batcher's odd-even merge sort for ``n`` elements (any ``n``)."""
+    pairs, p = [], 1
+    while p < n:
+        k = p
+        while k >= 1:
+            for j in range(k % p, n - k, 2 * k):
+                for i in range(min(k, n - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    return tuple(pairs)
+
+
+def _union_network(x: Tensor, y: Tensor) -> Tensor:
+    """Same as :func:`_union_sweep`, sort-free: x, y [..., k] -> [...].
+
+    Sorts the k starts (carrying their ends) with a sorting network of elementwise min/max,
+    then ``union = sum_j relu(e_j - max(s_j, max_{i<j} e_i))``. About 4x faster than the sweep
+    line without autograd (planning), slower with it.
+    """
+    ends = torch.maximum(x, y)  # empty intervals become [x, x]: no length, never extend the front
+    starts = list(x.movedim(-1, 0).contiguous().unbind(0))
+    ends = list(ends.movedim(-1, 0).contiguous().unbind(0))
+    for a, b in _batcher_pairs(len(starts)):
+        swap = starts[a] > starts[b]
+        starts[a], starts[b] = (
+            torch.minimum(starts[a], starts[b]),
+            torch.maximum(starts[a], starts[b]),
+        )
+        ends[a], ends[b] = torch.where(swap, ends[b], ends[a]), torch.where(swap, ends[a], ends[b])
+    total, front = ends[0] - starts[0], ends[0]
+    for s_j, e_j in zip(starts[1:], ends[1:], strict=True):
+        total = total + torch.relu(e_j - torch.maximum(s_j, front))
+        front = torch.maximum(front, e_j)
+    return total
+
+
 class IQE(_Distance):
     """Interval Quasimetric Embedding (Wang & Isola, 2022).
 
     Inputs of size ``D = num_components * dim_per_component`` are reshaped to ``[K, k]``.
     Component ``i`` is the length of the union of intervals ``[x_ij, max(x_ij, y_ij)]`` over
     ``j`` (only coordinates with ``x_ij < y_ij`` contribute), computed with a sort-based sweep
-    line. ``d(x, x) = 0``, ``d >= 0``, the triangle inequality holds for any parameters, and
+    line (with autograd) or a sorting network (without: planning). ``d(x, x) = 0``, ``d >= 0``, the triangle inequality holds for any parameters, and
     ``d(x, y) = 0`` whenever ``x >= y`` coordinate-wise (pseudo-quasimetric).
 
     Reductions over components ``d_i``:
@@ -195,16 +253,9 @@ class IQE(_Distance):
         shape = (*x.shape[:-1], self.num_components, self.dim_per_component)
         x = x.reshape(shape)
         y = y.reshape(shape)
-        # Sweep line: starts x_j weigh +1, ends y_j weigh -1 for non-empty intervals, else 0.
-        w = (x < y).to(x.dtype)
-        points = torch.cat([x, y], dim=-1)  # [..., K, 2k]
-        weights = torch.cat([w, -w], dim=-1)
-        sorted_points, order = torch.sort(points, dim=-1)
-        # Coverage count on each gap between consecutive sorted endpoints. Within a tie the
-        # order is arbitrary, but the gaps there are 0 and the count after the tie is exact.
-        coverage = torch.cumsum(torch.gather(weights, -1, order), dim=-1)[..., :-1]
-        gaps = sorted_points[..., 1:] - sorted_points[..., :-1]
-        return (gaps * (coverage > 0.5).to(gaps.dtype)).sum(-1)
+        if torch.is_grad_enabled() and (x.requires_grad or y.requires_grad):
+            return _union_sweep(x, y)
+        return _union_network(x, y)
 
     def forward(self, x: Tensor, y: Tensor) -> Tensor:
         """x: float [..., K*k], y: float [..., K*k] (broadcastable) -> float [...] (>= float32)."""
