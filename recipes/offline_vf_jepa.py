@@ -35,7 +35,12 @@ from utils import (  # noqa: E402
 
 from torchrl_jepa.metrics import wall_value_quality  # noqa: E402
 from torchrl_jepa.planners.mpc import evaluate_wall, random_policy_success  # noqa: E402
-from torchrl_jepa.viz import plot_training_curves, plot_value_landscape, plot_wall_trajectories  # noqa: E402
+from torchrl_jepa.viz import (  # noqa: E402
+    plot_saturation_curve,
+    plot_training_curves,
+    plot_value_landscape,
+    plot_wall_trajectories,
+)
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path):
@@ -64,6 +69,40 @@ def make_loggers(cfg: DictConfig, run_dir: Path):
     return loggers
 
 
+def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics: dict) -> dict:
+    """One point of the training-length curve, taken in the middle of training.
+
+    Value quality always; MPC success (``eval.curve_episodes`` episodes) once the predictor is
+    being trained (joint phase, or the predictor phase of Sep). Global RNG state is restored, so
+    a run with a curve trains exactly like one without.
+    """
+    phase = trainer.phases[int(step_metrics["phase"])]
+    phase_start = sum(p.steps for p in trainer.phases[: int(step_metrics["phase"])])
+    point = {"phase": phase.name, "step": trainer.global_step - phase_start}
+    tic = time.perf_counter()
+    with torch.random.fork_rng(devices=[]):
+        encode = make_encode(trainer.encoder, cfg.train.bf16)
+        point["value_quality"] = wall_value_quality(
+            encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1
+        )
+        if phase.name != "encoder":
+            planner = make_planner(cfg, trainer.predictor, planning_distance, seed=cfg.seed)
+            result = evaluate_wall(
+                encode,
+                planner,
+                preset=cfg.task.preset,
+                episodes=cfg.eval.curve_episodes,
+                seed=cfg.eval.seed,
+                replan_every=cfg.eval.replan_every,
+                episode_length=cfg.task.episode_length,
+                chunk=cfg.eval.chunk,
+                progress=False,
+            )
+            point["mpc"] = result.metrics()
+    point["seconds"] = time.perf_counter() - tic
+    return point
+
+
 def summary(metrics: dict, run_dir: Path) -> str:
     m, b = metrics["mpc"], metrics["budget"]
     vq = metrics.get("value_quality", {})
@@ -80,6 +119,19 @@ def summary(metrics: dict, run_dir: Path) -> str:
         "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
         f"  outputs        {run_dir}/ (metrics.json, plots/*.png, checkpoints/)",
     ]
+    for point in metrics.get("curve", []):
+        mpc = point.get("mpc")
+        if point.get("final"):
+            continue
+        lines.append(
+            f"  curve          {point['phase']} step {point['step']}: Spearman"
+            f" {point['value_quality']['spearman']:.3f}"
+            + (
+                ""
+                if mpc is None
+                else f", success {mpc['success_rate']:.3f} ({mpc['episodes']} episodes)"
+            )
+        )
     return "\n".join(lines)
 
 
@@ -109,11 +161,13 @@ def main(cfg: DictConfig) -> dict:
     trainer = make_trainer(cfg, approach, encoder, predictor, value_distance)
     sampler_rng = torch.Generator().manual_seed(cfg.seed)
     ckpt_path = run_dir / "checkpoints" / "last.pt"
+    curve: list[dict] = []  # training-length curve points (eval.curve_steps)
     if cfg.resume and ckpt_path.exists():
         state = torch.load(ckpt_path, weights_only=False)
         trainer.load_state_dict(state["trainer"])
         sampler_rng.set_state(state["sampler_rng"])
         seconds["train_before_resume"] = state["train_seconds"]
+        curve = state.get("curve", [])
         print(f"resuming from {ckpt_path} at step {trainer.global_step}/{trainer.total_steps}")
     replay_buffer = dataset.replay_buffer(
         cfg.train.batch_size, cfg.train.slice_len, generator=sampler_rng
@@ -122,29 +176,38 @@ def main(cfg: DictConfig) -> dict:
     tic = time.perf_counter()
     elapsed_before = seconds.pop("train_before_resume", 0.0)
 
+    curve_steps = set(cfg.eval.curve_steps)
+    curve_seconds = sum(p["seconds"] for p in curve)  # not training time
+
+    def checkpoint():
+        state = {
+            "trainer": trainer.state_dict(),
+            "sampler_rng": sampler_rng.get_state(),
+            "train_seconds": elapsed_before + time.perf_counter() - tic - curve_seconds,
+            "curve": curve,
+        }
+        atomic_torch_save(state, ckpt_path)
+        return state["train_seconds"]
+
     def on_step(trainer, step_metrics):
+        nonlocal curve_seconds
         step = trainer.global_step
         if step % 10 == 0 or trainer.done:
             for logger in loggers:
                 logger.log_metrics({f"train/{k}": v for k, v in step_metrics.items()}, step)
-        if step % cfg.train.checkpoint_every == 0 and not trainer.done:
-            state = {
-                "trainer": trainer.state_dict(),
-                "sampler_rng": sampler_rng.get_state(),
-                "train_seconds": elapsed_before + time.perf_counter() - tic,
-            }
-            atomic_torch_save(state, ckpt_path)
+        phase_start = sum(p.steps for p in trainer.phases[: int(step_metrics["phase"])])
+        if step - phase_start in curve_steps and not trainer.done:
+            point = evaluate_snapshot(cfg, trainer, planning_distance, step_metrics)
+            curve.append(point)
+            curve_seconds += point["seconds"]
+            checkpoint()  # the point is never recomputed after a resume
+        elif step % cfg.train.checkpoint_every == 0 and not trainer.done:
+            checkpoint()
 
     trainer.fit(replay_buffer.sample, on_step=on_step)
-    seconds["train"] = elapsed_before + time.perf_counter() - tic
-    atomic_torch_save(
-        {
-            "trainer": trainer.state_dict(),
-            "sampler_rng": sampler_rng.get_state(),
-            "train_seconds": seconds["train"],
-        },
-        ckpt_path,
-    )
+    seconds["train"] = checkpoint()
+    if curve:
+        seconds["curve"] = curve_seconds
 
     # ---- closed-loop MPC evaluation
     tic = time.perf_counter()
@@ -191,6 +254,8 @@ def main(cfg: DictConfig) -> dict:
             encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0
         )
         plot_training_curves(trainer.history, plots / "training_curves.png")
+        if curve:
+            plot_saturation_curve(curve, plots / "saturation_curve.png", title=title)
     seconds["plots"] = time.perf_counter() - tic
 
     planner_cfg = planner.config
@@ -201,6 +266,16 @@ def main(cfg: DictConfig) -> dict:
         "seed": cfg.seed,
         "mpc": {**result.metrics(), "random_policy_success_rate": random_rate},
         "value_quality": quality,
+        "curve": curve
+        + [
+            {
+                "phase": trainer.phases[-1].name,
+                "step": trainer.phases[-1].steps,
+                "value_quality": quality,
+                "mpc": result.metrics(),
+                "final": True,
+            }
+        ],
         "final_train": {k: v for k, v in trainer.history[-1].items()} if trainer.history else {},
         "budget": {
             "num_trajectories": cfg.data.num_trajectories,

@@ -38,6 +38,7 @@ def validate_config(cfg: DictConfig) -> Approach:
         "data.num_trajectories",
         "eval.episodes",
         "eval.replan_every",
+        "eval.curve_episodes",
     ):
         value = OmegaConf.select(cfg, key)
         if value is None or value < (0 if key == "train.steps" else 1):
@@ -46,6 +47,9 @@ def validate_config(cfg: DictConfig) -> Approach:
             )
     if cfg.train.predictor_steps is not None and cfg.train.predictor_steps < 0:
         raise ValueError(f"train.predictor_steps must be >= 0, got {cfg.train.predictor_steps}")
+    bad_steps = [s for s in cfg.eval.curve_steps if not isinstance(s, int) or s < 1]
+    if bad_steps:
+        raise ValueError(f"eval.curve_steps must be positive integers, got {bad_steps}")
     for key in ("train.gamma", "train.expectile"):
         value = OmegaConf.select(cfg, key)
         if value is not None and not 0 < value < 1:

@@ -57,6 +57,10 @@ eval:
   chunk: 50  # episodes planned per call
   value_pairs: 2000
   plots: true
+  # Training-length curve: evaluate at these steps of each phase (value quality always, MPC
+  # success with curve_episodes episodes once the predictor trains); [] for none.
+  curve_steps: []
+  curve_episodes: 50
 
 hydra:
   run:

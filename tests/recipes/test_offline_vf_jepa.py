@@ -154,6 +154,38 @@ def test_resume_after_sigkill_matches_an_uninterrupted_run(data_root, tmp_path):
     assert b["budget"]["train_steps"] == 30 and len(b["final_train"]) > 0  # VF_pred is joint
 
 
+@pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg"])
+def test_training_length_curve(approach, data_root, tmp_path):
+    """Curve points at the asked steps of each phase; evaluating them does not change training."""
+    common = [
+        "scale=smoke",
+        f"approach={approach}",
+        "logger=none",
+        f"data.root={data_root}",
+        "eval.plots=true",
+        "train.steps=4",
+    ]
+    with_curve = _run_in_process(
+        [*common, "eval.curve_steps=[1,3]", "eval.curve_episodes=2", f"run_dir={tmp_path / 'a'}"]
+    )
+    without = _run_in_process([*common, f"run_dir={tmp_path / 'b'}"])
+    curve = with_curve["curve"]
+    sep = approach == "VF_quasi"
+    phases = ["encoder", "encoder", "predictor", "predictor"] if sep else ["joint", "joint"]
+    assert [p["phase"] for p in curve[:-1]] == phases
+    assert [p["step"] for p in curve[:-1]] == [1, 3] * (2 if sep else 1)
+    assert curve[-1]["final"] and curve[-1]["step"] == 4
+    for point in curve[:-1]:
+        assert ("mpc" in point) == (point["phase"] != "encoder")
+        assert -1.0 <= point["value_quality"]["spearman"] <= 1.0
+        if "mpc" in point:
+            assert point["mpc"]["episodes"] == 2
+    assert with_curve["final_train"] == without["final_train"]
+    assert with_curve["value_quality"] == without["value_quality"]
+    assert (tmp_path / "a" / "plots" / "saturation_curve.png").read_bytes()[:8] == PNG
+    assert "curve" in with_curve["seconds"] and "curve" not in without["seconds"]
+
+
 @pytest.mark.parametrize(
     ("override", "message"),
     [
@@ -162,6 +194,7 @@ def test_resume_after_sigkill_matches_an_uninterrupted_run(data_root, tmp_path):
         ("train.gamma=0", r"train.gamma must lie in \(0, 1\), got 0"),
         ("model.encoder=huge", "model.encoder='huge'"),
         ("eval.episodes=0", "eval.episodes must be >= 1, got 0"),
+        ("eval.curve_steps=[2,0]", r"eval.curve_steps must be positive integers, got \[0\]"),
     ],
 )
 def test_bad_config_values_fail_before_any_work(override, message, tmp_path):

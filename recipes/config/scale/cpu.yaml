@@ -14,6 +14,8 @@ train:
   num_random_goals: 4
 eval:
   episodes: 200
+  curve_steps: [100, 250, 500, 1000]
+  curve_episodes: 50
   replan_every: 2
 planner:
   num_samples: 500
