@@ -1,0 +1,253 @@
+"""PointMaze goal-reaching on gymnasium-robotics + MuJoCo, with target-velocity actions.
+
+:class:`MazeEnv` (``gymnasium.make("torchrl_jepa/PointMaze-v0", layout=...)``) builds
+gymnasium-robotics' ``PointMazeEnv`` for one layout of :mod:`torchrl_jepa.envs.maze` and changes
+three things, as the paper's Maze task needs:
+
+* **Actions are target velocities** (norm ≤ ``max_speed`` = 5). Each step applies the constant
+  actuator command that takes the ball's velocity to the target at the end of ``substeps``
+  MuJoCo steps (solved from the ball's linear free-space dynamics, identified from the model at
+  construction). PointMaze's actuators (gear 100, ctrl ±1: 100 N on the 4.19 kg ball, 24 m/s²)
+  cannot change the velocity by up to 10 m/s in 0.04 s, so their ctrl range is raised to
+  ``±ctrl_limit`` (20, i.e. 2000 N). Velocity is part of the state (inertia within a step).
+* **Top-down frames**: an orthographic camera straight down over the whole 6×6 map, 3×64×64
+  uint8 (``pixel = (x + 3) / 6 * 64 - 0.5``, rows from ``+y``); the red goal marker is hidden.
+* **Tasks**: start and goal in open cells at least 3 cells apart on the cell graph, uniform in
+  their cells; success within ``success_threshold`` (0.5, cell units as PLDM) of the goal,
+  ``episode_length`` (200) steps.
+
+Rendering uses MuJoCo's EGL backend headless (``MUJOCO_GL=egl``); this module sets
+``LP_NUM_THREADS=0`` unless already set (single-threaded llvmpipe renders 64×64 frames faster).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from torchrl_jepa.envs import maze  # noqa: E402
+from torchrl_jepa.envs.wall_env import wall_info_reader  # noqa: E402
+
+__all__ = ["MazeEnv", "maze_info_reader", "to_pixel"]
+
+IMAGE_SIZE = 64
+MAX_SPEED = 5.0
+
+#: Reads ``position``, ``goal_position`` and ``is_success`` from the info dict (as for Wall).
+maze_info_reader = wall_info_reader
+
+
+def to_pixel(xy) -> np.ndarray:
+    """World ``(x, y) [..., 2]`` -> continuous pixel ``(col, row) [..., 2]`` of a 64×64 frame."""
+    xy = np.asarray(xy, dtype=float)
+    scale = IMAGE_SIZE / maze.MAP_SIZE
+    return np.stack(
+        [(xy[..., 0] + maze.HALF) * scale - 0.5, (maze.HALF - xy[..., 1]) * scale - 0.5], -1
+    )
+
+
+def _as_layout(layout) -> np.ndarray:
+    if layout is None:
+        return maze.train_layouts(1)[0]
+    if isinstance(layout, (int, np.integer)):
+        return maze.sample_layout(np.random.default_rng(int(layout)))
+    return maze.validate_layout(layout)
+
+
+class MazeEnv(gym.Env):
+    """PointMaze goal reaching with target-velocity actions and top-down pixels.
+
+    Observations: ``pixels`` uint8 [3, 64, 64], ``velocity`` float32 [2] (proprioception),
+    ``goal_pixels`` uint8 [3, 64, 64] (the agent at the goal, zero velocity). ``info``:
+    ``position``, ``goal_position``, ``is_success``. Terminates on success, truncates at
+    ``episode_length``.
+
+    Args:
+        layout: a 4×4 grid of open cells (1 = open), an int seed of
+            :func:`~torchrl_jepa.envs.maze.sample_layout`, or None (the first training layout).
+        episode_length: time limit in agent steps.
+        substeps: MuJoCo steps (0.01 s each) per agent step.
+        max_speed: bound on the norm of the target velocity (longer actions are scaled down).
+        success_threshold: success radius (cell units).
+        min_cell_distance: minimum cell-graph distance between start and goal cells.
+        ctrl_limit: actuator ctrl range ``[-ctrl_limit, ctrl_limit]`` (PointMaze: 1).
+        render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the HWC frame).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        layout=None,
+        episode_length: int = 200,
+        substeps: int = 4,
+        max_speed: float = MAX_SPEED,
+        success_threshold: float = 0.5,
+        min_cell_distance: int = maze.MIN_CELL_DISTANCE,
+        ctrl_limit: float = 20.0,
+        render_mode: str | None = None,
+    ):
+        from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
+
+        for name, value in (("episode_length", episode_length), ("substeps", substeps)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if not max_speed > 0:
+            raise ValueError(f"max_speed must be > 0, got {max_speed}")
+        self.cells = _as_layout(layout)
+        self.episode_length = int(episode_length)
+        self.substeps = int(substeps)
+        self.max_speed = float(max_speed)
+        self.success_threshold = float(success_threshold)
+        self.min_cell_distance = int(min_cell_distance)
+        self.render_mode = render_mode
+
+        self._maze = PointMazeEnv(
+            maze_map=maze.maze_map(self.cells),
+            render_mode="rgb_array",
+            width=IMAGE_SIZE,
+            height=IMAGE_SIZE,
+            continuing_task=True,
+        )
+        self._sim = self._maze.point_env
+        model = self._sim.model
+        model.actuator_ctrlrange[:] = [-ctrl_limit, ctrl_limit]
+        model.site_rgba[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target"), 3] = 0.0
+        model.vis.global_.fovy = float(maze.MAP_SIZE)  # orthographic: the view's height in metres
+        self._sim.mujoco_renderer.default_cam_config = {
+            "orthographic": 1,
+            "elevation": -90.0,
+            "azimuth": 90.0,
+            "distance": 10.0,
+            "lookat": np.zeros(3),
+        }
+        self._decay, self._gain = self._identify_dynamics()
+        self._maze.reset(seed=0)  # initialises gymnasium-robotics' goal state; we set our own
+
+        pix = gym.spaces.Box(0, 255, (3, IMAGE_SIZE, IMAGE_SIZE), np.uint8)
+        self.observation_space = gym.spaces.Dict(
+            pixels=pix,
+            velocity=gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
+            goal_pixels=pix,
+        )
+        self.action_space = gym.spaces.Box(-self.max_speed, self.max_speed, (2,), np.float32)
+        self._goal: np.ndarray | None = None
+        self._goal_pixels: np.ndarray | None = None
+        self._t = 0
+
+    # ------------------------------------------------------------------ dynamics
+    def _identify_dynamics(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-axis ``v' = decay * v + gain * ctrl`` of one free-space MuJoCo step."""
+        model = self._sim.model
+        data = mujoco.MjData(model)
+        data.qpos[:] = maze.cell_center(np.argwhere(self.cells)[0])
+        data.qvel[:] = 1.0
+        mujoco.mj_step(model, data)
+        decay = data.qvel.copy()
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = maze.cell_center(np.argwhere(self.cells)[0])
+        data.ctrl[:] = 1.0
+        mujoco.mj_step(model, data)
+        return decay, data.qvel.copy()
+
+    def control(self, velocity: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """The constant ctrl that takes ``velocity`` to ``target`` in ``substeps`` free steps."""
+        n, a, c = self.substeps, self._decay, self._gain
+        geometric = n * np.ones_like(a) if np.allclose(a, 1) else (1 - a**n) / (1 - a)
+        ctrl = (target - a**n * velocity) / (c * geometric)
+        low, high = self._sim.model.actuator_ctrlrange.T
+        return np.clip(ctrl, low, high)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """New episode. ``options``: ``start``/``goal`` positions [2] and initial ``velocity``
+        [2] (default 0); missing start/goal are sampled with the cell-distance rule."""
+        super().reset(seed=seed)
+        options = options or {}
+        start, goal = maze.sample_start_goal(self.cells, self.np_random, self.min_cell_distance)
+        start = self._checked_position(options.get("start", start), "start")
+        self._goal = self._checked_position(options.get("goal", goal), "goal")
+        velocity = np.asarray(options.get("velocity", np.zeros(2)), dtype=float)
+        self.set_state(start, velocity)
+        self._goal_pixels = self._render_at(self._goal, np.zeros(2))
+        self._t = 0
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self._goal is None:
+            raise RuntimeError("call reset() before step()")
+        target = np.asarray(action, dtype=float)
+        if target.shape != (2,):
+            raise ValueError(f"action must have shape [2], got {list(target.shape)}")
+        if not np.isfinite(target).all():
+            raise ValueError(f"action must be finite, got {target.tolist()}")
+        norm = float(np.linalg.norm(target))
+        if norm > self.max_speed:
+            target = target * (self.max_speed / norm)
+        ctrl = self.control(self._sim.data.qvel.copy(), target)
+        self._sim.do_simulation(ctrl, self.substeps)
+        self._t += 1
+        success = self._success()
+        truncated = self._t >= self.episode_length and not success
+        return self._obs(), float(success), success, truncated, self._info(success)
+
+    def render(self):
+        return self._frame().transpose(1, 2, 0)
+
+    def close(self):
+        self._maze.close()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def position(self) -> np.ndarray:
+        return self._sim.data.qpos[:2].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self._sim.data.qvel[:2].copy()
+
+    def set_state(self, position, velocity=(0.0, 0.0)) -> None:
+        """Teleport the ball (the position must be free)."""
+        position = self._checked_position(position, "position")
+        self._sim.set_state(position, np.asarray(velocity, dtype=float).reshape(2))
+
+    def _checked_position(self, xy, name: str) -> np.ndarray:
+        xy = np.asarray(xy, dtype=float).reshape(-1)
+        if xy.shape != (2,) or not np.isfinite(xy).all():
+            raise ValueError(f"{name} must be a finite position [2], got {xy.tolist()}")
+        if not maze.is_free(xy, self.cells, maze.AGENT_RADIUS):
+            raise ValueError(f"{name} {xy.tolist()} is not free space of this maze")
+        return xy
+
+    def _frame(self) -> np.ndarray:
+        return np.ascontiguousarray(self._sim.render().transpose(2, 0, 1))
+
+    def _render_at(self, position, velocity) -> np.ndarray:
+        qpos, qvel = self._sim.data.qpos.copy(), self._sim.data.qvel.copy()
+        self._sim.set_state(np.asarray(position, dtype=float), np.asarray(velocity, dtype=float))
+        frame = self._frame()
+        self._sim.set_state(qpos, qvel)
+        return frame
+
+    def _success(self) -> bool:
+        return bool(np.linalg.norm(self.position - self._goal) < self.success_threshold)
+
+    def _obs(self) -> dict:
+        return {
+            "pixels": self._frame(),
+            "velocity": self.velocity.astype(np.float32),
+            "goal_pixels": self._goal_pixels.copy(),
+        }
+
+    def _info(self, success: bool | None = None) -> dict:
+        return {
+            "position": self.position.astype(np.float32),
+            "goal_position": self._goal.astype(np.float32),
+            "is_success": np.bool_(self._success() if success is None else success),
+        }
