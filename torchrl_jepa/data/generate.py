@@ -8,10 +8,12 @@ import time
 from pathlib import Path
 
 from torchrl_jepa.data.collect import generate_wall_trajectories
+from torchrl_jepa.data.collect_maze import generate_maze_trajectories
 from torchrl_jepa.data.dataset import OfflineDataset, load_dataset, save_dataset
 from torchrl_jepa.envs import wall
 
-PRESETS = ("ws", "wb")
+PRESETS = ("ws", "wb", "maze")
+DEFAULT_LENGTH = {"ws": 64, "wb": 64, "maze": 100}
 
 
 def generate_dataset(
@@ -19,30 +21,46 @@ def generate_dataset(
     out: str | os.PathLike,
     num_trajectories: int = 1000,
     seed: int = 0,
-    length: int = 64,
+    length: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 2,
 ) -> OfflineDataset:
-    """Generate the ``preset`` dataset, write it atomically to ``out`` and load it back."""
+    """Generate the ``preset`` dataset, write it atomically to ``out`` and load it back.
+
+    ``length`` is the number of actions per trajectory (None: 64 for Wall, 100 for Maze);
+    ``workers`` the rendering processes of the Maze generator.
+    """
     if preset not in PRESETS:
         raise ValueError(f"unknown dataset preset {preset!r}; valid presets: {list(PRESETS)}")
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
+    length = DEFAULT_LENGTH[preset] if length is None else length
     start = time.perf_counter()
-    data, stats = generate_wall_trajectories(
-        preset, num_trajectories, seed, length, progress=progress
-    )
-    p = wall.get_preset(preset)
+    if preset == "maze":
+        from torchrl_jepa.envs.maze_env import MAX_SPEED
+
+        data, stats = generate_maze_trajectories(
+            num_trajectories, seed, length, workers=workers, progress=progress
+        )
+        task, max_norm = "maze", MAX_SPEED
+        description = "i.i.d. target velocities, uniform angle, norm ~ U[0, 5), 5 train layouts"
+    else:
+        data, stats = generate_wall_trajectories(
+            preset, num_trajectories, seed, length, progress=progress
+        )
+        task, max_norm = "wall", wall.get_preset(preset).max_norm
+        description = "heading random walk, von Mises kappa=5, door-anchored crossing half"
     meta = {
-        "task": "wall",
+        "task": task,
         "preset": preset,
         "seed": seed,
         **stats,
-        "action_max_norm": p.max_norm,
+        "action_max_norm": max_norm,
         "action_dim": 2,
         "pixel_shape": list(data["pixels"].shape[1:]),
-        "generator": "heading random walk, von Mises kappa=5, door-anchored crossing half",
+        "generator": description,
     }
     save_dataset(data, meta, out, overwrite=overwrite)
     dataset = load_dataset(out)
@@ -60,7 +78,10 @@ def main(argv: list[str] | None = None) -> None:
     gen = sub.add_parser("generate", help="generate an offline dataset")
     gen.add_argument("--preset", required=True, choices=PRESETS)
     gen.add_argument("--num-trajectories", type=int, default=1000)
-    gen.add_argument("--length", type=int, default=64, help="actions per trajectory")
+    gen.add_argument(
+        "--length", type=int, default=None, help="actions per trajectory (64 Wall, 100 Maze)"
+    )
+    gen.add_argument("--workers", type=int, default=2, help="Maze rendering processes")
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--out", required=True, type=Path)
     gen.add_argument("--overwrite", action="store_true")
@@ -76,6 +97,7 @@ def main(argv: list[str] | None = None) -> None:
             length=args.length,
             overwrite=args.overwrite,
             progress=not args.no_progress,
+            workers=args.workers,
         )
     except (ValueError, FileExistsError) as err:
         parser.error(str(err))
@@ -84,9 +106,14 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"{m['preset']} dataset written to {ds.path}\n"
         f"  trajectories      {m['num_trajectories']} x {m['frames_per_trajectory']} frames = {m['num_frames']} frames\n"
-        f"  crossing the wall {m['crossing_count']} ({m['crossing_fraction']:.1%})\n"
-        f"  action norm       mean {m['action_norm_mean']:.3f}, std {m['action_norm_std']:.3f}, max {m['action_max_norm']}\n"
-        f"  size on disk      {_dir_size(ds.path) / 2**20:.1f} MiB\n"
+        + (
+            f"  crossing the wall {m['crossing_count']} ({m['crossing_fraction']:.1%})\n"
+            f"  action norm       mean {m['action_norm_mean']:.3f}, std {m['action_norm_std']:.3f}, max {m['action_max_norm']}\n"
+            if m["task"] == "wall"
+            else f"  layouts           {len(m['layouts'])}; cells visited per trajectory {m['mean_cells_per_trajectory']:.2f}\n"
+            f"  action norm       mean {m['action_norm_mean']:.3f}, max {m['action_norm_max']:.3f}; mean speed {m['speed_mean']:.3f}\n"
+        )
+        + f"  size on disk      {_dir_size(ds.path) / 2**20:.1f} MiB\n"
         f"  time              {seconds:.1f} s ({m['num_frames'] / seconds:,.0f} frames/s end to end)"
     )
 

@@ -182,6 +182,14 @@ class MazeEnv(gym.Env):
     def step(self, action):
         if self._goal is None:
             raise RuntimeError("call reset() before step()")
+        self.move(action)
+        self._t += 1
+        success = self._success()
+        truncated = self._t >= self.episode_length and not success
+        return self._obs(), float(success), success, truncated, self._info(success)
+
+    def move(self, action) -> None:
+        """Physics of one step: drive the ball towards the target velocity ``action`` [2]."""
         target = np.asarray(action, dtype=float)
         if target.shape != (2,):
             raise ValueError(f"action must have shape [2], got {list(target.shape)}")
@@ -190,15 +198,14 @@ class MazeEnv(gym.Env):
         norm = float(np.linalg.norm(target))
         if norm > self.max_speed:
             target = target * (self.max_speed / norm)
-        ctrl = self.control(self._sim.data.qvel.copy(), target)
-        self._sim.do_simulation(ctrl, self.substeps)
-        self._t += 1
-        success = self._success()
-        truncated = self._t >= self.episode_length and not success
-        return self._obs(), float(success), success, truncated, self._info(success)
+        self._sim.do_simulation(self.control(self.velocity, target), self.substeps)
+
+    def frame(self) -> np.ndarray:
+        """The top-down frame of the current state, uint8 [3, 64, 64]."""
+        return np.ascontiguousarray(self._sim.render().transpose(2, 0, 1))
 
     def render(self):
-        return self._frame().transpose(1, 2, 0)
+        return self.frame().transpose(1, 2, 0)
 
     def close(self):
         self._maze.close()
@@ -225,13 +232,10 @@ class MazeEnv(gym.Env):
             raise ValueError(f"{name} {xy.tolist()} is not free space of this maze")
         return xy
 
-    def _frame(self) -> np.ndarray:
-        return np.ascontiguousarray(self._sim.render().transpose(2, 0, 1))
-
     def _render_at(self, position, velocity) -> np.ndarray:
         qpos, qvel = self._sim.data.qpos.copy(), self._sim.data.qvel.copy()
         self._sim.set_state(np.asarray(position, dtype=float), np.asarray(velocity, dtype=float))
-        frame = self._frame()
+        frame = self.frame()
         self._sim.set_state(qpos, qvel)
         return frame
 
@@ -240,7 +244,7 @@ class MazeEnv(gym.Env):
 
     def _obs(self) -> dict:
         return {
-            "pixels": self._frame(),
+            "pixels": self.frame(),
             "velocity": self.velocity.astype(np.float32),
             "goal_pixels": self._goal_pixels.copy(),
         }
