@@ -34,8 +34,15 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_jepa.metrics import wall_value_quality  # noqa: E402
-from torchrl_jepa.planners.mpc import evaluate_wall, random_policy_success  # noqa: E402
+from torchrl_jepa.planners.mpc import (  # noqa: E402
+    MPCResult,
+    evaluate_maze,
+    evaluate_wall,
+    random_policy_success,
+    random_policy_success_maze,
+)
 from torchrl_jepa.viz import (  # noqa: E402
+    plot_maze_trajectories,
     plot_saturation_curve,
     plot_training_curves,
     plot_value_landscape,
@@ -69,6 +76,39 @@ def make_loggers(cfg: DictConfig, run_dir: Path):
     return loggers
 
 
+def run_mpc(cfg: DictConfig, encode, planner, episodes: int, progress: bool = True) -> MPCResult:
+    """Closed-loop MPC on the task's fixed evaluation problems."""
+    common = dict(
+        episodes=episodes,
+        seed=cfg.eval.seed,
+        replan_every=cfg.eval.replan_every,
+        episode_length=cfg.task.episode_length,
+        chunk=cfg.eval.chunk,
+        progress=progress,
+    )
+    if cfg.task.env == "maze":
+        return evaluate_maze(encode, planner, **common)
+    return evaluate_wall(encode, planner, preset=cfg.task.preset, **common)
+
+
+def random_success(cfg: DictConfig) -> float:
+    """Success rate of random actions on the same problems (the floor to compare with)."""
+    if cfg.task.env == "maze":
+        return random_policy_success_maze(cfg.eval.episodes, cfg.eval.seed, cfg.task.episode_length)
+    return random_policy_success(
+        cfg.task.preset, cfg.eval.episodes, cfg.eval.seed, cfg.task.episode_length
+    )
+
+
+def value_quality(cfg: DictConfig, encode, planning_distance) -> dict:
+    """Correlation of -V(s, g) with the true shortest-path distance (Wall only: {} for Maze)."""
+    if cfg.task.env != "wall":
+        return {}
+    return wall_value_quality(
+        encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1
+    )
+
+
 def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics: dict) -> dict:
     """One point of the training-length curve, taken in the middle of training.
 
@@ -82,22 +122,10 @@ def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics:
     tic = time.perf_counter()
     with torch.random.fork_rng(devices=[]):
         encode = make_encode(trainer.encoder, cfg.train.bf16)
-        point["value_quality"] = wall_value_quality(
-            encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1
-        )
+        point["value_quality"] = value_quality(cfg, encode, planning_distance)
         if phase.name != "encoder":
             planner = make_planner(cfg, trainer.predictor, planning_distance, seed=cfg.seed)
-            result = evaluate_wall(
-                encode,
-                planner,
-                preset=cfg.task.preset,
-                episodes=cfg.eval.curve_episodes,
-                seed=cfg.eval.seed,
-                replan_every=cfg.eval.replan_every,
-                episode_length=cfg.task.episode_length,
-                chunk=cfg.eval.chunk,
-                progress=False,
-            )
+            result = run_mpc(cfg, encode, planner, cfg.eval.curve_episodes, progress=False)
             point["mpc"] = result.metrics()
     point["seconds"] = time.perf_counter() - tic
     return point
@@ -110,10 +138,15 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f"{metrics['approach']} on {metrics['task'].upper()} (scale={metrics['scale']}, seed={metrics['seed']})",
         f"  success rate   {m['success_rate']:.3f}  (95% CI {m['success_ci95_low']:.3f}-{m['success_ci95_high']:.3f},"
         f" {m['episodes']} episodes; random actions: {m['random_policy_success_rate']:.3f})",
-        f"  final distance {m['mean_final_distance']:.2f} px; steps to success "
+        f"  final distance {m['mean_final_distance']:.2f} {'cells' if metrics['task'] == 'maze' else 'px'};"
+        " steps to success "
         + ("-" if m["mean_steps_to_success"] is None else f"{m['mean_steps_to_success']:.1f}"),
-        f"  value quality  Spearman {vq.get('spearman', float('nan')):.3f} (opposite sides"
-        f" {vq.get('spearman_cross', float('nan')):.3f}), Pearson {vq.get('pearson', float('nan')):.3f}",
+        (
+            f"  value quality  Spearman {vq['spearman']:.3f} (opposite sides"
+            f" {vq['spearman_cross']:.3f}), Pearson {vq['pearson']:.3f}"
+            if vq
+            else "  value quality  n/a (no ground-truth distances for this task)"
+        ),
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder; {b['train_steps']} steps x"
         f" {b['batch_size']} windows; MPPI {b['planner']}",
         "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
@@ -123,14 +156,13 @@ def summary(metrics: dict, run_dir: Path) -> str:
         mpc = point.get("mpc")
         if point.get("final"):
             continue
+        vq_point = point["value_quality"]
+        if not vq_point and mpc is None:
+            continue
         lines.append(
-            f"  curve          {point['phase']} step {point['step']}: Spearman"
-            f" {point['value_quality']['spearman']:.3f}"
-            + (
-                ""
-                if mpc is None
-                else f", success {mpc['success_rate']:.3f} ({mpc['episodes']} episodes)"
-            )
+            f"  curve          {point['phase']} step {point['step']}:"
+            + (f" Spearman {vq_point['spearman']:.3f}" if vq_point else "")
+            + ("" if mpc is None else f" success {mpc['success_rate']:.3f} ({mpc['episodes']} eps)")
         )
     return "\n".join(lines)
 
@@ -177,7 +209,7 @@ def main(cfg: DictConfig) -> dict:
     elapsed_before = seconds.pop("train_before_resume", 0.0)
 
     curve_steps = set(cfg.eval.curve_steps)
-    curve_seconds = sum(p["seconds"] for p in curve)  # not training time
+    curve_seconds = 0.0  # spent on curve points in this process: not training time
 
     def checkpoint():
         state = {
@@ -207,32 +239,19 @@ def main(cfg: DictConfig) -> dict:
     trainer.fit(replay_buffer.sample, on_step=on_step)
     seconds["train"] = checkpoint()
     if curve:
-        seconds["curve"] = curve_seconds
+        seconds["curve"] = sum(p["seconds"] for p in curve)
 
     # ---- closed-loop MPC evaluation
     tic = time.perf_counter()
     encode = make_encode(encoder, cfg.train.bf16)
     planner = make_planner(cfg, predictor, planning_distance, seed=cfg.seed)
-    result = evaluate_wall(
-        encode,
-        planner,
-        preset=cfg.task.preset,
-        episodes=cfg.eval.episodes,
-        seed=cfg.eval.seed,
-        replan_every=cfg.eval.replan_every,
-        episode_length=cfg.task.episode_length,
-        chunk=cfg.eval.chunk,
-    )
-    random_rate = random_policy_success(
-        cfg.task.preset, cfg.eval.episodes, cfg.eval.seed, cfg.task.episode_length
-    )
+    result = run_mpc(cfg, encode, planner, cfg.eval.episodes)
+    random_rate = random_success(cfg)
     seconds["eval"] = time.perf_counter() - tic
 
     # ---- value quality: -V(s, g) against the true shortest-path distance on held-out pairs
     tic = time.perf_counter()
-    quality = wall_value_quality(
-        encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1
-    )
+    quality = value_quality(cfg, encode, planning_distance)
     seconds["value_quality"] = time.perf_counter() - tic
 
     # ---- plots
@@ -241,7 +260,10 @@ def main(cfg: DictConfig) -> dict:
     plots.mkdir(exist_ok=True)
     if cfg.eval.plots:
         title = f"{approach.name} {cfg.task.name.upper()}"
-        plot_wall_trajectories(
+        plot_trajectories = (
+            plot_maze_trajectories if cfg.task.env == "maze" else plot_wall_trajectories
+        )
+        plot_trajectories(
             result.positions,
             result.layouts,
             result.goals,
@@ -249,10 +271,11 @@ def main(cfg: DictConfig) -> dict:
             plots / "trajectories.png",
             title=title,
         )
-        goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
-        plot_value_landscape(
-            encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0
-        )
+        if cfg.task.env == "wall":
+            goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
+            plot_value_landscape(
+                encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0
+            )
         plot_training_curves(trainer.history, plots / "training_curves.png")
         if curve:
             plot_saturation_curve(curve, plots / "saturation_curve.png", title=title)

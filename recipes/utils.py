@@ -21,7 +21,7 @@ from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.training import TrainConfig, WorldModelTrainer
 
-TASKS = ("ws", "wb")
+TASKS = ("ws", "wb", "maze")
 ENCODER_WIDTHS = {"big": (32, 64, 128, 176), "small": (16, 32, 64, 32), "tiny": (8, 16, 16, 16)}
 
 
@@ -85,6 +85,7 @@ def make_dataset(cfg: DictConfig, progress: bool = True) -> OfflineDataset:
             seed=cfg.data.seed,
             length=cfg.data.length,
             progress=progress,
+            workers=cfg.data.workers,
         )
     ds = load_dataset(path)
     if ds.meta.get("preset") != cfg.task.preset:
@@ -147,14 +148,24 @@ def make_trainer(
 
 
 def make_encode(encoder: nn.Module, bf16: bool):
-    """``pixels -> z`` in eval mode, bf16 autocast on CPU when asked (latents come out float32)."""
+    """``(pixels[, velocity]) -> z`` in eval mode, bf16 autocast on CPU when asked (latents come
+    out float32)."""
     encoder.eval()
 
-    def encode(pixels: torch.Tensor) -> torch.Tensor:
+    def encode(pixels: torch.Tensor, *proprio: torch.Tensor) -> torch.Tensor:
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return encoder(pixels)
+            return encoder(pixels, *proprio)
 
     return encode
+
+
+def action_bound(cfg: DictConfig) -> float:
+    """The task's bound on the action norm (Wall displacement in px, Maze target speed)."""
+    if cfg.task.env == "maze":
+        from torchrl_jepa.envs.maze_env import MAX_SPEED
+
+        return MAX_SPEED
+    return wall.get_preset(cfg.task.preset).max_norm
 
 
 def make_planner(
@@ -166,7 +177,7 @@ def make_planner(
         planning_distance,
         latent_dim=cfg.model.latent_dim,
         action_dim=2,
-        action_bound=wall.get_preset(cfg.task.preset).max_norm,
+        action_bound=action_bound(cfg),
     )
     overrides = {
         k: cfg.planner[k]

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from torchrl_jepa.envs import wall  # noqa: E402
+from torchrl_jepa.envs import maze, wall  # noqa: E402
 
 
 def _save(fig, path: str | os.PathLike) -> str:
@@ -41,6 +41,40 @@ def _draw_walls(ax, layout: torch.Tensor) -> None:
     ax.set_yticks([])
 
 
+def _draw_maze(ax, cells: torch.Tensor) -> None:
+    grid = np.ones((maze.MAP_SIZE, maze.MAP_SIZE))
+    grid[1:-1, 1:-1] = ~np.asarray(cells, dtype=bool)
+    h = maze.HALF
+    ax.imshow(np.ma.masked_equal(grid, 0), cmap="Greys", vmin=0, vmax=1.6, extent=(-h, h, -h, h))
+    ax.set_xlim(-h, h)
+    ax.set_ylim(-h, h)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _plot_episodes(draw, positions, layouts, goals, success, path, max_episodes, title) -> str:
+    n = min(max_episodes, len(positions))
+    cols = min(4, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.6 * rows), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        draw(ax, layouts[i])
+        color = "tab:green" if bool(success[i]) else "tab:red"
+        p = positions[i].numpy()
+        ax.plot(p[:, 0], p[:, 1], "-", color=color, lw=1.2)
+        ax.plot(p[0, 0], p[0, 1], "o", color="tab:blue", ms=5)
+        ax.plot(float(goals[i, 0]), float(goals[i, 1]), "*", color="gold", mec="k", ms=10)
+        ax.set_title("success" if bool(success[i]) else "failure", fontsize=8, color=color)
+    rate = float(success.float().mean())
+    fig.suptitle(
+        f"{title} success {rate:.2f} over {len(success)} episodes (first {n} shown)", fontsize=10
+    )
+    return _save(fig, path)
+
+
 def plot_wall_trajectories(
     positions: torch.Tensor,
     layouts: torch.Tensor,
@@ -55,26 +89,28 @@ def plot_wall_trajectories(
     Args:
         positions: float [E, T+1, 2]; layouts: long [E, 2]; goals: float [E, 2]; success: bool [E].
     """
-    n = min(max_episodes, len(positions))
-    cols = min(4, n)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.6 * rows), squeeze=False)
-    for i, ax in enumerate(axes.flat):
-        if i >= n:
-            ax.axis("off")
-            continue
-        _draw_walls(ax, layouts[i])
-        color = "tab:green" if bool(success[i]) else "tab:red"
-        p = positions[i].numpy()
-        ax.plot(p[:, 0], p[:, 1], "-", color=color, lw=1.2)
-        ax.plot(p[0, 0], p[0, 1], "o", color="tab:blue", ms=5)
-        ax.plot(float(goals[i, 0]), float(goals[i, 1]), "*", color="gold", mec="k", ms=10)
-        ax.set_title("success" if bool(success[i]) else "failure", fontsize=8, color=color)
-    rate = float(success.float().mean())
-    fig.suptitle(
-        f"{title} success {rate:.2f} over {len(success)} episodes (first {n} shown)", fontsize=10
+    return _plot_episodes(
+        _draw_walls, positions, layouts, goals, success, path, max_episodes, title
     )
-    return _save(fig, path)
+
+
+def plot_maze_trajectories(
+    positions: torch.Tensor,
+    layouts: torch.Tensor,
+    goals: torch.Tensor,
+    success: torch.Tensor,
+    path: str | os.PathLike,
+    max_episodes: int = 16,
+    title: str = "",
+) -> str:
+    """Maze episodes over their layouts (world coordinates, walls grey), as
+    :func:`plot_wall_trajectories`.
+
+    Args:
+        positions: float [E, T+1, 2]; layouts: bool [E, 4, 4] open cells; goals: float [E, 2];
+        success: bool [E].
+    """
+    return _plot_episodes(_draw_maze, positions, layouts, goals, success, path, max_episodes, title)
 
 
 @torch.no_grad()
@@ -158,18 +194,19 @@ def plot_saturation_curve(curve: Sequence[dict], path: str | os.PathLike, title:
     phases = list(dict.fromkeys(p["phase"] for p in curve))
     for i, phase in enumerate(phases):
         pts = sorted((p for p in curve if p["phase"] == phase), key=lambda p: p["step"])
-        steps = [p["step"] for p in pts]
         color = f"C{i}"
+        with_vq = [p for p in pts if p.get("value_quality")]
+        steps = [p["step"] for p in with_vq]
         axes[0].plot(
             steps,
-            [p["value_quality"]["spearman"] for p in pts],
+            [p["value_quality"]["spearman"] for p in with_vq],
             "o-",
             color=color,
             label=f"{phase}: all pairs",
         )
         axes[0].plot(
             steps,
-            [p["value_quality"]["spearman_cross"] for p in pts],
+            [p["value_quality"]["spearman_cross"] for p in with_vq],
             "s--",
             color=color,
             label=f"{phase}: across the wall",

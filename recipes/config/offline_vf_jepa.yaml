@@ -17,7 +17,8 @@ data:
   root: datasets  # cached datasets (relative to the launch directory)
   seed: 0  # training data seed; evaluation uses eval.seed, disjoint
   num_trajectories: 1000
-  length: 64
+  length: ${task.data_length}  # actions per trajectory
+  workers: 2  # Maze rendering processes
 
 model:
   encoder: small  # big (2.2 M, the paper's) | small (365 k) | tiny (tests)

@@ -1,5 +1,6 @@
 """PointMaze: layout helpers, the MuJoCo env (controller, collisions, rendering) and TorchRL."""
 
+import gc
 from collections import deque
 
 import numpy as np
@@ -65,7 +66,9 @@ def env(layout):
 @pytest.fixture
 def fresh_env(layout):
     """An env for pixel checks, created in the test: closing (or garbage-collecting) any other
-    MazeEnv makes the older ones render black frames (see test_closing_one_env_...)."""
+    MazeEnv makes the older ones render black frames (see test_closing_one_env_...), so collect
+    the garbage of earlier tests first rather than in the middle of this one."""
+    gc.collect()
     env = MazeEnv(layout=layout)
     yield env
     env.close()
@@ -327,11 +330,8 @@ def test_no_goal_marker_and_goal_pixels(fresh_env, layout):
     assert np.array_equal(obs3["goal_pixels"], obs2["goal_pixels"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: closing one MazeEnv leaves no current GL context; other envs render black",
-)
 def test_closing_one_env_does_not_blank_the_frames_of_another(layout):
+    """Each env makes its own GL context current before rendering."""
     a = MazeEnv(layout=layout)
     before = a.reset(seed=0)[0]["pixels"]
     b = MazeEnv(layout=maze.train_layouts()[1])

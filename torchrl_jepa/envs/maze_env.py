@@ -30,11 +30,15 @@ os.environ.setdefault("LP_NUM_THREADS", "0")
 import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from tensordict import TensorDict, TensorDictBase  # noqa: E402
+from torchrl.data import Binary, Bounded, Composite, Unbounded  # noqa: E402
+from torchrl.envs import EnvBase  # noqa: E402
 
 from torchrl_jepa.envs import maze  # noqa: E402
 from torchrl_jepa.envs.wall_env import wall_info_reader  # noqa: E402
 
-__all__ = ["MazeEnv", "maze_info_reader", "to_pixel"]
+__all__ = ["MazeBatchEnv", "MazeEnv", "maze_info_reader", "to_pixel"]
 
 IMAGE_SIZE = 64
 MAX_SPEED = 5.0
@@ -202,6 +206,9 @@ class MazeEnv(gym.Env):
 
     def frame(self) -> np.ndarray:
         """The top-down frame of the current state, uint8 [3, 64, 64]."""
+        viewer = self._sim.mujoco_renderer.viewer
+        if viewer is not None:  # another env may have made its own GL context current
+            viewer.make_context_current()
         return np.ascontiguousarray(self._sim.render().transpose(2, 0, 1))
 
     def render(self):
@@ -255,3 +262,122 @@ class MazeEnv(gym.Env):
             "goal_position": self._goal.astype(np.float32),
             "is_success": np.bool_(self._success() if success is None else success),
         }
+
+
+class MazeBatchEnv(EnvBase):
+    """B PointMaze episodes at once (one :class:`MazeEnv` per episode, each with its layout), as a
+    TorchRL env with ``batch_size=[B]``; for vectorised MPC evaluation.
+
+    Observation keys: ``pixels``, ``goal_pixels`` uint8 [B, 3, 64, 64], ``velocity``,
+    ``position``, ``goal_position`` float [B, 2], ``is_success`` bool [B, 1]. Reward 1 on
+    success; finished episodes keep their last state until reset.
+
+    Args:
+        layouts: B layouts (4×4 open-cell grids).
+        episode_length, substeps, success_threshold: as :class:`MazeEnv`.
+        seed: seed of the problems drawn by ``reset()``.
+    """
+
+    def __init__(
+        self,
+        layouts,
+        episode_length: int = 200,
+        substeps: int = 4,
+        success_threshold: float = 0.5,
+        seed: int | None = None,
+    ):
+        layouts = [maze.validate_layout(c) for c in layouts]
+        if not layouts:
+            raise ValueError("MazeBatchEnv needs at least one layout")
+        super().__init__(batch_size=torch.Size([len(layouts)]))
+        self.envs = [
+            MazeEnv(c, episode_length, substeps, success_threshold=success_threshold)
+            for c in layouts
+        ]
+        self.episode_length = int(episode_length)
+        b = (len(layouts),)
+        image = Bounded(0, 255, b + (3, IMAGE_SIZE, IMAGE_SIZE), dtype=torch.uint8)
+        self.observation_spec = Composite(
+            pixels=image,
+            goal_pixels=image.clone(),
+            velocity=Unbounded(b + (2,)),
+            position=Unbounded(b + (2,)),
+            goal_position=Unbounded(b + (2,)),
+            is_success=Binary(shape=b + (1,), dtype=torch.bool),
+            shape=b,
+        )
+        self.action_spec = Bounded(-MAX_SPEED, MAX_SPEED, b + (2,))
+        self.reward_spec = Unbounded(b + (1,))
+        flag = Binary(shape=b + (1,), dtype=torch.bool)
+        self.full_done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=b
+        )
+        self._rng = np.random.default_rng(seed)
+        self._obs: list[dict] = [{} for _ in self.envs]
+        self._done = torch.zeros(b, dtype=torch.bool)
+        self._success = torch.zeros(b, dtype=torch.bool)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        mask = torch.ones(self.batch_size, dtype=torch.bool) if mask is None else mask.reshape(-1)
+        for i in mask.nonzero().squeeze(-1).tolist():
+            seed = int(self._rng.integers(2**62))
+            self._obs[i] = self._pack(*self.envs[i].reset(seed=seed))
+        self._done[mask] = False
+        self._success[mask] = False
+        return self._observation()
+
+    def reset_to(self, start: torch.Tensor, goal: torch.Tensor) -> TensorDictBase:
+        """Start all B episodes from given free positions ``start``, ``goal`` float [B, 2]."""
+        n = self.batch_size[0]
+        for name, x in (("start", start), ("goal", goal)):
+            if tuple(x.shape) != (n, 2):
+                raise ValueError(f"{name} must have shape [{n}, 2], got {list(x.shape)}")
+        for i, env in enumerate(self.envs):
+            options = {"start": start[i].numpy(), "goal": goal[i].numpy()}
+            self._obs[i] = self._pack(*env.reset(options=options))
+        self._done.zero_()
+        self._success.zero_()
+        return self._observation()
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().double().numpy()
+        for i, env in enumerate(self.envs):
+            if self._done[i]:
+                continue
+            obs, _, terminated, truncated, info = env.step(action[i])
+            self._obs[i] = self._pack(obs, info)
+            self._success[i] = terminated
+            self._done[i] = terminated or truncated
+        out = self._observation()
+        out.set("reward", self._success.float()[:, None])
+        return out
+
+    @staticmethod
+    def _pack(obs: dict, info: dict) -> dict:
+        return {**obs, **info}
+
+    def _observation(self) -> TensorDict:
+        stack = {
+            k: torch.from_numpy(np.stack([o[k] for o in self._obs]))
+            for k in ("pixels", "goal_pixels", "velocity", "position", "goal_position")
+        }
+        truncated = self._done & ~self._success
+        return TensorDict(
+            {
+                **stack,
+                "is_success": self._success[:, None].clone(),
+                "done": self._done[:, None].clone(),
+                "terminated": self._success[:, None].clone(),
+                "truncated": truncated[:, None],
+            },
+            batch_size=self.batch_size,
+        )
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        for env in self.envs:
+            env.close()
+        super().close(raise_if_closed=raise_if_closed)

@@ -1,6 +1,7 @@
-"""Closed-loop MPC evaluation of a world model on the real (batched) Wall environment.
+"""Closed-loop MPC evaluation of a world model on the real (batched) Wall and Maze environments.
 
-Each replanning step encodes the current observations of E episodes at once, plans with
+Each replanning step encodes the current observations of E episodes at once (with the velocity
+for the Maze; goals with zero velocity), plans with
 :meth:`MPPIPlanner.plan` (horizon ``min(H, steps left)``, warm-started from the previous plan
 shifted by the executed steps), executes the first ``replan_every`` actions, and repeats until
 success or the time limit.
@@ -15,7 +16,7 @@ from dataclasses import dataclass, field
 import torch
 from tqdm.auto import tqdm
 
-from torchrl_jepa.envs import wall
+from torchrl_jepa.envs import maze, wall
 from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.planners.mppi import MPPIPlanner
@@ -27,8 +28,9 @@ class MPCResult:
 
     Attributes:
         success: bool [E]; steps_to_success: long [E] (-1 on failure); final_distance: float [E]
-            (pixels, at success or at the time limit); positions: float [E, T+1, 2] (frozen
-            after success); layouts: long [E, 2]; goals: float [E, 2];
+            (pixels for Wall, cells for Maze; at success or at the time limit); positions: float
+            [E, T+1, 2] (frozen after success); layouts: long [E, 2] (Wall ``(wall_x, door_y)``)
+            or bool [E, 4, 4] (Maze open cells); goals: float [E, 2];
         plan_seconds: total time spent encoding and planning; planner_calls: number of calls.
     """
 
@@ -98,6 +100,59 @@ def random_policy_success(
     return float(done.float().mean())
 
 
+def _encode(encode: Callable, td, key: str = "pixels") -> torch.Tensor:
+    """Encode ``td[key]`` (with the velocity when the task has one; zero for goals)."""
+    if "velocity" not in td.keys():
+        return encode(td[key])
+    velocity = td["velocity"] if key == "pixels" else torch.zeros_like(td["velocity"])
+    return encode(td[key], velocity)
+
+
+def _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar) -> dict:
+    """The closed loop over one chunk of episodes of a batched env, from its reset ``td``."""
+    e = td.batch_size[0]
+    z_goal = _encode(encode, td, "goal_pixels")
+    done = torch.zeros(e, dtype=torch.bool)
+    first = torch.full((e,), -1, dtype=torch.long)
+    positions = [td["position"].clone()]
+    plan, plan_seconds, calls = None, 0.0, 0
+    for t in range(steps):
+        if t % replan_every == 0:
+            tic = time.perf_counter()
+            z = _encode(encode, td)
+            plan = planner.plan(
+                z,
+                z_goal,
+                horizon=min(planner.horizon, steps - t),
+                prev_plan=plan,
+                shift=replan_every,
+            )
+            plan_seconds += time.perf_counter() - tic
+            calls += 1
+        action = (
+            plan[:, t % replan_every] if t % replan_every < plan.shape[1] else torch.zeros(e, 2)
+        )
+        action = torch.where(done[:, None], torch.zeros_like(action), action)  # finished: stay
+        td = env.step(td.set("action", action))["next"]
+        hit = td["is_success"].reshape(-1) & ~done
+        first[hit] = t + 1
+        done |= hit
+        positions.append(td["position"].clone())
+        bar.update(e)
+        if done.all():
+            bar.update(e * (steps - t - 1))
+            positions.extend([td["position"].clone()] * (steps - t - 1))
+            break
+    return {
+        "success": done,
+        "steps": first,
+        "final": torch.linalg.vector_norm(td["position"] - goal, dim=-1),
+        "positions": torch.stack(positions, 1),
+        "plan_seconds": plan_seconds,
+        "calls": calls,
+    }
+
+
 @torch.no_grad()
 def evaluate_wall(
     encode: Callable[[torch.Tensor], torch.Tensor],
@@ -142,43 +197,11 @@ def evaluate_wall(
             success_threshold=success_threshold,
         )
         td = env.reset_to(layouts[sl], start[sl], goal[sl])
-        e = td.batch_size[0]
-        z_goal = encode(td["goal_pixels"])
-        done = torch.zeros(e, dtype=torch.bool)
-        first = torch.full((e,), -1, dtype=torch.long)
-        positions = [td["position"].clone()]
-        plan = None
-        for t in range(steps):
-            if t % replan_every == 0:
-                tic = time.perf_counter()
-                z = encode(td["pixels"])
-                plan = planner.plan(
-                    z,
-                    z_goal,
-                    horizon=min(planner.horizon, steps - t),
-                    prev_plan=plan,
-                    shift=replan_every,
-                )
-                plan_seconds += time.perf_counter() - tic
-                calls += 1
-            action = (
-                plan[:, t % replan_every] if t % replan_every < plan.shape[1] else torch.zeros(e, 2)
-            )
-            action = torch.where(done[:, None], torch.zeros_like(action), action)  # finished: stay
-            td = env.step(td.set("action", action))["next"]
-            hit = td["is_success"].reshape(-1) & ~done
-            first[hit] = t + 1
-            done |= hit
-            positions.append(td["position"].clone())
-            bar.update(e)
-            if done.all():
-                bar.update(e * (steps - t - 1))
-                positions.extend([td["position"].clone()] * (steps - t - 1))
-                break
-        out["success"].append(done)
-        out["steps"].append(first)
-        out["final"].append(torch.linalg.vector_norm(td["position"] - goal[sl], dim=-1))
-        out["positions"].append(torch.stack(positions, 1))
+        part = _run_episodes(env, td, goal[sl], encode, planner, steps, replan_every, bar)
+        for key in out:
+            out[key].append(part.pop(key))
+        plan_seconds += part["plan_seconds"]
+        calls += part["calls"]
     bar.close()
     return MPCResult(
         success=torch.cat(out["success"]),
@@ -191,3 +214,116 @@ def evaluate_wall(
         planner_calls=calls,
         episode_steps=steps,
     )
+
+
+# ------------------------------------------------------------------------------------ Maze
+def maze_evaluation_problems(
+    episodes: int, seed: int, num_layouts: int = 40
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The fixed Maze evaluation set: ``(cells bool [E, 4, 4], start [E, 2], goal [E, 2])``.
+
+    Episode ``i`` uses evaluation layout ``i mod num_layouts`` (:func:`maze.eval_layouts`, never a
+    training layout) and a start/goal pair from ``default_rng([seed, i])`` (>= 3 cells apart).
+    """
+    import numpy as np
+
+    layouts = maze.eval_layouts(num_layouts)
+    cells, start, goal = [], [], []
+    for i in range(episodes):
+        c = layouts[i % num_layouts]
+        s, g = maze.sample_start_goal(c, np.random.default_rng([seed, i]))
+        cells.append(torch.from_numpy(c))
+        start.append(torch.from_numpy(s).float())
+        goal.append(torch.from_numpy(g).float())
+    return torch.stack(cells), torch.stack(start), torch.stack(goal)
+
+
+@torch.no_grad()
+def evaluate_maze(
+    encode: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    planner: MPPIPlanner,
+    episodes: int = 80,
+    seed: int = 1_000_003,
+    replan_every: int = 4,
+    episode_length: int = 200,
+    chunk: int = 40,
+    num_layouts: int = 40,
+    progress: bool = True,
+) -> MPCResult:
+    """Run MPC on ``episodes`` Maze problems on unseen layouts, ``chunk`` at a time.
+
+    Args:
+        encode: ``(pixels uint8 [E, 3, 64, 64], velocity [E, 2]) -> z [E, D]``.
+        planner: an :class:`MPPIPlanner` over the model's :class:`LatentGoalEnv`.
+        episodes: number of problems (paper: 80).
+        seed: seed of the evaluation problems.
+        replan_every: actions executed per plan (paper: 4).
+        episode_length: time limit in agent steps (paper: 200).
+        chunk: episodes simulated and planned together (one MuJoCo env each).
+        num_layouts: number of distinct evaluation layouts.
+    """
+    from torchrl_jepa.envs.maze_env import MazeBatchEnv
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if replan_every < 1:
+        raise ValueError(f"replan_every must be >= 1, got {replan_every}")
+    cells, start, goal = maze_evaluation_problems(episodes, seed, num_layouts)
+    out = {k: [] for k in ("success", "steps", "final", "positions")}
+    plan_seconds, calls = 0.0, 0
+    total = episodes * episode_length
+    bar = tqdm(total=total, desc="MPC maze", unit="step", disable=not progress)
+    for s in range(0, episodes, chunk):
+        sl = slice(s, s + chunk)
+        env = MazeBatchEnv(list(cells[sl].numpy()), episode_length=episode_length)
+        td = env.reset_to(start[sl], goal[sl])
+        part = _run_episodes(env, td, goal[sl], encode, planner, episode_length, replan_every, bar)
+        env.close()
+        for key in out:
+            out[key].append(part.pop(key))
+        plan_seconds += part["plan_seconds"]
+        calls += part["calls"]
+    bar.close()
+    return MPCResult(
+        success=torch.cat(out["success"]),
+        steps_to_success=torch.cat(out["steps"]),
+        final_distance=torch.cat(out["final"]),
+        positions=torch.cat(out["positions"]),
+        layouts=cells,
+        goals=goal,
+        plan_seconds=plan_seconds,
+        planner_calls=calls,
+        episode_steps=episode_length,
+    )
+
+
+def random_policy_success_maze(
+    episodes: int = 80,
+    seed: int = 1_000_003,
+    episode_length: int = 200,
+    num_layouts: int = 40,
+    policy_seed: int = 0,
+) -> float:
+    """Success rate of random target velocities (norm ~ U[0, 5)) on the Maze evaluation set."""
+    import numpy as np
+
+    from torchrl_jepa.envs.maze_env import MAX_SPEED, MazeEnv
+
+    cells, start, goal = maze_evaluation_problems(episodes, seed, num_layouts)
+    rng = np.random.default_rng(policy_seed)
+    envs: dict[bytes, MazeEnv] = {}
+    successes = 0
+    for i in range(episodes):
+        c = cells[i].numpy()
+        env = envs.setdefault(c.tobytes(), MazeEnv(c, episode_length))
+        env.set_state(start[i].numpy())
+        g = goal[i].numpy()
+        for _ in range(episode_length):  # physics only: the policy needs no frames
+            angle, norm = rng.uniform(0, 2 * np.pi), rng.uniform(0, MAX_SPEED)
+            env.move(norm * np.array([np.cos(angle), np.sin(angle)]))
+            if np.linalg.norm(env.position - g) < env.success_threshold:
+                successes += 1
+                break
+    for env in envs.values():
+        env.close()
+    return successes / episodes

@@ -13,10 +13,10 @@ train:
   batch_size: 64
   num_random_goals: 4
 eval:
-  episodes: 200
+  episodes: ${task.eval_episodes}  # the paper's: 200 Wall, 80 Maze
   curve_steps: [100, 250, 500, 1000]
   curve_episodes: 50
-  replan_every: 2
+  replan_every: ${task.cpu_replan_every}  # 2 Wall (paper: 1), 4 Maze (paper: 4)
 planner:
   num_samples: 500
   horizon: null  # the task preset's (WB 64, WS 96)

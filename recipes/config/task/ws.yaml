@@ -7,3 +7,7 @@ proprio_dim: 0
 episode_length: 200
 planner_preset: wall_ws
 vcreg_over: batch
+data_length: 64  # actions per trajectory (65 frames)
+eval_episodes: 200  # the paper's evaluation instances
+replan_every: 1  # the paper's (replan every step)
+cpu_replan_every: 2
