@@ -44,14 +44,19 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
     assert mpc["episodes"] == 2 and 0.0 <= mpc["success_rate"] <= 1.0
     assert mpc["success_ci95_low"] <= mpc["success_rate"] <= mpc["success_ci95_high"]
     assert mpc["mean_final_distance"] >= 0 and 0.0 <= mpc["random_policy_success_rate"] <= 1.0
-    assert set(metrics["value_quality"]) >= {
-        "spearman",
-        "pearson",
-        "spearman_cross",
-        "pearson_cross",
-    }
+    plots = ["trajectories", "training_curves"]
+    if task == "maze":  # no ground-truth distances: no value-quality metric, no landscape
+        assert metrics["value_quality"] == {}
+    else:
+        plots.append("value_landscape")
+        assert set(metrics["value_quality"]) >= {
+            "spearman",
+            "pearson",
+            "spearman_cross",
+            "pearson_cross",
+        }
     assert set(metrics["seconds"]) >= {"data", "train", "eval", "value_quality", "plots"}
-    for name in ("trajectories", "value_landscape", "training_curves"):
+    for name in plots:
         assert (run_dir / "plots" / f"{name}.png").read_bytes()[:8] == PNG
     assert (run_dir / "checkpoints" / "last.pt").stat().st_size > 0
     assert (run_dir / "logs").is_dir()
@@ -73,6 +78,29 @@ def test_every_approach_runs_end_to_end_at_smoke_scale(approach, task, data_root
     )
     assert metrics["budget"]["train_steps"] == (8 if APPROACHES[approach].sep else 4)
     _check_outputs(run_dir, approach, task)
+
+
+@pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg"])
+def test_maze_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
+    """task=maze: 3-channel frames + velocity input, unseen evaluation layouts."""
+    run_dir = tmp_path / "run"
+    metrics = _run_in_process(
+        [
+            "task=maze",
+            f"approach={approach}",
+            "scale=smoke",
+            "logger=csv",
+            f"run_dir={run_dir}",
+            f"data.root={data_root}",
+            "data.length=16",
+            "data.workers=0",
+        ]
+    )
+    _check_outputs(run_dir, approach, "maze")
+    config = metrics["config"]
+    assert config["task"]["in_channels"] == 3 and config["task"]["proprio_dim"] == 2
+    assert config["task"]["vcreg_over"] == "batch_time"
+    assert config["planner"]["preset"] == "maze"
 
 
 def test_finished_run_is_reported_not_redone(data_root, tmp_path, capsys):
