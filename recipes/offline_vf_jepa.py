@@ -112,8 +112,9 @@ def value_quality(cfg: DictConfig, encode, planning_distance) -> dict:
 def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics: dict) -> dict:
     """One point of the training-length curve, taken in the middle of training.
 
-    Value quality always; MPC success (``eval.curve_episodes`` episodes) once the predictor is
-    being trained (joint phase, or the predictor phase of Sep). Global RNG state is restored, so
+    Value quality (except before the last phase of two-level approaches, whose planning cost
+    needs the map h) and, in the last phase (joint; Sep's predictor phase; two-level's map
+    phase), MPC success with ``eval.curve_episodes`` episodes. Global RNG state is restored, so
     a run with a curve trains exactly like one without.
     """
     phase = trainer.phases[int(step_metrics["phase"])]
@@ -122,8 +123,12 @@ def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics:
     tic = time.perf_counter()
     with torch.random.fork_rng(devices=[]):
         encode = make_encode(trainer.encoder, cfg.train.bf16)
-        point["value_quality"] = value_quality(cfg, encode, planning_distance)
-        if phase.name != "encoder":
+        last_phase = phase is trainer.phases[-1]
+        two_level = trainer.approach.two_level
+        point["value_quality"] = (
+            value_quality(cfg, encode, planning_distance) if last_phase or not two_level else {}
+        )
+        if last_phase:
             planner = make_planner(cfg, trainer.predictor, planning_distance, seed=cfg.seed)
             result = run_mpc(cfg, encode, planner, cfg.eval.curve_episodes, progress=False)
             point["mpc"] = result.metrics()
@@ -189,8 +194,13 @@ def main(cfg: DictConfig) -> dict:
 
     # ---- models and training (resumable)
     torch.manual_seed(cfg.seed)
-    encoder, predictor, value_distance, planning_distance = make_models(cfg, approach)
-    trainer = make_trainer(cfg, approach, encoder, predictor, value_distance)
+    models = make_models(cfg, approach)
+    encoder, predictor, planning_distance = (
+        models.encoder,
+        models.predictor,
+        models.planning_distance,
+    )
+    trainer = make_trainer(cfg, approach, models)
     sampler_rng = torch.Generator().manual_seed(cfg.seed)
     ckpt_path = run_dir / "checkpoints" / "last.pt"
     curve: list[dict] = []  # training-length curve points (eval.curve_steps)

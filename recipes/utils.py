@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -12,11 +13,18 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from torchrl_jepa.approaches import APPROACHES, Approach, get_approach
+from torchrl_jepa.approaches import ALL_APPROACHES, Approach, get_approach
 from torchrl_jepa.data import OfflineDataset, generate_dataset, load_dataset
 from torchrl_jepa.envs import wall
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.models import IQE, EuclideanDistance, Predictor, SquaredDistance, StateEncoder
+from torchrl_jepa.models import (
+    IQE,
+    EuclideanDistance,
+    MappedDistance,
+    Predictor,
+    SquaredDistance,
+    StateEncoder,
+)
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.training import TrainConfig, WorldModelTrainer
@@ -30,8 +38,10 @@ def validate_config(cfg: DictConfig) -> Approach:
     """Fail before any work, with a message naming the offending key."""
     if cfg.task.name not in TASKS:
         raise ValueError(f"task={cfg.task.name!r} is not a known task; valid: {list(TASKS)}")
-    if cfg.approach.name not in APPROACHES:
-        raise ValueError(f"approach={cfg.approach.name!r} is unknown; valid: {list(APPROACHES)}")
+    if cfg.approach.name not in ALL_APPROACHES:
+        raise ValueError(
+            f"approach={cfg.approach.name!r} is unknown; valid: {list(ALL_APPROACHES)}"
+        )
     for key in (
         "train.steps",
         "train.batch_size",
@@ -96,39 +106,61 @@ def make_dataset(cfg: DictConfig, progress: bool = True) -> OfflineDataset:
 
 
 # ------------------------------------------------------------------------------------ models
-def make_models(
-    cfg: DictConfig, approach: Approach
-) -> tuple[nn.Module, nn.Module, nn.Module | None, nn.Module]:
-    """``(encoder, predictor, value_distance, planning_distance)``."""
+@dataclass
+class Models:
+    """The networks of a run. ``planning_encoder`` and ``latent_map`` exist for two-level
+    approaches only (their planning distance is ``d(h(z), h(z_g))``)."""
+
+    encoder: nn.Module
+    predictor: nn.Module
+    value_distance: nn.Module | None
+    planning_distance: nn.Module
+    planning_encoder: nn.Module | None = None
+    latent_map: nn.Module | None = None
+
+
+def make_models(cfg: DictConfig, approach: Approach) -> Models:
+    """The encoder(s), predictor, value distance of L_VF and planning distance of ``approach``."""
     d = cfg.model.latent_dim
-    encoder = StateEncoder(
-        in_channels=cfg.task.in_channels,
-        widths=ENCODER_WIDTHS[cfg.model.encoder],
-        latent_dim=d,
-        proprio_dim=cfg.task.proprio_dim,
-    )
-    predictor = Predictor(
-        latent_dim=d,
-        action_dim=2,
-        hidden_dims=tuple(cfg.model.predictor_hidden),
-        residual=cfg.model.predictor_residual,
+
+    def encoder() -> StateEncoder:
+        return StateEncoder(
+            in_channels=cfg.task.in_channels,
+            widths=ENCODER_WIDTHS[cfg.model.encoder],
+            latent_dim=d,
+            proprio_dim=cfg.task.proprio_dim,
+        )
+
+    models = Models(
+        encoder=encoder(),
+        predictor=Predictor(
+            latent_dim=d,
+            action_dim=2,
+            hidden_dims=tuple(cfg.model.predictor_hidden),
+            residual=cfg.model.predictor_residual,
+        ),
+        value_distance=None,
+        planning_distance=EuclideanDistance(),
     )
     k = cfg.model.iqe_dim_per_component
-    value_distance = {
+    models.value_distance = {
         "euclidean": EuclideanDistance,
         "iqe": lambda: IQE(d // k, k),
         None: lambda: None,
     }[approach.value_distance]()
     if approach.planning_distance == "squared":
-        planning_distance = SquaredDistance()
-    else:
-        planning_distance = value_distance if value_distance is not None else EuclideanDistance()
-    return encoder, predictor, value_distance, planning_distance
+        models.planning_distance = SquaredDistance()
+    elif models.value_distance is not None:
+        models.planning_distance = models.value_distance
+    if approach.two_level:
+        models.planning_encoder = encoder()
+        hidden = cfg.model.latent_map_hidden
+        models.latent_map = nn.Sequential(nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, d))
+        models.planning_distance = MappedDistance(models.latent_map, models.value_distance)
+    return models
 
 
-def make_trainer(
-    cfg: DictConfig, approach: Approach, encoder, predictor, value_distance
-) -> WorldModelTrainer:
+def make_trainer(cfg: DictConfig, approach: Approach, models: Models) -> WorldModelTrainer:
     t = cfg.train
     config = TrainConfig(
         steps=t.steps,
@@ -144,7 +176,15 @@ def make_trainer(
         prediction_target_tau=t.prediction_target_tau,
         vcreg_over=cfg.task.vcreg_over,
     )
-    return WorldModelTrainer(approach, encoder, predictor, value_distance, config)
+    return WorldModelTrainer(
+        approach,
+        models.encoder,
+        models.predictor,
+        models.value_distance,
+        config,
+        planning_encoder=models.planning_encoder,
+        latent_map=models.latent_map,
+    )
 
 
 def make_encode(encoder: nn.Module, bf16: bool):

@@ -7,6 +7,11 @@ distance the planner uses as its cost.
 * **Sep** (two phases): phase 1 trains the encoder alone with its losses; phase 2 freezes it (eval
   mode) and trains the predictor with L_pred.
 * **Joint** (one phase): the sum of L_pred and the encoder losses trains all networks.
+
+Beyond Table 1, ``two_level`` (appendix "Separate predictive and planning representations")
+learns a prediction space as pred_VCReg and a second, planning space with L_VF on a second
+encoder; a learned map ``h`` takes prediction latents to the planning space, where MPPI pays
+``d(h(z_t), h(z_g))`` (see :class:`~torchrl_jepa.models.MappedDistance`).
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ class Approach:
         prediction_target: where L_pred takes its targets in joint training: ``"online"`` (with
             gradient, as PLDM), ``"ema"`` (an EMA target encoder, pred_EMA) or ``"detach"``.
         planning_distance: the MPPI cost between predicted and goal latents.
+        planning_level: for two-level approaches, the (Sep, L_VF) approach whose encoder losses
+            train a second encoder that defines the planning space; None otherwise.
     """
 
     name: str
@@ -38,12 +45,19 @@ class Approach:
     value_distance: str | None = None
     prediction_target: str = "online"
     planning_distance: str = "euclidean"
+    planning_level: str | None = None
 
     def __post_init__(self):
         unknown = set(self.encoder_losses) - set(ENCODER_LOSSES)
         if unknown:
             raise ValueError(f"unknown encoder losses {sorted(unknown)}; valid: {ENCODER_LOSSES}")
-        if ("value" in self.encoder_losses) != (self.value_distance is not None):
+        if self.planning_level is not None:
+            level = APPROACHES.get(self.planning_level)
+            if level is None or not (level.sep and level.uses_value):
+                raise ValueError(
+                    f"planning_level must be a Table-1 Sep approach with L_VF, got {self.planning_level!r}"
+                )
+        elif ("value" in self.encoder_losses) != (self.value_distance is not None):
             raise ValueError("value_distance must be set exactly when the value loss is used")
         if self.prediction_target not in PREDICTION_TARGETS:
             raise ValueError(
@@ -56,7 +70,12 @@ class Approach:
 
     @property
     def uses_value(self) -> bool:
-        return "value" in self.encoder_losses
+        """Whether L_VF is trained (on the encoder, or on the planning encoder of two levels)."""
+        return "value" in self.encoder_losses or self.planning_level is not None
+
+    @property
+    def two_level(self) -> bool:
+        return self.planning_level is not None
 
 
 def _vf(name: str, distance: str, extra: tuple[str, ...] = (), sep: bool = True) -> Approach:
@@ -82,10 +101,29 @@ APPROACHES: dict[str, Approach] = {
 }
 
 
+#: Approaches beyond Table 1 (appendix experiments).
+EXTRA_APPROACHES: dict[str, Approach] = {
+    a.name: a
+    for a in (
+        Approach(
+            "two_level",
+            ("vcreg",),
+            sep=False,
+            value_distance="euclidean",
+            planning_distance="euclidean",
+            planning_level="VF",
+        ),
+    )
+}
+ALL_APPROACHES: dict[str, Approach] = {**APPROACHES, **EXTRA_APPROACHES}
+
+
 def get_approach(name: str | Approach) -> Approach:
     """The :class:`Approach` called ``name``; unknown names list the valid ones."""
     if isinstance(name, Approach):
         return name
-    if name not in APPROACHES:
-        raise ValueError(f"unknown approach {name!r}; valid approaches: {', '.join(APPROACHES)}")
-    return APPROACHES[name]
+    if name not in ALL_APPROACHES:
+        raise ValueError(
+            f"unknown approach {name!r}; valid approaches: {', '.join(ALL_APPROACHES)}"
+        )
+    return ALL_APPROACHES[name]

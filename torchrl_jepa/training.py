@@ -27,6 +27,7 @@ from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.objectives import (
     ContrastiveLoss,
     JEPAPredictionLoss,
+    LatentMapLoss,
     RegressiveLoss,
     ValueDistanceLoss,
     VCRegLoss,
@@ -82,12 +83,25 @@ class TrainConfig:
 
 @dataclass
 class Phase:
-    """One training phase: its losses, what it trains and for how long."""
+    """One training phase: its losses, what it trains and for how long.
+
+    ``encoder`` encodes each window once for every loss (``latent`` key; None: the losses
+    encode themselves); modules in ``frozen`` are not optimised and run in eval mode.
+    """
 
     name: str
     losses: nn.ModuleDict
-    trains_encoder: bool
     steps: int
+    encoder: nn.Module | None
+    frozen: tuple[nn.Module, ...] = ()
+
+    @property
+    def trains_encoder(self) -> bool:
+        return self.encoder is not None and all(self.encoder is not m for m in self.frozen)
+
+
+def _state(module: nn.Module | None) -> dict | None:
+    return None if module is None else module.state_dict()
 
 
 def lr_factor(step: int, total: int, warmup: int, min_fraction: float = 0.0) -> float:
@@ -107,6 +121,9 @@ class WorldModelTrainer:
         predictor: the predictor, ``predictor(z, a) -> z_next``.
         distance: the value distance of L_VF (ignored by approaches without it).
         config: the hyperparameters.
+        planning_encoder: two-level approaches only: E_2, trained with the planning level's
+            losses (L_VF) after the prediction space.
+        latent_map: two-level approaches only: h, regressed from E(s) onto E_2(s) last.
 
     Example:
         >>> trainer = WorldModelTrainer("VF_quasi", encoder, predictor, IQE(), TrainConfig(steps=10))
@@ -120,12 +137,19 @@ class WorldModelTrainer:
         predictor: nn.Module,
         distance: nn.Module | None = None,
         config: TrainConfig | None = None,
+        planning_encoder: nn.Module | None = None,
+        latent_map: nn.Module | None = None,
     ):
         self.approach = get_approach(approach)
         self.config = config or TrainConfig()
         if self.approach.uses_value and distance is None:
             raise ValueError(f"approach {self.approach.name} needs a value distance module")
+        if self.approach.two_level and (planning_encoder is None or latent_map is None):
+            raise ValueError(
+                f"approach {self.approach.name} needs a planning_encoder and a latent_map"
+            )
         self.encoder, self.predictor, self.distance = encoder, predictor, distance
+        self.planning_encoder, self.latent_map = planning_encoder, latent_map
         self.phases = self._build_phases()
         self.phase_index = 0
         self.step_in_phase = 0
@@ -133,13 +157,16 @@ class WorldModelTrainer:
         self._start_phase()
 
     # ---------------------------------------------------------------- construction
-    def _encoder_losses(self) -> dict[str, LossModule]:
-        cfg, a = self.config, self.approach
+    def _encoder_losses(
+        self, approach: Approach | None = None, encoder: nn.Module | None = None
+    ) -> dict[str, LossModule]:
+        cfg, a = self.config, approach or self.approach
+        encoder = encoder or self.encoder
         losses: dict[str, LossModule] = {}
-        if a.uses_value:
+        if "value" in a.encoder_losses:
             defaults = VALUE_DEFAULTS[a.value_distance]
             losses["value"] = ValueDistanceLoss(
-                self.encoder,
+                encoder,
                 self.distance,
                 gamma=cfg.gamma if cfg.gamma is not None else defaults["gamma"],
                 expectile=cfg.expectile if cfg.expectile is not None else defaults["expectile"],
@@ -148,13 +175,13 @@ class WorldModelTrainer:
         if "vcreg" in a.encoder_losses:
             coeffs = {"std_coeff": cfg.vcreg_std_coeff, "cov_coeff": cfg.vcreg_cov_coeff}
             coeffs = {k: v for k, v in coeffs.items() if v is not None}
-            losses["vcreg"] = VCRegLoss(self.encoder, over=cfg.vcreg_over, **coeffs)
+            losses["vcreg"] = VCRegLoss(encoder, over=cfg.vcreg_over, **coeffs)
         if "contrastive" in a.encoder_losses:
             losses["contrastive"] = ContrastiveLoss(
-                self.encoder, temperature=cfg.contrastive_temperature
+                encoder, temperature=cfg.contrastive_temperature
             )
         if "regressive" in a.encoder_losses:
-            losses["regressive"] = RegressiveLoss(self.encoder)
+            losses["regressive"] = RegressiveLoss(encoder)
         return losses
 
     def _build_phases(self) -> list[Phase]:
@@ -168,12 +195,13 @@ class WorldModelTrainer:
                 teacher_forcing=cfg.teacher_forcing,
             )
             return [
-                Phase("encoder", nn.ModuleDict(self._encoder_losses()), True, cfg.steps),
+                Phase("encoder", nn.ModuleDict(self._encoder_losses()), cfg.steps, self.encoder),
                 Phase(
                     "predictor",
                     nn.ModuleDict({"pred": predictor_loss}),
-                    False,
                     cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps,
+                    self.encoder,
+                    frozen=(self.encoder,),
                 ),
             ]
         pred = JEPAPredictionLoss(
@@ -182,9 +210,29 @@ class WorldModelTrainer:
             target=a.prediction_target,
             teacher_forcing=cfg.teacher_forcing,
         )
-        return [
-            Phase("joint", nn.ModuleDict({"pred": pred, **self._encoder_losses()}), True, cfg.steps)
-        ]
+        joint = nn.ModuleDict({"pred": pred, **self._encoder_losses()})
+        phases = [Phase("joint", joint, cfg.steps, self.encoder)]
+        if a.two_level:  # then the planning space, then the map into it
+            level = get_approach(a.planning_level)
+            phases += [
+                Phase(
+                    "planning",
+                    nn.ModuleDict(self._encoder_losses(level, self.planning_encoder)),
+                    cfg.steps,
+                    self.planning_encoder,
+                    frozen=(self.encoder, self.predictor),
+                ),
+                Phase(
+                    "map",
+                    nn.ModuleDict(
+                        {"map": LatentMapLoss(self.encoder, self.planning_encoder, self.latent_map)}
+                    ),
+                    cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps,
+                    self.encoder,
+                    frozen=(self.encoder, self.predictor, self.planning_encoder),
+                ),
+            ]
+        return phases
 
     def _start_phase(self) -> None:
         if self.done:
@@ -194,9 +242,8 @@ class WorldModelTrainer:
         for loss in phase.losses.values():
             for p in loss.parameters():
                 params.setdefault(id(p), p)
-        if not phase.trains_encoder:
-            encoder_ids = {id(p) for p in self.encoder.parameters()}
-            params = {k: p for k, p in params.items() if k not in encoder_ids}
+        frozen_ids = {id(p) for m in phase.frozen for p in m.parameters()}
+        params = {k: p for k, p in params.items() if k not in frozen_ids}
         self.params = list(params.values())
         self.optimizer = torch.optim.Adam(
             self.params, lr=self.config.lr, weight_decay=self.config.weight_decay
@@ -238,22 +285,24 @@ class WorldModelTrainer:
     def global_step(self) -> int:
         return sum(p.steps for p in self.phases[: self.phase_index]) + self.step_in_phase
 
-    def _encode(self, batch: TensorDictBase, grad: bool) -> torch.Tensor:
-        proprio_dim = getattr(self.encoder, "proprio_dim", 0)
+    @staticmethod
+    def _encode(encoder: nn.Module, batch: TensorDictBase, grad: bool) -> torch.Tensor:
+        proprio_dim = getattr(encoder, "proprio_dim", 0)
         args = (batch["pixels"],) + ((batch["velocity"],) if proprio_dim else ())
         with torch.set_grad_enabled(grad):
-            return self.encoder(*args)
+            return encoder(*args)
 
     def train_step(self, batch: TensorDictBase) -> dict[str, float]:
         """One gradient step of the current phase on a ``[B, T+1]`` window batch."""
         if self.done:
             raise RuntimeError("training is finished")
         phase = self.phase
-        self.encoder.train(phase.trains_encoder)
-        self.predictor.train()
+        for module in self._modules():
+            module.train(all(module is not m for m in phase.frozen))
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
             td = batch.copy()
-            td.set("latent", self._encode(batch, grad=phase.trains_encoder))
+            if phase.encoder is not None:
+                td.set("latent", self._encode(phase.encoder, batch, grad=phase.trains_encoder))
             outputs = {name: loss(td) for name, loss in phase.losses.items()}
         total = 0.0
         metrics: dict[str, float] = {}
@@ -311,9 +360,13 @@ class WorldModelTrainer:
                 bar.update()
                 if on_step is not None:
                     on_step(self, metrics)
-        self.encoder.eval()
-        self.predictor.eval()
+        for module in self._modules():
+            module.eval()
         return self.history
+
+    def _modules(self) -> list[nn.Module]:
+        extra = [m for m in (self.planning_encoder, self.latent_map) if m is not None]
+        return [self.encoder, self.predictor, *extra]
 
     # ---------------------------------------------------------------- checkpointing
     def state_dict(self) -> dict[str, Any]:
@@ -325,6 +378,8 @@ class WorldModelTrainer:
             "encoder": self.encoder.state_dict(),
             "predictor": self.predictor.state_dict(),
             "distance": None if self.distance is None else self.distance.state_dict(),
+            "planning_encoder": _state(self.planning_encoder),
+            "latent_map": _state(self.latent_map),
             "losses": [p.losses.state_dict() for p in self.phases],
             "phase_index": self.phase_index,
             "step_in_phase": self.step_in_phase,
@@ -343,6 +398,10 @@ class WorldModelTrainer:
         self.predictor.load_state_dict(state["predictor"])
         if self.distance is not None and state["distance"] is not None:
             self.distance.load_state_dict(state["distance"])
+        for name in ("planning_encoder", "latent_map"):
+            module = getattr(self, name)
+            if module is not None and state.get(name) is not None:
+                module.load_state_dict(state[name])
         self.phase_index, self.step_in_phase = state["phase_index"], state["step_in_phase"]
         self.history = list(state["history"])
         self._start_phase()  # before loading targets: SoftUpdate's constructor re-initialises them

@@ -26,6 +26,7 @@ model:
   predictor_hidden: [1024, 512]
   predictor_residual: true  # z_{t+1} = z_t + MLP(z_t, a_t): 1-step error 0.0023 vs 1.43 (see README)
   iqe_dim_per_component: 8
+  latent_map_hidden: 1024  # two_level: h = Linear(D, 1024) -> GELU -> Linear(1024, D)
 
 train:
   steps: 1000  # per phase (Sep: encoder phase, then predictor_steps predictor steps)

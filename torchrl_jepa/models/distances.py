@@ -26,6 +26,7 @@ __all__ = [
     "IQE_REDUCTIONS",
     "EuclideanDistance",
     "IQE",
+    "MappedDistance",
     "SquaredDistance",
     "make_distance",
 ]
@@ -268,6 +269,25 @@ class IQE(_Distance):
             return comps.amax(-1)
         alpha = torch.sigmoid(self.raw_alpha.to(comps.dtype))
         return torch.lerp(comps.mean(-1), comps.amax(-1), alpha)
+
+
+class MappedDistance(_Distance):
+    """``d(h(x), h(y))``: a distance measured after a learned map ``h`` (the ``two_level``
+    approach: prediction latents mapped into the planning space).
+
+    Args:
+        latent_map: h, ``[..., D_1] -> [..., D_2]``.
+        distance: d on ``[..., D_2]``.
+    """
+
+    def __init__(self, latent_map: nn.Module, distance: nn.Module) -> None:
+        super().__init__()
+        self.latent_map = latent_map
+        self.distance = distance
+
+    def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        """x: [..., D_1], y: [..., D_1] (broadcastable) -> [...]."""
+        return self.distance(self.latent_map(x), self.latent_map(y))
 
 
 def make_distance(name: str, latent_dim: int, **kwargs) -> nn.Module:

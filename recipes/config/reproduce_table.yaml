@@ -1,0 +1,40 @@
+# Table 2 from one command: every (task, approach, seed) run of recipes/offline_vf_jepa.py that is
+# not finished yet, launched as hydra multiruns, then results/table2.md and results/table2.png.
+#   python recipes/reproduce_table.py                                  # the whole table, scale=cpu
+#   python recipes/reproduce_table.py tasks=[wb] approaches=[VF_quasi,VF,pred_VCReg] seeds=3
+#   python recipes/reproduce_table.py launcher=joblib jobs=2           # 2 runs at a time, 1 thread each
+#   python recipes/reproduce_table.py launcher=submitit_slurm launcher.params.partition=cpu
+#   python recipes/reproduce_table.py dry_run=true                     # print the commands only
+#   python recipes/reproduce_table.py render_only=true                 # re-render from finished runs
+# `scale` and `logger` are the recipe's config groups: `scale=smoke logger=none` pick the options
+# passed on to every run (their content lands under cfg.scale and cfg.logger; only
+# cfg.scale.scale_name is read). `launcher` is a group too: launcher/*.yaml hold the hydra
+# launcher plugin of each choice and its settings (launcher.params.*).
+defaults:
+  - _self_
+  - scale@_group_: cpu  # the recipe's scale: smoke | default | cpu | paper
+  - logger: csv  # the recipe's logger: csv | wandb | none
+  - launcher: basic  # basic (sequential) | joblib (jobs in parallel) | submitit_slurm (see launcher/)
+  - override hydra/job_logging: stdout  # no log file in the launch directory
+
+tasks: [ws, wb, maze]
+# Table 1 order
+approaches: [Contrastive, Regressive, pred_VCReg, pred_EMA, VF, VF_pred, VF_quasi, VF_quasi_pred, VF_VCReg, VF_VCReg_pred]
+seeds: 3  # seeds 0..seeds-1 (or an explicit list, e.g. [3,4])
+jobs: 2  # parallel runs of the joblib launcher (hydra.launcher.n_jobs)
+threads_per_job: null  # train.threads of each run; null: the launcher's (joblib: max(1, cores // jobs))
+outputs: outputs  # root of the run directories: <outputs>/<task>/<approach>/<scale>-seed<seed>
+results: results  # where table2.md and table2.png go
+dry_run: false  # print the jobs and the exact commands, launch nothing, write nothing
+render_only: false  # only render the table from the runs already finished
+prepare_data: true  # generate missing datasets first, one task at a time (parallel runs never race on them)
+# overrides passed to every run; quote them for hydra's grammar, e.g.
+#   'extra=["data.root=/scratch/datasets","eval.plots=false"]'
+extra: []
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,379 @@
+"""Table 2 from one command: launch the missing runs of ``offline_vf_jepa.py``, render the table.
+
+    python recipes/reproduce_table.py                                  # all of Table 2, scale=cpu
+    python recipes/reproduce_table.py tasks=[wb] approaches=[VF_quasi,VF,pred_VCReg] seeds=3
+    python recipes/reproduce_table.py launcher=joblib jobs=2           # 2 runs at a time
+    python recipes/reproduce_table.py launcher=submitit_slurm launcher.params.partition=cpu
+    python recipes/reproduce_table.py dry_run=true                     # print what would run
+    python recipes/reproduce_table.py render_only=true                 # table from finished runs
+
+The (task, approach, seed) jobs whose run directory already holds a parseable ``metrics.json``
+are dropped; the others are grouped into Cartesian products (task x approach x seed) that cover
+exactly the pending jobs, and each group is launched as ONE hydra multirun of the recipe through
+hydra's launcher plugins (basic, joblib, submitit_slurm; see ``config/launcher/``). Re-running the
+command after an interruption launches only what is still missing, and the recipe resumes each
+interrupted run from its checkpoint. Then ``<results>/table2.md`` and ``<results>/table2.png``
+are written (see ``table.py``), also when some runs failed.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from table import (  # noqa: E402
+    APPROACH_ORDER,
+    HYDRA_RUN_DIR,
+    TASK_ORDER,
+    finished,
+    run_dir_for,
+    write_table,
+)
+
+RECIPE = Path(__file__).resolve().parent / "offline_vf_jepa.py"
+CONFIG_DIR = Path(__file__).resolve().parent / "config"
+# keys the table's own options set on every run: not allowed in `extra`
+RESERVED = (
+    "task",
+    "approach",
+    "seed",
+    "scale",
+    "run_dir",
+    "scale_name",
+    "logger",
+    "train.threads",
+    "hydra.sweep.dir",
+    "hydra.sweep.subdir",
+    "hydra/launcher",
+    "hydra.launcher",
+)
+
+__all__ = ["Group", "Job", "build_command", "finished", "group_jobs", "pending_jobs"]
+
+
+@dataclass(frozen=True)
+class Job:
+    task: str
+    approach: str
+    seed: int
+
+
+@dataclass(frozen=True)
+class Group:
+    """The Cartesian product ``tasks x approaches x seeds``: one hydra multirun."""
+
+    tasks: tuple[str, ...]
+    approaches: tuple[str, ...]
+    seeds: tuple[int, ...]
+
+    @property
+    def jobs(self) -> list[Job]:
+        return [Job(t, a, s) for t in self.tasks for a in self.approaches for s in self.seeds]
+
+
+# ------------------------------------------------------------------------------------ jobs
+def seed_list(seeds: int | Iterable[int]) -> list[int]:
+    """``3`` -> ``[0, 1, 2]``; an explicit list is kept (sorted, without duplicates)."""
+    if isinstance(seeds, int):
+        if seeds < 1:
+            raise ValueError(f"seeds must be >= 1 (or a list of seeds), got {seeds}")
+        return list(range(seeds))
+    out = sorted({int(s) for s in seeds})
+    if not out:
+        raise ValueError("seeds is an empty list")
+    return out
+
+
+def ordered(names: Iterable[str], order: Sequence[str], what: str) -> list[str]:
+    """``names`` validated against ``order`` and sorted in it (Table-1 order for approaches)."""
+    names = list(dict.fromkeys(names))
+    unknown = [n for n in names if n not in order]
+    if unknown:
+        raise ValueError(f"unknown {what} {unknown}; valid: {list(order)}")
+    if not names:
+        raise ValueError(f"no {what} asked")
+    return sorted(names, key=order.index)
+
+
+def known_approaches() -> list[str]:
+    """Table 1's approaches in its order, then any other approach config of the recipe."""
+    others = sorted(p.stem for p in (CONFIG_DIR / "approach").glob("*.yaml"))
+    return [*APPROACH_ORDER, *(a for a in others if a not in APPROACH_ORDER)]
+
+
+def all_jobs(tasks: Sequence[str], approaches: Sequence[str], seeds: Sequence[int]) -> list[Job]:
+    return [Job(t, a, s) for t in tasks for a in approaches for s in seeds]
+
+
+def pending_jobs(
+    tasks: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    outputs: str | os.PathLike,
+    scale_name: str,
+) -> list[Job]:
+    """The jobs whose run directory has no parseable ``metrics.json`` (:func:`table.finished`)."""
+    return [
+        job
+        for job in all_jobs(tasks, approaches, seeds)
+        if not finished(run_dir_for(outputs, job.task, job.approach, scale_name, job.seed))
+    ]
+
+
+def group_jobs(jobs: Sequence[Job]) -> list[Group]:
+    """Cartesian groups that cover exactly ``jobs`` (no finished run is launched again).
+
+    Per task, the approaches with the same pending seeds form one group; groups with the same
+    approaches and seeds are then merged across tasks. With nothing finished, one group.
+    """
+    seeds_of: dict[tuple[str, str], list[int]] = {}
+    for job in jobs:
+        seeds_of.setdefault((job.task, job.approach), []).append(job.seed)
+    merged: dict[tuple[tuple[str, ...], tuple[int, ...]], list[str]] = {}
+    for task in dict.fromkeys(job.task for job in jobs):
+        by_seeds: dict[tuple[int, ...], list[str]] = {}
+        for (t, approach), seeds in seeds_of.items():
+            if t == task:
+                by_seeds.setdefault(tuple(sorted(set(seeds))), []).append(approach)
+        for seeds, approaches in by_seeds.items():
+            merged.setdefault((tuple(approaches), seeds), []).append(task)
+    return [Group(tuple(tasks), a, s) for (a, s), tasks in merged.items()]
+
+
+# ------------------------------------------------------------------------------------ commands
+_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-./+:@${}%")
+
+
+def override_value(value: Any) -> str:
+    """A value in hydra's override grammar (strings with special characters single-quoted)."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(override_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{k}:{override_value(v)}" for k, v in value.items()) + "}"
+    text = str(value)
+    if text and set(text) <= _SAFE:
+        return text
+    return "'" + text.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def launcher_overrides(launcher: dict[str, Any]) -> list[str]:
+    """``hydra/launcher=<plugin>`` and ``hydra.launcher.<key>=<value>`` (None values skipped)."""
+    if not launcher.get("plugin"):
+        return []
+    out = [f"hydra/launcher={launcher['plugin']}"]
+    for key, value in (launcher.get("params") or {}).items():
+        if value is not None:
+            out.append(f"hydra.launcher.{key}={override_value(value)}")
+    return out
+
+
+def threads_for(launcher: dict[str, Any], jobs: int, threads_per_job: int | None, cores: int) -> int:
+    """train.threads of each run: ``threads_per_job``, else the launcher's, else from the cores."""
+    if threads_per_job is not None:
+        return max(1, int(threads_per_job))
+    if launcher.get("threads") is not None:
+        return max(1, int(launcher["threads"]))
+    if launcher.get("plugin") == "joblib":
+        return max(1, cores // max(1, jobs))
+    return max(1, cores)
+
+
+def check_extra(extra: Sequence[str]) -> None:
+    for override in extra:
+        key = str(override).split("=", 1)[0].lstrip("+~")
+        if any(key == r or key.startswith(r + ".") for r in RESERVED):
+            raise ValueError(
+                f"extra={override!r} sets {key!r}, which reproduce_table sets itself: use its"
+                " options (tasks, approaches, seeds, scale, outputs, logger, threads_per_job,"
+                " launcher, jobs) instead"
+            )
+
+
+def build_command(
+    group: Group,
+    *,
+    scale: str,
+    outputs: str | os.PathLike,
+    threads: int,
+    logger: str,
+    launcher: Sequence[str],
+    extra: Sequence[str],
+    sweep_dir: str | os.PathLike,
+    python: str = sys.executable,
+) -> list[str]:
+    """The ``offline_vf_jepa.py -m ...`` command of one group (a list for ``subprocess``)."""
+    outputs = str(outputs)
+    return [
+        python,
+        str(RECIPE),
+        "-m",
+        "task=" + ",".join(group.tasks),
+        "approach=" + ",".join(group.approaches),
+        "seed=" + ",".join(map(str, group.seeds)),
+        f"scale={scale}",
+        f"logger={logger}",
+        f"train.threads={threads}",
+        "run_dir=" + override_value(HYDRA_RUN_DIR.format(outputs=outputs)),
+        "hydra.sweep.dir=" + override_value(str(sweep_dir)),
+        "hydra.sweep.subdir=${task.name}/${approach.name}/seed${seed}",
+        *launcher,
+        *map(str, extra),
+    ]
+
+
+def thread_env(threads: int) -> dict[str, str]:
+    return {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+
+
+def shell_line(command: Sequence[str], env: dict[str, str]) -> str:
+    """The command as one copy-pastable shell line, with its environment variables."""
+    return " ".join([*(f"{k}={v}" for k, v in env.items()), shlex.join(command)])
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+# ------------------------------------------------------------------------------------ main
+def recipe_config(task: str, approach: str, scale: str, extra: Sequence[str]) -> DictConfig:
+    """The recipe's composed config of one run (the same config directory as this app)."""
+    from hydra import compose
+
+    return compose(
+        config_name="offline_vf_jepa",
+        overrides=[f"task={task}", f"approach={approach}", f"scale={scale}", *map(str, extra)],
+    )
+
+
+def prepare_datasets(pending: Sequence[Job], scale: str, extra: Sequence[str], dry_run: bool):
+    """Validate each task's config and generate its dataset if missing, one task at a time, so
+    that parallel runs never generate (and replace) the same dataset concurrently."""
+    from utils import dataset_path, make_dataset, validate_config
+
+    for task in dict.fromkeys(job.task for job in pending):
+        approach = next(job.approach for job in pending if job.task == task)
+        cfg = recipe_config(task, approach, scale, extra)
+        validate_config(cfg)
+        path = dataset_path(cfg).resolve()
+        if path.exists():
+            print(f"dataset {task}: {path} (present)")
+        elif dry_run:
+            print(f"dataset {task}: {path} (missing: generated before the launch)")
+        else:
+            print(f"dataset {task}: generating {path}", flush=True)
+            make_dataset(cfg)
+
+
+def move_invalid_metrics(pending: Sequence[Job], outputs: Path, scale_name: str, dry_run: bool):
+    """A pending run with an unparseable metrics.json: move the file aside, or the recipe would
+    take the run as finished (it checks only that the file exists) and fail to read it."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    for job in pending:
+        path = run_dir_for(outputs, job.task, job.approach, scale_name, job.seed) / "metrics.json"
+        if path.exists():
+            print(f"{'would move' if dry_run else 'moving'} unparseable {path} aside")
+            if not dry_run:
+                os.replace(path, path.with_name(f"metrics.json.invalid-{stamp}"))
+
+
+@hydra.main(config_path="config", config_name="reproduce_table", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    tasks = ordered(cfg.tasks, TASK_ORDER, "tasks")
+    approaches = ordered(cfg.approaches, known_approaches(), "approaches")
+    seeds = seed_list(cfg.seeds if isinstance(cfg.seeds, int) else list(cfg.seeds))
+    extra = [str(e) for e in cfg.extra]
+    check_extra(extra)
+    outputs = Path(cfg.outputs).expanduser().resolve()
+    results = Path(cfg.results).expanduser().resolve()
+    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
+    choices = HydraConfig.get().runtime.choices
+    scale, logger = choices["scale"], choices["logger"]  # the recipe's options of these groups
+    scale_name = cfg.scale.scale_name
+    command_line = shlex.join(["python", "recipes/reproduce_table.py", *sys.argv[1:]])
+
+    jobs = all_jobs(tasks, approaches, seeds)
+    pending = pending_jobs(tasks, approaches, seeds, outputs, scale_name)
+    print(
+        f"Table 2 at scale={scale} (run dirs {outputs}/<task>/<approach>/{scale_name}-seed<seed>):"
+        f" {len(jobs)} jobs, {len(jobs) - len(pending)} finished, {len(pending)} to run"
+    )
+    failed: list[tuple[list[str], int]] = []
+    if not cfg.render_only and pending:
+        for job in pending:
+            print(f"  to run: task={job.task} approach={job.approach} seed={job.seed}")
+        threads = threads_for(launcher, cfg.jobs, cfg.threads_per_job, available_cores())
+        env = thread_env(threads)
+        stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+        groups = group_jobs(pending)
+        commands = [
+            build_command(
+                group,
+                scale=scale,
+                outputs=outputs,
+                threads=threads,
+                logger=logger,
+                launcher=launcher_overrides(launcher),
+                extra=extra,
+                sweep_dir=outputs / "multirun" / f"{stamp}-{i}",
+            )
+            for i, group in enumerate(groups)
+        ]
+        move_invalid_metrics(pending, outputs, scale_name, cfg.dry_run)
+        if cfg.prepare_data:
+            prepare_datasets(pending, scale, extra, cfg.dry_run)
+        for i, (group, command) in enumerate(zip(groups, commands, strict=True)):
+            print(
+                f"multirun {i + 1}/{len(groups)} ({len(group.jobs)} jobs, launcher"
+                f" {launcher['name']}, {threads} thread(s) per run):\n  {shell_line(command, env)}",
+                flush=True,
+            )
+            if cfg.dry_run:
+                continue
+            rc = subprocess.run(command, env={**os.environ, **env}).returncode
+            if rc != 0:
+                failed.append((command, rc))
+                print(f"multirun {i + 1} exited with status {rc}", flush=True)
+        if cfg.dry_run:
+            print("dry run: nothing launched, nothing written")
+            return
+
+    md, png, cells = write_table(
+        outputs, results, tasks, approaches, seeds, scale_name, command=command_line
+    )
+    missing = [(a, t) for (a, t), cell in cells.items() if cell.n < len(seeds)]
+    print(f"wrote {md} and {png}")
+    print(md.read_text())
+    if missing:
+        print(
+            f"{len(missing)} cell(s) lack seeds: "
+            + ", ".join(f"{a}/{t} ({cells[a, t].n}/{len(seeds)})" for a, t in missing)
+        )
+    if failed:
+        print(f"{len(failed)} multirun(s) failed; re-run the same command to retry the missing runs")
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,427 @@
+"""Table 2 of the paper from finished runs of ``recipes/offline_vf_jepa.py``: Markdown and PNG.
+
+Importable without hydra or torch (the tests render tables from fake runs)::
+
+    from table import collect, write_table
+    cells = collect("outputs", ["wb"], ["VF_quasi", "VF"], seeds=[0, 1, 2], scale_name="cpu")
+
+A run counts only when its ``metrics.json`` exists and parses (:func:`finished`); a cell without
+any finished run reads "not run", a cell with fewer seeds than asked says "(2/3 seeds)". Nothing is
+filled in from elsewhere: the paper's numbers are shown beside the measured ones, never instead.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import uuid
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+# Table 1 order (the same as torchrl_jepa.approaches.APPROACHES; a test checks it).
+APPROACH_ORDER: tuple[str, ...] = (
+    "Contrastive",
+    "Regressive",
+    "pred_VCReg",
+    "pred_EMA",
+    "VF",
+    "VF_pred",
+    "VF_quasi",
+    "VF_quasi_pred",
+    "VF_VCReg",
+    "VF_VCReg_pred",
+)
+TASK_ORDER: tuple[str, ...] = ("ws", "wb", "maze")
+TASK_LABELS = {"ws": "WS", "wb": "WB", "maze": "Maze"}
+WALL_TASKS = ("ws", "wb")  # tasks with ground-truth distances, hence a value-quality metric
+
+# The paper's Table 2: MPC success rates.
+PAPER_TABLE2: dict[str, dict[str, float]] = {
+    "Contrastive": {"ws": 0.49, "wb": 0.59, "maze": 0.50},
+    "Regressive": {"ws": 0.54, "wb": 0.57, "maze": 0.46},
+    "pred_VCReg": {"ws": 0.55, "wb": 0.89, "maze": 0.54},
+    "pred_EMA": {"ws": 0.46, "wb": 0.43, "maze": 0.04},
+    "VF": {"ws": 0.63, "wb": 0.94, "maze": 0.49},
+    "VF_pred": {"ws": 0.55, "wb": 0.75, "maze": 0.49},
+    "VF_quasi": {"ws": 0.71, "wb": 0.96, "maze": 0.63},
+    "VF_quasi_pred": {"ws": 0.61, "wb": 0.85, "maze": 0.43},
+    "VF_VCReg": {"ws": 0.49, "wb": 0.75, "maze": 0.39},
+    "VF_VCReg_pred": {"ws": 0.47, "wb": 0.67, "maze": 0.39},
+}
+
+# The run directory of one job; the reproduction passes the same layout to the recipe as
+# run_dir=<outputs>/${task.name}/${approach.name}/${scale_name}-seed${seed}.
+RUN_DIR_TEMPLATE = "{outputs}/{task}/{approach}/{scale_name}-seed{seed}"
+HYDRA_RUN_DIR = "{outputs}/${{task.name}}/${{approach.name}}/${{scale_name}}-seed${{seed}}"
+
+
+def run_dir_for(outputs: str | os.PathLike, task: str, approach: str, scale_name: str, seed: int):
+    """The run directory of ``(task, approach, seed)`` at ``scale_name`` under ``outputs``."""
+    return Path(
+        RUN_DIR_TEMPLATE.format(
+            outputs=outputs, task=task, approach=approach, scale_name=scale_name, seed=seed
+        )
+    )
+
+
+# ------------------------------------------------------------------------------------ runs
+def load_metrics(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """The run's ``metrics.json`` if it exists, parses and holds a success rate; else None."""
+    try:
+        metrics = json.loads((Path(run_dir) / "metrics.json").read_text())
+    except (OSError, ValueError):  # missing, unreadable, truncated, not UTF-8
+        return None
+    if not isinstance(metrics, dict):
+        return None
+    mpc = metrics.get("mpc")
+    rate = mpc.get("success_rate") if isinstance(mpc, dict) else None
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate):
+        return None
+    return metrics
+
+
+def finished(run_dir: str | os.PathLike) -> bool:
+    """True when ``run_dir/metrics.json`` is present and parseable (the run is done)."""
+    return load_metrics(run_dir) is not None
+
+
+@dataclass
+class Cell:
+    """The finished runs of one (approach, task) among the seeds asked."""
+
+    task: str
+    approach: str
+    seeds_asked: tuple[int, ...]
+    runs: dict[int, dict[str, Any]] = field(default_factory=dict)  # seed -> metrics
+
+    @property
+    def n(self) -> int:
+        return len(self.runs)
+
+    @property
+    def success(self) -> list[float]:
+        return [float(self.runs[s]["mpc"]["success_rate"]) for s in sorted(self.runs)]
+
+    @property
+    def mean(self) -> float | None:
+        return statistics.fmean(self.success) if self.runs else None
+
+    @property
+    def std(self) -> float | None:
+        """Sample standard deviation over seeds (ddof=1); None for fewer than two seeds."""
+        return statistics.stdev(self.success) if self.n >= 2 else None
+
+    @property
+    def spearman(self) -> float | None:
+        """Mean Spearman value quality over the seeds that report it (Wall only)."""
+        values = [
+            float(m["value_quality"]["spearman"])
+            for m in self.runs.values()
+            if isinstance(m.get("value_quality"), dict)
+            and isinstance(m["value_quality"].get("spearman"), (int, float))
+        ]
+        return statistics.fmean(values) if values else None
+
+    @property
+    def paper(self) -> float | None:
+        return PAPER_TABLE2.get(self.approach, {}).get(self.task)
+
+
+def collect(
+    outputs: str | os.PathLike,
+    tasks: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    scale_name: str,
+) -> dict[tuple[str, str], Cell]:
+    """``{(approach, task): Cell}`` from the finished runs under ``outputs``."""
+    cells = {}
+    for approach in approaches:
+        for task in tasks:
+            cell = Cell(task, approach, tuple(seeds))
+            for seed in seeds:
+                metrics = load_metrics(run_dir_for(outputs, task, approach, scale_name, seed))
+                if metrics is not None:
+                    cell.runs[seed] = metrics
+            cells[approach, task] = cell
+    return cells
+
+
+# ------------------------------------------------------------------------------------ text
+def format_measured(cell: Cell) -> str:
+    """``"0.613 ± 0.042 (3 seeds)"``, ``"0.600 ± 0.028 (2/3 seeds)"`` or ``"not run"``."""
+    if not cell.runs:
+        return "not run"
+    asked = len(cell.seeds_asked)
+    seeds = f"{cell.n} seeds" if cell.n == asked else f"{cell.n}/{asked} seeds"
+    if cell.n == 1 and asked == 1:
+        seeds = "1 seed"
+    std = "n/a" if cell.std is None else f"{cell.std:.3f}"
+    return f"{cell.mean:.3f} ± {std} ({seeds})"
+
+
+def format_cell(cell: Cell) -> str:
+    """The Markdown cell: measured success, the paper's, and (Wall) the mean Spearman."""
+    parts = [format_measured(cell)]
+    parts.append("paper " + ("n/a" if cell.paper is None else f"{cell.paper:.2f}"))
+    if cell.task in WALL_TASKS and cell.runs:
+        rho = cell.spearman
+        parts.append("Spearman " + ("n/a" if rho is None else f"{rho:.2f}"))
+    return " · ".join(parts)
+
+
+def _distinct(values: Iterable[Any]) -> str:
+    seen: list[str] = []
+    for value in values:
+        text = str(value)
+        if text not in seen:
+            seen.append(text)
+    return ", ".join(seen) if seen else "-"
+
+
+def _duration(seconds: float) -> str:
+    if seconds >= 3600:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> list[list[str]]:
+    """One row per task with the budget its finished runs used (distinct values listed)."""
+    rows = []
+    for task in tasks:
+        runs = [m for (_, t), cell in cells.items() if t == task for m in cell.runs.values()]
+        if not runs:
+            rows.append([TASK_LABELS.get(task, task), "0", *["-"] * 7])
+            continue
+        budgets = [m.get("budget", {}) for m in runs]
+        total = [
+            sum(v for v in m.get("seconds", {}).values() if isinstance(v, (int, float)))
+            for m in runs
+        ]
+        rows.append(
+            [
+                TASK_LABELS.get(task, task),
+                str(len(runs)),
+                _distinct(m.get("scale", "?") for m in runs),
+                _distinct(b.get("num_trajectories", "?") for b in budgets),
+                _distinct(b.get("encoder", "?") for b in budgets),
+                _distinct(sorted({b.get("train_steps", "?") for b in budgets}, key=str)),
+                _distinct(b.get("batch_size", "?") for b in budgets),
+                _distinct(m["mpc"].get("episodes", "?") for m in runs),
+                _distinct(b.get("planner", "?") for b in budgets),
+                f"{_duration(statistics.fmean(total))} per run, {_duration(sum(total))} in all",
+            ]
+        )
+    return rows
+
+
+def machine_info() -> str:
+    """Platform, CPU model and count, Python and torch versions of this machine."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    try:
+        from importlib.metadata import version
+
+        torch_version = version("torch")
+    except Exception:  # noqa: BLE001 - not installed: say so
+        torch_version = "not installed"
+    return (
+        f"{platform.platform()}; {cpu}; {cores} CPU cores available; "
+        f"Python {sys.version.split()[0]}; torch {torch_version}"
+    )
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def render_markdown(
+    cells: dict[tuple[str, str], Cell],
+    tasks: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    scale_name: str,
+    machine: str | None = None,
+    command: str | None = None,
+) -> str:
+    """Table 2 as Markdown: rows = approaches, columns = tasks, then the budget and the machine."""
+    labels = [TASK_LABELS.get(t, t) for t in tasks]
+    rows = [[a, *(format_cell(cells[a, t]) for t in tasks)] for a in approaches]
+    done = sum(c.n for c in cells.values())
+    asked = len(tasks) * len(approaches) * len(seeds)
+    lines = [
+        f"# Table 2: MPC success rate ({', '.join(labels)})",
+        "",
+        f"Scale `{scale_name}`, seeds {list(seeds)}: {done}/{asked} runs finished.",
+        "",
+        *_md_table(["Approach", *labels], rows),
+        "",
+        "Each cell: measured success rate, mean ± sample standard deviation over the finished seeds"
+        " (n/a for a single seed), with the number of seeds; `paper`: the paper's Table 2;"
+        " `Spearman` (WS, WB): mean Spearman correlation of -V(s, g) with the true shortest-path"
+        ' distance (value quality). "not run": no finished run (no parseable metrics.json).'
+        " Nothing is copied from the paper into the measured numbers.",
+        "",
+        "## Budget used (from the runs' metrics.json)",
+        "",
+        *_md_table(
+            [
+                "Task",
+                "runs",
+                "scale",
+                "data (traj.)",
+                "encoder",
+                "train steps (all phases)",
+                "batch",
+                "eval episodes",
+                "planner (MPPI)",
+                "wall-clock",
+            ],
+            budget_rows(cells, tasks),
+        ),
+        "",
+        "## Machine",
+        "",
+        machine if machine is not None else machine_info(),
+        "",
+        f"Rendered {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}"
+        + (f" by `{command}`." if command else "."),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------ plot
+def render_png(
+    cells: dict[tuple[str, str], Cell],
+    tasks: Sequence[str],
+    approaches: Sequence[str],
+    scale_name: str,
+) -> bytes:
+    """Bar chart (PNG bytes): measured mean ± std next to the paper's value, one panel per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        len(tasks),
+        1,
+        figsize=(max(8.0, 1.0 * len(approaches) + 2), 3.2 * len(tasks)),
+        squeeze=False,
+    )
+    width = 0.38
+    for ax, task in zip(axes[:, 0], tasks, strict=True):
+        xs = range(len(approaches))
+        for x, approach in zip(xs, approaches, strict=True):
+            cell = cells[approach, task]
+            if cell.runs:
+                ax.bar(
+                    x - width / 2,
+                    cell.mean,
+                    width,
+                    yerr=cell.std or 0.0,
+                    capsize=3,
+                    color="tab:blue",
+                    label="measured (mean ± std)" if x == 0 else None,
+                )
+                if cell.n < len(cell.seeds_asked):
+                    ax.text(
+                        x - width / 2,
+                        cell.mean + 0.03,
+                        f"{cell.n}/{len(cell.seeds_asked)}",
+                        ha="center",
+                        va="bottom",
+                        fontsize=7,
+                    )
+            else:
+                ax.text(
+                    x - width / 2,
+                    0.02,
+                    "not run",
+                    rotation=90,
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
+                    color="tab:red",
+                )
+            if cell.paper is not None:
+                ax.bar(
+                    x + width / 2,
+                    cell.paper,
+                    width,
+                    color="0.75",
+                    edgecolor="0.4",
+                    hatch="//",
+                    label="paper" if x == 0 else None,
+                )
+        # legend entries even when the first approach has no run
+        ax.bar([], [], color="tab:blue", label="measured (mean ± std)")
+        handles, names = ax.get_legend_handles_labels()
+        unique = dict(zip(names, handles, strict=True))
+        ax.legend(unique.values(), unique.keys(), loc="upper left", fontsize=8)
+        ax.set_xticks(list(xs), approaches, rotation=30, ha="right", fontsize=8)
+        ax.set_ylim(0, 1.08)
+        ax.set_ylabel("success rate")
+        ax.set_title(f"{TASK_LABELS.get(task, task)} (scale {scale_name})", fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------ files
+def atomic_write_bytes(path: str | os.PathLike, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` through a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_table(
+    outputs: str | os.PathLike,
+    results: str | os.PathLike,
+    tasks: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    scale_name: str,
+    command: str | None = None,
+) -> tuple[Path, Path, dict[tuple[str, str], Cell]]:
+    """Render ``results/table2.md`` and ``results/table2.png`` from the runs under ``outputs``."""
+    cells = collect(outputs, tasks, approaches, seeds, scale_name)
+    results = Path(results)
+    md, png = results / "table2.md", results / "table2.png"
+    text = render_markdown(cells, tasks, approaches, seeds, scale_name, command=command)
+    atomic_write_bytes(md, text.encode())
+    atomic_write_bytes(png, render_png(cells, tasks, approaches, scale_name))
+    return md, png, cells

@@ -1,0 +1,114 @@
+"""L_map: a learned map between two representation spaces (the ``two_level`` approach).
+
+The appendix's "separate predictive and planning representations" rolls the predictor out in a
+prediction space (encoder E_1) and pays the planning cost in a second space (encoder E_2, trained
+with L_VF). A map ``h`` bridges them; it is regressed on the data with both encoders frozen::
+
+    L_map = mean_{b,t} (1/D_2) || h(E_1(s_{b,t})) - E_2(s_{b,t}) ||^2
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_jepa.objectives.common import WindowLoss, check_reduction, reduce
+
+__all__ = ["LatentMapLoss"]
+
+
+class LatentMapLoss(WindowLoss):
+    """Regress ``h(E_1(s))`` onto ``E_2(s)`` with both encoders frozen (only ``h`` learns).
+
+    Args:
+        source_encoder: E_1, the prediction-space encoder (its latents may come precomputed
+            under ``latent``).
+        target_encoder: E_2, the planning-space encoder.
+        latent_map: h, ``[..., D_1] -> [..., D_2]``.
+        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` (per frame ``[B, T+1]``).
+
+    Returns from ``forward(td)`` a TensorDict with ``batch_size=[]``: ``loss_map`` and
+    ``map_r2`` (explained variance of E_2's latents, detached; 1 is a perfect map).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_jepa.models.encoders import StateEncoder
+        >>> loss_fn = LatentMapLoss(
+        ...     StateEncoder.small(latent_dim=32), StateEncoder.small(latent_dim=16),
+        ...     torch.nn.Linear(32, 16),
+        ... )
+        >>> td = TensorDict(
+        ...     pixels=torch.randint(0, 256, (2, 5, 2, 64, 64), dtype=torch.uint8),
+        ...     batch_size=[2, 5],
+        ... )
+        >>> loss_fn(td)["loss_map"].backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``.set_keys(...)``).
+
+        Attributes:
+            pixels (NestedKey): frames ``[B, T+1, C, H, W]``. Defaults to ``"pixels"``.
+            proprio (NestedKey): proprioception ``[B, T+1, P]`` when the encoders take it.
+                Defaults to ``"velocity"``.
+            latent (NestedKey): optional precomputed E_1 latents ``[B, T+1, D_1]``. Defaults
+                to ``"latent"``.
+        """
+
+        pixels: NestedKey = "pixels"
+        proprio: NestedKey = "velocity"
+        latent: NestedKey = "latent"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss_map", "map_r2"]
+
+    encoder: nn.Module
+
+    def __init__(
+        self,
+        source_encoder: nn.Module,
+        target_encoder: nn.Module,
+        latent_map: nn.Module,
+        *,
+        reduction: str | None = None,
+    ) -> None:
+        super().__init__()
+        self._init_encoder(source_encoder, target=False)
+        self.planning_encoder = target_encoder
+        self.latent_map = latent_map
+        self.reduction = check_reduction(reduction)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Compute ``loss_map`` on a ``[B, T+1]`` window."""
+        self.check_window(tensordict, min_frames=1)
+        with torch.no_grad():
+            z1 = self.online_latents(tensordict)
+            pixels = tensordict.get(self.tensor_keys.pixels)
+            if getattr(self.planning_encoder, "proprio_dim", 0) > 0:
+                z2 = self.planning_encoder(pixels, tensordict.get(self.tensor_keys.proprio))
+            else:
+                z2 = self.planning_encoder(pixels)
+        pred = self.latent_map(z1.detach())
+        if pred.shape != z2.shape:
+            raise ValueError(
+                f"latent_map output {list(pred.shape)} does not match the target encoder's "
+                f"latents {list(z2.shape)}"
+            )
+        with torch.autocast(device_type=pred.device.type, enabled=False):
+            err = (pred.float() - z2.float()).pow(2)  # [B, T+1, D_2]
+            var = z2.float().reshape(-1, z2.shape[-1]).var(0, unbiased=False).mean()
+            loss = err.mean(-1)
+        return TensorDict(
+            {
+                "loss_map": reduce(loss, self.reduction),
+                "map_r2": (1 - err.detach().mean() / var.clamp_min(1e-12)),
+            },
+            batch_size=[],
+        )
