@@ -315,7 +315,9 @@ def random_policy_success_maze(
     successes = 0
     for i in range(episodes):
         c = cells[i].numpy()
-        env = envs.setdefault(c.tobytes(), MazeEnv(c, episode_length))
+        if c.tobytes() not in envs:
+            envs[c.tobytes()] = MazeEnv(c, episode_length)
+        env = envs[c.tobytes()]
         env.set_state(start[i].numpy())
         g = goal[i].numpy()
         for _ in range(episode_length):  # physics only: the policy needs no frames
