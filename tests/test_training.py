@@ -185,3 +185,110 @@ def test_bad_config_is_rejected():
     encoder, predictor, _ = _models("VF")
     with pytest.raises(ValueError, match="needs a value distance"):
         WorldModelTrainer("VF", encoder, predictor, None)
+
+
+# ----------------------------------------------------------------------------- two levels
+def _two_level_models(latent_dim=32):
+    torch.manual_seed(0)
+    make = lambda: StateEncoder(in_channels=2, widths=(8, 16, 16, 16), latent_dim=latent_dim)  # noqa: E731
+    latent_map = torch.nn.Sequential(
+        torch.nn.Linear(latent_dim, 64), torch.nn.GELU(), torch.nn.Linear(64, latent_dim)
+    )
+    return make(), Predictor(latent_dim=latent_dim, hidden_dims=(64,)), make(), latent_map
+
+
+def test_two_level_trains_each_space_in_its_phase_only(tiny_ws):
+    """joint (E1 + predictor) -> planning (E2 with L_VF) -> map (h); each freezes the others."""
+    e1, predictor, e2, h = _two_level_models()
+    with pytest.raises(ValueError, match="needs a planning_encoder and a latent_map"):
+        WorldModelTrainer("two_level", e1, predictor, EuclideanDistance())
+    trainer = WorldModelTrainer(
+        "two_level",
+        e1,
+        predictor,
+        EuclideanDistance(),
+        TrainConfig(steps=2, warmup_steps=1),
+        planning_encoder=e2,
+        latent_map=h,
+    )
+    assert [p.name for p in trainer.phases] == ["joint", "planning", "map"]
+    rb = tiny_ws.replay_buffer(
+        batch_size=4, slice_len=9, generator=torch.Generator().manual_seed(0)
+    )
+    snap = lambda m: {k: v.clone() for k, v in m.state_dict().items() if v.is_floating_point()}  # noqa: E731
+    changed = lambda a, b: any(not torch.equal(a[k], b[k]) for k in a)  # noqa: E731
+    states = {"e1": snap(e1), "pred": snap(predictor), "e2": snap(e2), "h": snap(h)}
+    expected = {
+        "joint": {"e1", "pred"},
+        "planning": {"e2"},
+        "map": {"h"},
+    }
+    for phase in ("joint", "planning", "map"):
+        for _ in range(2):
+            metrics = trainer.train_step(rb.sample())
+        now = {"e1": snap(e1), "pred": snap(predictor), "e2": snap(e2), "h": snap(h)}
+        moved = {k for k in now if changed(states[k], now[k])}
+        assert moved == expected[phase], f"phase {phase} moved {moved}"
+        states = now
+    assert trainer.done and "loss_map" in metrics and "loss_value" in trainer.history[2]
+    assert {"loss_vcreg_std", "loss_vcreg_cov", "loss_pred"} <= set(trainer.history[0])
+
+    # the checkpoint restores the second encoder and the map too
+    state = trainer.state_dict()
+    e1b, pb, e2b, hb = _two_level_models()
+    torch.manual_seed(1)
+    for p in list(e2b.parameters()) + list(hb.parameters()):
+        p.data.normal_()
+    other = WorldModelTrainer(
+        "two_level",
+        e1b,
+        pb,
+        EuclideanDistance(),
+        TrainConfig(steps=2, warmup_steps=1),
+        planning_encoder=e2b,
+        latent_map=hb,
+    )
+    other.load_state_dict(state)
+    for a, b in ((e2, e2b), (h, hb)):
+        assert all(
+            torch.equal(x, y) for x, y in zip(snap(a).values(), snap(b).values(), strict=True)
+        )
+
+
+def test_latent_map_loss_learns_a_map_between_two_spaces():
+    """h regressed onto a second space that is a fixed nonlinear function of the first: R^2 -> ~1."""
+    from tensordict import TensorDict
+
+    from torchrl_jepa.objectives import LatentMapLoss
+
+    torch.manual_seed(0)
+    e1 = torch.nn.Sequential(torch.nn.Flatten(-3), torch.nn.Linear(2 * 4 * 4, 8))
+    mix = torch.nn.Linear(8, 6)
+    e2 = torch.nn.Sequential(e1, mix, torch.nn.Tanh())
+    for p in list(e1.parameters()) + list(mix.parameters()):
+        p.requires_grad_(False)
+    h = torch.nn.Sequential(torch.nn.Linear(8, 64), torch.nn.GELU(), torch.nn.Linear(64, 6))
+    loss_fn = LatentMapLoss(e1, e2, h)
+    opt = torch.optim.Adam(h.parameters(), lr=1e-2)
+    gen = torch.Generator().manual_seed(0)
+    first = None
+    for _ in range(400):
+        td = TensorDict(pixels=torch.rand(16, 3, 2, 4, 4, generator=gen), batch_size=[16, 3])
+        out = loss_fn(td)
+        first = out["map_r2"].item() if first is None else first
+        opt.zero_grad()
+        out["loss_map"].backward()
+        opt.step()
+    assert first < 0.2 and out["map_r2"].item() > 0.97
+    with pytest.raises(ValueError, match="does not match the target encoder's latents"):
+        LatentMapLoss(e1, e2, torch.nn.Linear(8, 5))(td)
+
+
+def test_mapped_distance_measures_in_the_second_space():
+    from torchrl_jepa.models import MappedDistance
+
+    h = torch.nn.Linear(4, 3)
+    d = MappedDistance(h, EuclideanDistance())
+    x, y = torch.randn(5, 4), torch.randn(5, 4)
+    assert torch.allclose(d(x, y), (h(x) - h(y)).norm(dim=-1), atol=1e-6)
+    assert d.pairwise(x, y).shape == (5, 5)

@@ -80,6 +80,24 @@ def test_every_approach_runs_end_to_end_at_smoke_scale(approach, task, data_root
     _check_outputs(run_dir, approach, task)
 
 
+def test_two_level_runs_end_to_end_at_smoke_scale(data_root, tmp_path):
+    """approach=two_level: three phases (joint, planning, map), planning cost through h."""
+    run_dir = tmp_path / "run"
+    metrics = _run_in_process(
+        [
+            "task=ws",
+            "approach=two_level",
+            "scale=smoke",
+            "logger=csv",
+            f"run_dir={run_dir}",
+            f"data.root={data_root}",
+        ]
+    )
+    assert metrics["budget"]["train_steps"] == 12
+    assert {"loss_map", "map/map_r2"} <= set(metrics["final_train"])
+    _check_outputs(run_dir, "two_level", "ws")
+
+
 @pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg"])
 def test_maze_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
     """task=maze: 3-channel frames + velocity input, unseen evaluation layouts."""
