@@ -1,0 +1,18 @@
+# @package _global_
+# Appendix "Hyperparameter optimization", right curve for VF: success against tau (expectile)
+# with the paper's gamma = 0.98, WS dataset of data.seed=7.
+#   python recipes/offline_vf_jepa.py -m +sweep=tau_vf
+defaults:
+  - override /task: ws
+  - override /approach: VF
+
+data:
+  seed: 7
+train:
+  gamma: 0.98
+run_dir: outputs/sweeps/tau/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
+
+hydra:
+  sweeper:
+    params:
+      train.expectile: 0.5,0.6,0.7,0.8,0.9,0.95

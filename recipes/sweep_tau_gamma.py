@@ -1,0 +1,158 @@
+"""The appendix's tau/gamma sweep for VF and VF_quasi, through hydra multiruns, and its figure.
+
+    python recipes/sweep_tau_gamma.py                          # scale=default, 1 seed, basic launcher
+    python recipes/sweep_tau_gamma.py --seeds 3 --launcher joblib --jobs 2
+    python recipes/sweep_tau_gamma.py --dry-run                # print the jobs, run nothing
+    python recipes/sweep_tau_gamma.py --plot-only              # redraw from finished runs
+
+The sweeps are hydra configs (``recipes/config/sweep/{gamma,tau_vf,tau_vf_quasi}.yaml``): WS data
+of ``data.seed=7`` (not the main dataset), gamma in {0.5 ... 0.99} with tau = 0.7, and tau in
+{0.5 ... 0.95} with the paper's gamma (VF 0.98, VF_quasi 0.93). Each is one
+``offline_vf_jepa.py -m +sweep=NAME`` multirun; finished runs are skipped by the recipe itself.
+The figure (``results/tau_gamma.png``) has the appendix's two panels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+SWEEPS = ("gamma", "tau_vf", "tau_vf_quasi")
+
+
+def sweep_params(name: str) -> dict[str, list[str]]:
+    """The ``hydra.sweeper.params`` of a sweep config, each value list split on commas."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
+        cfg = compose("offline_vf_jepa", overrides=[f"+sweep={name}"], return_hydra_config=True)
+    return {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}
+
+
+def sweep_jobs(name: str, seeds: int = 1, extra: list[str] | None = None) -> list[list[str]]:
+    """The override lists of every job the multirun of sweep ``name`` launches."""
+    params = sweep_params(name)
+    params["seed"] = [str(s) for s in range(seeds)]
+    keys = list(params)
+    return [
+        [f"+sweep={name}", *(extra or []), *(f"{k}={v}" for k, v in zip(keys, values, strict=True))]
+        for values in itertools.product(*(params[k] for k in keys))
+    ]
+
+
+def multirun_command(name: str, args: argparse.Namespace) -> list[str]:
+    cmd = [sys.executable, str(ROOT / "offline_vf_jepa.py"), "-m", f"+sweep={name}"]
+    cmd += [f"scale={args.scale}", f"seed={','.join(str(s) for s in range(args.seeds))}"]
+    cmd += ["logger=csv", "eval.plots=false"]
+    if args.launcher == "joblib":
+        threads = max(1, 2 // args.jobs)
+        cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.jobs}"]
+        cmd += [f"train.threads={threads}"]
+    return cmd + list(args.extra)
+
+
+def collect(outputs: Path) -> list[dict]:
+    """Finished sweep runs under ``outputs`` (``.../metrics.json``) as flat records."""
+    records = []
+    for path in sorted(outputs.glob("**/metrics.json")):
+        try:
+            m = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            continue  # a run being written: not finished
+        train = m["config"]["train"]
+        records.append(
+            {
+                "sweep": "gamma" if "/gamma/" in path.as_posix() else "tau",
+                "approach": m["approach"],
+                "gamma": train["gamma"],
+                "tau": train["expectile"],
+                "seed": m["seed"],
+                "success": m["mpc"]["success_rate"],
+                "episodes": m["mpc"]["episodes"],
+                "scale": m["scale"],
+            }
+        )
+    return records
+
+
+def plot(records: list[dict], path: Path) -> Path:
+    """The appendix figure: success vs gamma (tau = 0.7) and success vs tau (paper's gamma)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, sweep, x_key in ((axes[0], "gamma", "gamma"), (axes[1], "tau", "tau")):
+        groups: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+        for r in records:
+            if r["sweep"] == sweep:
+                groups[r["approach"]][float(r[x_key])].append(r["success"])
+        for approach, by_x in sorted(groups.items()):
+            xs = sorted(by_x)
+            mean = np.array([np.mean(by_x[x]) for x in xs])
+            std = np.array([np.std(by_x[x]) for x in xs])
+            n = min(len(v) for v in by_x.values())
+            ax.errorbar(xs, mean, yerr=std, fmt="o-", capsize=3, label=f"{approach} ({n} seeds)")
+        ax.set_xlabel(x_key if x_key == "gamma" else "tau (expectile)")
+        ax.set_title(
+            "gamma (tau = 0.7)" if sweep == "gamma" else "tau (VF: gamma 0.98, VF_quasi: 0.93)"
+        )
+        ax.set_ylim(0, 1)
+        if not groups:
+            ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
+        else:
+            ax.legend(fontsize=8)
+    axes[0].set_ylabel("planning success (WS)")
+    scales = sorted({r["scale"] for r in records})
+    fig.suptitle(f"tau/gamma sweep, scale={','.join(scales) or '-'}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--scale", default="default")
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--launcher", choices=("basic", "joblib"), default="basic")
+    parser.add_argument("--jobs", type=int, default=2, help="joblib parallel jobs")
+    parser.add_argument("--sweeps", nargs="+", choices=SWEEPS, default=list(SWEEPS))
+    parser.add_argument("--outputs", type=Path, default=Path("outputs/sweeps"))
+    parser.add_argument("--figure", type=Path, default=Path("results/tau_gamma.png"))
+    parser.add_argument("--dry-run", action="store_true", help="print the jobs, launch nothing")
+    parser.add_argument("--plot-only", action="store_true")
+    parser.add_argument("extra", nargs="*", help="extra overrides for every run (key=value)")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.plot_only:
+        for name in args.sweeps:
+            cmd = multirun_command(name, args)
+            jobs = sweep_jobs(name, args.seeds)
+            print(f"{name}: {len(jobs)} jobs\n  {' '.join(cmd)}")
+            if args.dry_run:
+                for job in jobs:
+                    print("   ", " ".join(job))
+                continue
+            subprocess.run(cmd, check=True)
+    if args.dry_run:
+        return
+    records = collect(args.outputs)
+    print(f"{len(records)} finished runs -> {plot(records, args.figure)}")
+
+
+if __name__ == "__main__":
+    main()

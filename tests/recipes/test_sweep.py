@@ -1,0 +1,62 @@
+"""The tau/gamma sweep: its configs expand to the appendix's jobs, a real multirun, the figure."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import sweep_tau_gamma  # noqa: E402
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_sweep_configs_expand_to_the_appendix_jobs():
+    gamma = sweep_tau_gamma.sweep_jobs("gamma", seeds=2)
+    assert len(gamma) == 2 * 8 * 2  # approaches x gammas x seeds
+    assert ["+sweep=gamma", "approach=VF_quasi", "train.gamma=0.93", "seed=1"] in gamma
+    tau = sweep_tau_gamma.sweep_jobs("tau_vf_quasi")
+    assert [j[1] for j in tau] == [f"train.expectile={t}" for t in (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)]
+    # the fixed settings of each sweep: WS data of another seed, tau 0.7 / the paper's gamma
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        g = compose("offline_vf_jepa", overrides=["+sweep=gamma"])
+        t = compose("offline_vf_jepa", overrides=["+sweep=tau_vf_quasi"])
+    assert g.task.name == "ws" and g.data.seed == 7 and g.train.expectile == 0.7
+    assert t.approach.name == "VF_quasi" and t.train.gamma == 0.93 and t.data.seed == 7
+
+
+def test_dry_run_prints_the_multirun_and_launches_nothing(tmp_path, capsys):
+    sweep_tau_gamma.main(
+        ["--dry-run", "--sweeps", "tau_vf", "--launcher", "joblib", "--outputs", str(tmp_path)]
+    )
+    out = capsys.readouterr().out
+    assert "tau_vf: 6 jobs" in out and "-m +sweep=tau_vf" in out and "hydra/launcher=joblib" in out
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_real_sweep_multirun_and_its_figure(tmp_path):
+    """Two tau values of the VF sweep at smoke scale through hydra -m, then the figure."""
+    outputs = tmp_path / "outputs"
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "offline_vf_jepa.py"),
+        "-m",
+        "+sweep=tau_vf",
+        "train.expectile=0.6,0.9",
+        "scale=smoke",
+        "logger=none",
+        "eval.plots=false",
+        "train.threads=1",
+        f"data.root={tmp_path / 'data'}",
+        f"run_dir={outputs}/tau/${{approach.name}}/tau${{train.expectile}}",
+        f"hydra.sweep.dir={tmp_path / 'multirun'}",
+    ]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+    records = sweep_tau_gamma.collect(outputs)
+    assert sorted(r["tau"] for r in records) == [0.6, 0.9]
+    assert {r["approach"] for r in records} == {"VF"} and {r["gamma"] for r in records} == {0.98}
+    figure = sweep_tau_gamma.plot(records, tmp_path / "fig.png")
+    assert figure.read_bytes()[:8] == PNG
