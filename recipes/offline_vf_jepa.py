@@ -182,9 +182,12 @@ def main(cfg: DictConfig) -> dict:
     if metrics_path.exists() and cfg.resume and not cfg.force:
         import json
 
-        metrics = json.loads(metrics_path.read_text())
-        print(f"finished run found (force=true to redo it)\n{summary(metrics, run_dir)}")
-        return metrics
+        try:
+            metrics = json.loads(metrics_path.read_text())
+            print(f"finished run found (force=true to redo it)\n{summary(metrics, run_dir)}")
+            return metrics
+        except (json.JSONDecodeError, KeyError, TypeError):  # not a finished run: redo its end
+            print(f"{metrics_path} is unreadable; finishing the run again from its checkpoint")
     seconds: dict[str, float] = {}
 
     # ---- data

@@ -13,7 +13,16 @@ exactly the pending jobs, and each group is launched as ONE hydra multirun of th
 hydra's launcher plugins (basic, joblib, submitit_slurm; see ``config/launcher/``). Re-running the
 command after an interruption launches only what is still missing, and the recipe resumes each
 interrupted run from its checkpoint. Then ``<results>/table2.md`` and ``<results>/table2.png``
-are written (see ``table.py``), also when some runs failed.
+are written (see ``table.py``), also when some runs failed (the exit status is then 1).
+
+Options (``config/reproduce_table.yaml``): ``tasks``, ``approaches`` (rows in Table-1 order),
+``seeds`` (n: seeds 0..n-1), ``scale`` and ``logger`` (the recipe's groups, passed on to every run),
+``launcher`` (basic | joblib | submitit_slurm), ``jobs`` (joblib's n_jobs), ``threads_per_job``,
+``outputs``, ``results``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
+``prepare_data`` and ``extra``, overrides for every run, quoted for hydra's grammar:
+``'extra=["data.root=/scratch/datasets","eval.plots=false"]'``. The launch blocks until each
+multirun is done (with SLURM: until its job array finishes); ``render_only=true`` re-renders any
+time.
 """
 
 from __future__ import annotations
@@ -64,7 +73,7 @@ RESERVED = (
 __all__ = ["Group", "Job", "build_command", "finished", "group_jobs", "pending_jobs"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, order=True)
 class Job:
     task: str
     approach: str
@@ -133,24 +142,37 @@ def pending_jobs(
     ]
 
 
-def group_jobs(jobs: Sequence[Job]) -> list[Group]:
-    """Cartesian groups that cover exactly ``jobs`` (no finished run is launched again).
+def group_jobs(jobs: Sequence[Job], mode: str = "task") -> list[Group]:
+    """Cartesian groups (one hydra multirun each) that cover ``jobs``; tasks with nothing to run
+    are left out.
 
-    Per task, the approaches with the same pending seeds form one group; groups with the same
-    approaches and seeds are then merged across tasks. With nothing finished, one group.
+    ``mode="task"``: per task, the approaches with any pending seed times those seeds; a finished
+    run inside that product is reported and skipped by the recipe in well under a second, and
+    fewer, larger multiruns keep parallel launchers busy. ``mode="exact"``: per task, the
+    approaches with the same pending seeds form one group, so the groups cover exactly ``jobs``
+    (no finished run is even started: the choice for SLURM, where each one is an allocation).
+    Either way, groups with the same approaches and seeds are merged across tasks: with nothing
+    finished, a single multirun.
     """
-    seeds_of: dict[tuple[str, str], list[int]] = {}
-    for job in jobs:
-        seeds_of.setdefault((job.task, job.approach), []).append(job.seed)
-    merged: dict[tuple[tuple[str, ...], tuple[int, ...]], list[str]] = {}
-    for task in dict.fromkeys(job.task for job in jobs):
+    if mode not in ("task", "exact"):
+        raise ValueError(f"grouping must be 'task' or 'exact', got {mode!r}")
+    tasks = list(dict.fromkeys(job.task for job in jobs))
+    boxes: list[tuple[str, tuple[str, ...], tuple[int, ...]]] = []
+    for task in tasks:
+        mine = [job for job in jobs if job.task == task]
+        if mode == "task":
+            approaches = tuple(dict.fromkeys(job.approach for job in mine))
+            boxes.append((task, approaches, tuple(sorted({job.seed for job in mine}))))
+            continue
         by_seeds: dict[tuple[int, ...], list[str]] = {}
-        for (t, approach), seeds in seeds_of.items():
-            if t == task:
-                by_seeds.setdefault(tuple(sorted(set(seeds))), []).append(approach)
-        for seeds, approaches in by_seeds.items():
-            merged.setdefault((tuple(approaches), seeds), []).append(task)
-    return [Group(tuple(tasks), a, s) for (a, s), tasks in merged.items()]
+        for approach in dict.fromkeys(job.approach for job in mine):
+            seeds = tuple(sorted({job.seed for job in mine if job.approach == approach}))
+            by_seeds.setdefault(seeds, []).append(approach)
+        boxes += [(task, tuple(a), seeds) for seeds, a in by_seeds.items()]
+    merged: dict[tuple[tuple[str, ...], tuple[int, ...]], list[str]] = {}
+    for task, approaches, seeds in boxes:
+        merged.setdefault((approaches, seeds), []).append(task)
+    return [Group(tuple(t), a, s) for (a, s), t in merged.items()]
 
 
 # ------------------------------------------------------------------------------------ commands
@@ -186,7 +208,9 @@ def launcher_overrides(launcher: dict[str, Any]) -> list[str]:
     return out
 
 
-def threads_for(launcher: dict[str, Any], jobs: int, threads_per_job: int | None, cores: int) -> int:
+def threads_for(
+    launcher: dict[str, Any], jobs: int, threads_per_job: int | None, cores: int
+) -> int:
     """train.threads of each run: ``threads_per_job``, else the launcher's, else from the cores."""
     if threads_per_job is not None:
         return max(1, int(threads_per_job))
@@ -326,7 +350,7 @@ def main(cfg: DictConfig) -> None:
         threads = threads_for(launcher, cfg.jobs, cfg.threads_per_job, available_cores())
         env = thread_env(threads)
         stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-        groups = group_jobs(pending)
+        groups = group_jobs(pending, cfg.grouping)
         commands = [
             build_command(
                 group,
@@ -344,9 +368,13 @@ def main(cfg: DictConfig) -> None:
         if cfg.prepare_data:
             prepare_datasets(pending, scale, extra, cfg.dry_run)
         for i, (group, command) in enumerate(zip(groups, commands, strict=True)):
+            to_run = len(set(group.jobs) & set(pending))
+            skipped = len(group.jobs) - to_run
             print(
-                f"multirun {i + 1}/{len(groups)} ({len(group.jobs)} jobs, launcher"
-                f" {launcher['name']}, {threads} thread(s) per run):\n  {shell_line(command, env)}",
+                f"multirun {i + 1}/{len(groups)} ({len(group.jobs)} jobs, {to_run} to run"
+                + (f", {skipped} finished, skipped by the recipe" if skipped else "")
+                + f"; launcher {launcher['name']}, {threads} thread(s) per run):"
+                + f"\n  {shell_line(command, env)}",
                 flush=True,
             )
             if cfg.dry_run:
@@ -355,9 +383,9 @@ def main(cfg: DictConfig) -> None:
             if rc != 0:
                 failed.append((command, rc))
                 print(f"multirun {i + 1} exited with status {rc}", flush=True)
-        if cfg.dry_run:
-            print("dry run: nothing launched, nothing written")
-            return
+    if cfg.dry_run:
+        print("dry run: nothing launched, nothing written")
+        return
 
     md, png, cells = write_table(
         outputs, results, tasks, approaches, seeds, scale_name, command=command_line
@@ -371,7 +399,9 @@ def main(cfg: DictConfig) -> None:
             + ", ".join(f"{a}/{t} ({cells[a, t].n}/{len(seeds)})" for a, t in missing)
         )
     if failed:
-        print(f"{len(failed)} multirun(s) failed; re-run the same command to retry the missing runs")
+        print(
+            f"{len(failed)} multirun(s) failed; re-run the same command to retry the missing runs"
+        )
         raise SystemExit(1)
 
 

@@ -199,7 +199,7 @@ def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> lis
     for task in tasks:
         runs = [m for (_, t), cell in cells.items() if t == task for m in cell.runs.values()]
         if not runs:
-            rows.append([TASK_LABELS.get(task, task), "0", *["-"] * 7])
+            rows.append([TASK_LABELS.get(task, task), "0", *["-"] * 8])
             continue
         budgets = [m.get("budget", {}) for m in runs]
         total = [
@@ -322,6 +322,7 @@ def render_png(
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.patches
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(
@@ -331,24 +332,18 @@ def render_png(
         squeeze=False,
     )
     width = 0.38
+    measured_label, paper_label = "measured (mean ± std over seeds)", "paper (Table 2)"
     for ax, task in zip(axes[:, 0], tasks, strict=True):
-        xs = range(len(approaches))
+        xs = list(range(len(approaches)))
         for x, approach in zip(xs, approaches, strict=True):
             cell = cells[approach, task]
             if cell.runs:
-                ax.bar(
-                    x - width / 2,
-                    cell.mean,
-                    width,
-                    yerr=cell.std or 0.0,
-                    capsize=3,
-                    color="tab:blue",
-                    label="measured (mean ± std)" if x == 0 else None,
-                )
+                std = cell.std or 0.0
+                ax.bar(x - width / 2, cell.mean, width, yerr=std, capsize=3, color="tab:blue")
                 if cell.n < len(cell.seeds_asked):
                     ax.text(
                         x - width / 2,
-                        cell.mean + 0.03,
+                        min(cell.mean + std, 1.0) + 0.02,
                         f"{cell.n}/{len(cell.seeds_asked)}",
                         ha="center",
                         va="bottom",
@@ -366,26 +361,19 @@ def render_png(
                     color="tab:red",
                 )
             if cell.paper is not None:
-                ax.bar(
-                    x + width / 2,
-                    cell.paper,
-                    width,
-                    color="0.75",
-                    edgecolor="0.4",
-                    hatch="//",
-                    label="paper" if x == 0 else None,
-                )
-        # legend entries even when the first approach has no run
-        ax.bar([], [], color="tab:blue", label="measured (mean ± std)")
-        handles, names = ax.get_legend_handles_labels()
-        unique = dict(zip(names, handles, strict=True))
-        ax.legend(unique.values(), unique.keys(), loc="upper left", fontsize=8)
-        ax.set_xticks(list(xs), approaches, rotation=30, ha="right", fontsize=8)
-        ax.set_ylim(0, 1.08)
+                ax.bar(x + width / 2, cell.paper, width, color="0.75", edgecolor="0.4", hatch="//")
+        ax.set_xticks(xs, approaches, rotation=30, ha="right", fontsize=8)
+        ax.set_xlim(-0.6, len(approaches) - 0.4)
+        ax.set_ylim(0, 1.12)
         ax.set_ylabel("success rate")
         ax.set_title(f"{TASK_LABELS.get(task, task)} (scale {scale_name})", fontsize=10)
         ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
+    handles = [
+        matplotlib.patches.Patch(color="tab:blue", label=measured_label),
+        matplotlib.patches.Patch(facecolor="0.75", edgecolor="0.4", hatch="//", label=paper_label),
+    ]
+    fig.legend(handles=handles, loc="upper center", ncol=2, fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (3.2 * len(tasks))))  # room for the legend
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)

@@ -27,6 +27,9 @@ outputs: outputs  # root of the run directories: <outputs>/<task>/<approach>/<sc
 results: results  # where table2.md and table2.png go
 dry_run: false  # print the jobs and the exact commands, launch nothing, write nothing
 render_only: false  # only render the table from the runs already finished
+# task: one multirun per task over its approaches x seeds with anything missing (finished runs in
+# it are reported and skipped by the recipe); exact: groups covering only the missing runs (SLURM)
+grouping: task
 prepare_data: true  # generate missing datasets first, one task at a time (parallel runs never race on them)
 # overrides passed to every run; quote them for hydra's grammar, e.g.
 #   'extra=["data.root=/scratch/datasets","eval.plots=false"]'

@@ -1,0 +1,338 @@
+"""Table 2 from one command: rendering from fake runs, the skip-finished logic, the dry run and the
+launcher configs (no training here)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "recipes" / "reproduce_table.py"
+RECIPE = ROOT / "recipes" / "offline_vf_jepa.py"
+CONFIG_DIR = str(ROOT / "recipes" / "config")
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import reproduce_table as rt  # noqa: E402
+from table import (  # noqa: E402
+    APPROACH_ORDER,
+    PAPER_TABLE2,
+    collect,
+    finished,
+    format_cell,
+    run_dir_for,
+    write_table,
+)
+
+from torchrl_jepa.approaches import APPROACHES  # noqa: E402
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def fake_run(outputs, task, approach, seed, success, spearman=None, scale="cpu", **budget):
+    """A finished run's metrics.json, as the recipe writes it (the fields the table reads)."""
+    run_dir = run_dir_for(outputs, task, approach, scale, seed)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    metrics = {
+        "task": task,
+        "approach": approach,
+        "scale": scale,
+        "seed": seed,
+        "mpc": {"success_rate": success, "episodes": 200 if task != "maze" else 80},
+        "value_quality": {} if spearman is None else {"spearman": spearman, "pearson": 0.5},
+        "budget": {
+            "num_trajectories": 1000,
+            "encoder": "big",
+            "train_steps": 2000,
+            "batch_size": 64,
+            "planner": "K=500 H=64 I=1 replan every 2",
+            **budget,
+        },
+        "seconds": {"data": 10.0, "train": 3000.0, "eval": 590.0},
+        "config": {},
+    }
+    (run_dir / "metrics.json").write_text(json.dumps(metrics))
+    return run_dir
+
+
+def _compose_table(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name="reproduce_table", overrides=list(overrides))
+
+
+def test_table1_order_paper_numbers_and_defaults():
+    assert APPROACH_ORDER == tuple(APPROACHES)[:10]  # Table 1 order
+    assert list(PAPER_TABLE2) == list(APPROACH_ORDER)
+    assert PAPER_TABLE2["VF_quasi"] == {"ws": 0.71, "wb": 0.96, "maze": 0.63}
+    assert PAPER_TABLE2["pred_EMA"] == {"ws": 0.46, "wb": 0.43, "maze": 0.04}
+    cfg = _compose_table()
+    assert list(cfg.approaches) == list(APPROACH_ORDER)
+    assert list(cfg.tasks) == ["ws", "wb", "maze"] and cfg.seeds == 3
+    assert cfg.scale.scale_name == "cpu" and cfg.launcher.name == "basic" and cfg.jobs == 2
+    assert (cfg.outputs, cfg.results, cfg.dry_run, cfg.render_only) == (
+        "outputs",
+        "results",
+        False,
+        False,
+    )
+    assert _compose_table("scale=smoke").scale.scale_name == "smoke"
+
+
+def test_table_renders_from_fake_finished_runs(tmp_path):
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    for seed, (success, rho) in enumerate([(0.5, 0.8), (0.6, 0.9), (0.7, 1.0)]):
+        fake_run(outputs, "wb", "VF", seed, success, rho)
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.5)
+    fake_run(outputs, "wb", "VF_quasi", 1, 1.0, 0.7)
+    broken = run_dir_for(outputs, "wb", "VF_quasi", "cpu", 2)  # truncated: not finished
+    broken.mkdir(parents=True)
+    (broken / "metrics.json").write_text('{"mpc": {"success_rate": 0.')
+    fake_run(outputs, "maze", "VF", 0, 0.25, train_steps=1000)
+    fake_run(outputs, "wb", "VF", 3, 0.0, 0.0)  # a seed not asked for: ignored
+    fake_run(outputs, "wb", "pred_VCReg", 0, 0.3, 0.1, scale="smoke")  # another scale: ignored
+
+    approaches, tasks = ["pred_VCReg", "VF", "VF_quasi"], ["wb", "maze"]
+    md, png, cells = write_table(outputs, results, tasks, approaches, [0, 1, 2], "cpu")
+    text = md.read_text()
+    rows = {line.split(" | ")[0][2:]: line for line in text.splitlines() if line.startswith("| ")}
+    assert rows["VF"] == (
+        "| VF | 0.600 ± 0.100 (3 seeds) · paper 0.94 · Spearman 0.90"
+        " | 0.250 ± n/a (1/3 seeds) · paper 0.49 |"
+    )
+    assert rows["VF_quasi"] == (
+        "| VF_quasi | 0.950 ± 0.071 (2/3 seeds) · paper 0.96 · Spearman 0.60"
+        " | not run · paper 0.63 |"
+    )
+    assert rows["pred_VCReg"] == "| pred_VCReg | not run · paper 0.89 | not run · paper 0.54 |"
+    lines = text.splitlines()
+    assert lines.index(rows["pred_VCReg"]) < lines.index(rows["VF"]) < lines.index(rows["VF_quasi"])
+    assert "| Approach | WB | Maze |" in text
+    assert "6/18 runs finished" in text
+    # the budget, from the runs' metrics
+    assert "| WB | 5 | cpu | 1000 | big | 2000 | 64 | 200 | K=500 H=64 I=1 replan every 2 |" in text
+    assert "| Maze | 1 | cpu | 1000 | big | 1000 | 64 | 80 |" in text
+    assert "1.0 h per run" in text
+    assert "## Machine" in text and "CPU cores available" in text and "torch " in text
+    assert cells["VF", "wb"].success == [0.5, 0.6, 0.7]
+    assert png.read_bytes()[:8] == PNG
+    assert sorted(p.name for p in results.iterdir()) == ["table2.md", "table2.png"]  # no temp
+
+
+def test_cell_formats_and_an_empty_table(tmp_path):
+    from table import Cell, render_markdown
+
+    cells = collect(tmp_path, ["ws"], ["VF"], [0, 1], "cpu")
+    text = render_markdown(cells, ["ws"], ["VF"], [0, 1], "cpu", machine="test machine")
+    assert "| VF | not run · paper 0.63 |" in text and "0/2 runs finished" in text
+    assert "| WS | 0 | - | - | - | - | - | - | - | - |" in text and "test machine" in text
+
+    cell = Cell("ws", "VF_quasi", (0,), {0: {"mpc": {"success_rate": 0.7}, "value_quality": {}}})
+    assert format_cell(cell) == "0.700 ± n/a (1 seed) · paper 0.71 · Spearman n/a"
+    cell = Cell("maze", "two_level", (0, 1), {})
+    assert format_cell(cell) == "not run · paper n/a"
+
+
+def test_finished_needs_a_parseable_metrics_json(tmp_path):
+    assert not finished(tmp_path / "missing")
+    cases = {
+        "valid": json.dumps({"mpc": {"success_rate": 0.5}}),
+        "truncated": '{"mpc": {"success_rate": 0.5',
+        "empty": "",
+        "not_a_dict": "[1, 2]",
+        "no_success_rate": json.dumps({"mpc": {"episodes": 3}}),
+        "nan": '{"mpc": {"success_rate": NaN}}',
+        "binary": b"\xff\xfe\x00",
+    }
+    for name, payload in cases.items():
+        (tmp_path / name).mkdir()
+        path = tmp_path / name / "metrics.json"
+        path.write_bytes(payload if isinstance(payload, bytes) else payload.encode())
+        assert finished(tmp_path / name) == (name == "valid"), name
+    (tmp_path / "no_file").mkdir()  # a run dir with checkpoints but no metrics yet
+    assert not finished(tmp_path / "no_file")
+
+
+def test_pending_jobs_skip_finished_runs_only(tmp_path):
+    fake_run(tmp_path, "wb", "VF", 0, 0.5, 0.1)
+    fake_run(tmp_path, "wb", "VF", 1, 0.5, 0.1, scale="smoke")  # another scale
+    broken = run_dir_for(tmp_path, "wb", "VF", "cpu", 2)
+    broken.mkdir(parents=True)
+    (broken / "metrics.json").write_text("{")
+    pending = rt.pending_jobs(["wb"], ["VF"], [0, 1, 2], tmp_path, "cpu")
+    assert pending == [rt.Job("wb", "VF", 1), rt.Job("wb", "VF", 2)]
+    assert rt.pending_jobs(["wb"], ["VF"], [1], tmp_path, "smoke") == []
+
+
+def test_grouping_into_multiruns():
+    J = rt.Job
+    everything = rt.all_jobs(["ws", "wb"], ["VF", "VF_quasi"], [0, 1, 2])
+    assert rt.group_jobs(everything) == [rt.Group(("ws", "wb"), ("VF", "VF_quasi"), (0, 1, 2))]
+    # ws all finished; wb: VF seed 2 and VF_quasi seeds 0..2 missing
+    pending = [
+        J("wb", "VF", 2),
+        J("wb", "VF_quasi", 0),
+        J("wb", "VF_quasi", 1),
+        J("wb", "VF_quasi", 2),
+    ]
+    # per task: the finished VF seeds 0, 1 are inside (the recipe skips them), ws is not run
+    assert rt.group_jobs(pending) == [rt.Group(("wb",), ("VF", "VF_quasi"), (0, 1, 2))]
+    exact = rt.group_jobs(pending, "exact")
+    assert exact == [rt.Group(("wb",), ("VF",), (2,)), rt.Group(("wb",), ("VF_quasi",), (0, 1, 2))]
+    assert sorted(j for g in exact for j in g.jobs) == sorted(pending)
+    with pytest.raises(ValueError, match="grouping"):
+        rt.group_jobs(pending, "bogus")
+
+
+def test_options_validation():
+    assert rt.seed_list(3) == [0, 1, 2] and rt.seed_list([4, 3, 3]) == [3, 4]
+    with pytest.raises(ValueError, match="seeds"):
+        rt.seed_list(0)
+    assert rt.ordered(["VF_quasi", "VF", "pred_VCReg"], APPROACH_ORDER, "approaches") == [
+        "pred_VCReg",
+        "VF",
+        "VF_quasi",
+    ]
+    with pytest.raises(ValueError, match="unknown approaches"):
+        rt.ordered(["VFquasi"], APPROACH_ORDER, "approaches")
+    for bad in (
+        "seed=3",
+        "run_dir=/x",
+        "hydra.launcher.n_jobs=4",
+        "+scale=smoke",
+        "train.threads=2",
+    ):
+        with pytest.raises(ValueError, match="reproduce_table sets itself"):
+            rt.check_extra([bad])
+    rt.check_extra(["data.root=/tmp/x", "eval.plots=false", "train.steps=10"])
+    assert (
+        rt.override_value("a b,c") == "'a b,c'" and rt.override_value("/x/${seed}") == "/x/${seed}"
+    )
+    assert rt.override_value(["source env", 3, None]) == "['source env',3,null]"
+    assert rt.threads_for({"plugin": "joblib"}, jobs=2, threads_per_job=None, cores=2) == 1
+    assert rt.threads_for({"plugin": "joblib"}, jobs=1, threads_per_job=None, cores=2) == 2
+    assert rt.threads_for({"plugin": None}, jobs=2, threads_per_job=None, cores=2) == 2
+    assert rt.threads_for({"plugin": "joblib"}, jobs=2, threads_per_job=3, cores=2) == 3
+    slurm = OmegaConf.to_container(_compose_table("launcher=submitit_slurm").launcher, resolve=True)
+    assert rt.threads_for(slurm, jobs=2, threads_per_job=None, cores=2) == 4
+
+
+def _run(args, timeout=120):
+    return subprocess.run(
+        [sys.executable, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"},
+    )
+
+
+def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
+    outputs, results, data = tmp_path / "outputs", tmp_path / "results", tmp_path / "data"
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.5, scale="smoke")
+    common = [
+        SCRIPT,
+        "tasks=[wb]",
+        "approaches=[VF_quasi,VF,pred_VCReg]",
+        "seeds=3",
+        "scale=smoke",
+        "logger=none",
+        f"outputs={outputs}",
+        f"results={results}",
+    ]
+    extra = f'extra=["data.root={data}","eval.plots=false"]'
+    out = _run([*common, "launcher=joblib", extra, "dry_run=true"])
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    assert "9 jobs, 1 finished, 8 to run" in text
+    assert "to run: task=wb approach=VF_quasi seed=0" not in text
+    for job in ["approach=VF_quasi seed=1", "approach=VF seed=0", "approach=pred_VCReg seed=2"]:
+        assert f"to run: task=wb {job}" in text
+    assert f"dataset wb: {data}/wb-n16-len64-seed0 (missing: generated before the launch)" in text
+    commands = [line.strip() for line in text.splitlines() if "offline_vf_jepa.py -m" in line]
+    assert len(commands) == 1
+    assert commands[0].startswith(
+        f"OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 {sys.executable} {RECIPE} -m"
+    )
+    for part in [
+        "task=wb approach=pred_VCReg,VF,VF_quasi seed=0,1,2 scale=smoke logger=none train.threads=1",
+        f"'run_dir={outputs}/${{task.name}}/${{approach.name}}/${{scale_name}}-seed${{seed}}'",
+        f"hydra.sweep.dir={outputs}/multirun/",
+        "hydra/launcher=joblib hydra.launcher.n_jobs=2 hydra.launcher.batch_size=1",
+        f"data.root={data} eval.plots=false",
+    ]:
+        assert part in commands[0], part
+    assert "(9 jobs, 8 to run, 1 finished, skipped by the recipe" in text
+    assert "dry run: nothing launched" in text
+    assert not data.exists() and not results.exists()
+    assert sorted(p.name for p in outputs.iterdir()) == ["wb"]  # no multirun dir either
+
+    # exact grouping, basic launcher: only the missing runs, 2 threads per run (2 cores here)
+    out = _run([*common, "grouping=exact", "prepare_data=false", extra, "dry_run=true"])
+    assert out.returncode == 0, out.stderr
+    commands = [line for line in out.stdout.splitlines() if "offline_vf_jepa.py -m" in line]
+    assert len(commands) == 2 and "hydra/launcher" not in out.stdout
+    assert (
+        "task=wb approach=pred_VCReg,VF seed=0,1,2 scale=smoke logger=none train.threads=2"
+        in commands[0]
+    )
+    assert "task=wb approach=VF_quasi seed=1,2 " in commands[1]
+    assert commands[0].lstrip().startswith("OMP_NUM_THREADS=2 MKL_NUM_THREADS=2 ")
+
+    # render only: the table from what is finished, nothing launched
+    out = _run([*common, "render_only=true"])
+    assert out.returncode == 0, out.stderr
+    text = (results / "table2.md").read_text()
+    assert "| VF_quasi | 0.900 ± n/a (1/3 seeds) · paper 0.96 · Spearman 0.50 |" in text
+    assert "| VF | not run · paper 0.94 |" in text and "offline_vf_jepa.py -m" not in out.stdout
+    assert (results / "table2.png").read_bytes()[:8] == PNG
+
+
+@pytest.mark.parametrize(
+    ("launcher", "expected"),
+    [
+        (
+            ["launcher=joblib", "jobs=2"],
+            [
+                "hydra_joblib_launcher.joblib_launcher.JoblibLauncher",
+                "n_jobs: 2",
+                "batch_size: '1'",
+            ],
+        ),
+        (
+            ["launcher=submitit_slurm", "launcher.params.partition=cpu"],
+            [
+                "hydra_submitit_launcher.submitit_launcher.SlurmLauncher",
+                "partition: cpu",
+                "timeout_min: 480",
+                "cpus_per_task: 4",
+                "max_num_timeout: 3",
+            ],
+        ),
+    ],
+)
+def test_launcher_commands_compose(launcher, expected, tmp_path):
+    """The recipe command a launcher choice builds composes (--cfg hydra; no -m with --cfg)."""
+    cfg = _compose_table(*launcher)
+    command = rt.build_command(
+        rt.Group(("wb",), ("VF",), (0,)),
+        scale="smoke",
+        outputs=tmp_path / "outputs",
+        threads=1,
+        logger="none",
+        launcher=rt.launcher_overrides(OmegaConf.to_container(cfg.launcher, resolve=True)),
+        extra=[f"data.root={tmp_path / 'data'}"],
+        sweep_dir=tmp_path / "outputs" / "multirun" / "x",
+    )
+    assert command[2] == "-m"
+    out = _run([*command[1:2], *command[3:], "--cfg", "hydra"])
+    assert out.returncode == 0, out.stderr
+    for line in expected:
+        assert line in out.stdout, line
+    assert f"dir: {tmp_path / 'outputs' / 'multirun' / 'x'}" in out.stdout
+    assert "subdir: ${task.name}/${approach.name}/seed${seed}" in out.stdout
+    assert not (tmp_path / "outputs").exists()
