@@ -1,7 +1,10 @@
 # @package _global_
 # What this 2-core machine can run for the table: full data, the paper's model (big encoder,
-# 2.2 M params), a reduced planning budget. The training length is NOT yet chosen by a measured
-# saturation curve (open item, see README "Results").
+# 2.2 M params), the paper's WB horizon with K = 500 (paper 2000) and replanning every 2 (paper 1).
+# Training length from the measured curve (README "Results", VF_quasi WB): the value quality
+# saturates by 1000 encoder steps (Spearman 0.22 / 0.37 / 0.53 / 0.56 at 100 / 250 / 500 / 1000)
+# and success is flat within noise beyond 250 predictor steps (0.06 / 0.32 / 0.22 over 50
+# episodes at 100 / 250 / 500, 0.36 over 200 at 1000). About 1.6 h per IQE run here.
 scale_name: cpu
 data:
   num_trajectories: 1000
