@@ -7,7 +7,7 @@ Kernels (all exact):
   sweep   sort the 2k endpoints, cumulative coverage (the notes' sweep line)
   starts  sort the k starts only; union = sum_j relu(y_j - max(x_j, max_{i<j} y_i)) (cummax)
   pairs   no sort: the same formula with "i before j" decided by pairwise comparisons, O(k^2)
-  network the starts formula with a Batcher sorting network of elementwise min/max/lerp
+  network the starts formula with a Batcher sorting network of elementwise min/max/where
 """
 
 from __future__ import annotations
@@ -17,12 +17,9 @@ import time
 
 import torch
 
-
-def sweep(x, y):
-    w = (x < y).to(x.dtype)
-    pts, order = torch.sort(torch.cat([x, y], -1), -1)
-    cover = torch.cumsum(torch.gather(torch.cat([w, -w], -1), -1, order), -1)[..., :-1]
-    return ((pts[..., 1:] - pts[..., :-1]) * (cover > 0.5).to(x.dtype)).sum(-1)
+# the two kernels the library ships (with autograd: sweep; without: network)
+from torchrl_jepa.models.distances import _union_network as network
+from torchrl_jepa.models.distances import _union_sweep as sweep
 
 
 def starts(x, y):
@@ -41,38 +38,6 @@ def pairs(x, y):
     before = (xi < xj) | ((xi == xj) & torch.ones(k, k, dtype=torch.bool).triu(1))
     prev = torch.where(before, y[..., :, None], torch.full_like(xi, -torch.inf)).amax(-2)
     return torch.relu(y - torch.maximum(x, prev)).sum(-1)
-
-
-def _batcher(n):
-    pairs, p = [], 1
-    while p < n:
-        k = p
-        while k >= 1:
-            for j in range(k % p, n - k, 2 * k):
-                for i in range(min(k, n - j - k)):
-                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
-                        pairs.append((i + j, i + j + k))
-            k //= 2
-        p *= 2
-    return pairs
-
-
-def network(x, y):
-    y = torch.maximum(x, y)
-    k = x.shape[-1]
-    assert k & (k - 1) == 0, "power-of-two dims only"
-    xs = list(x.movedim(-1, 0).contiguous().unbind(0))
-    ys = list(y.movedim(-1, 0).contiguous().unbind(0))
-    for a, b in _batcher(k):
-        swap = (xs[a] > xs[b]).to(x.dtype)
-        xs[a], xs[b] = torch.minimum(xs[a], xs[b]), torch.maximum(xs[a], xs[b])
-        ya, yb = ys[a], ys[b]
-        ys[a], ys[b] = torch.lerp(ya, yb, swap), torch.lerp(yb, ya, swap)
-    total, front = ys[0] - xs[0], ys[0]
-    for j in range(1, k):
-        total = total + torch.relu(ys[j] - torch.maximum(xs[j], front))
-        front = torch.maximum(front, ys[j])
-    return total
 
 
 KERNELS = {"sweep": sweep, "starts": starts, "pairs": pairs, "network": network}

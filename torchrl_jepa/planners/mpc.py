@@ -185,19 +185,36 @@ def evaluate_wall(
     p = wall.get_preset(preset)
     steps = episode_length or p.episode_length
     layouts, start, goal = evaluation_problems(episodes, seed)
-    out = {k: [] for k in ("success", "steps", "final", "positions")}
-    plan_seconds, calls = 0.0, 0
-    bar = tqdm(total=episodes * steps, desc=f"MPC {preset}", unit="step", disable=not progress)
-    for s in range(0, episodes, chunk):
-        sl = slice(s, s + chunk)
+
+    def make_env(sl: slice):
         env = WallBatchEnv(
             len(layouts[sl]),
             preset=p.name,
             episode_length=steps,
             success_threshold=success_threshold,
         )
-        td = env.reset_to(layouts[sl], start[sl], goal[sl])
+        return env, env.reset_to(layouts[sl], start[sl], goal[sl])
+
+    desc = f"MPC {preset}"
+    return _evaluate_chunks(
+        make_env, layouts, goal, encode, planner, steps, replan_every, chunk, desc, progress
+    )
+
+
+def _evaluate_chunks(
+    make_env, layouts, goal, encode, planner, steps, replan_every, chunk, desc, progress
+) -> MPCResult:
+    """Run the closed loop over ``chunk``-sized slices of the problems; ``make_env(slice)`` gives a
+    batched env and its reset TensorDict for those problems."""
+    episodes = len(goal)
+    out = {k: [] for k in ("success", "steps", "final", "positions")}
+    plan_seconds, calls = 0.0, 0
+    bar = tqdm(total=episodes * steps, desc=desc, unit="step", disable=not progress)
+    for s in range(0, episodes, chunk):
+        sl = slice(s, s + chunk)
+        env, td = make_env(sl)
         part = _run_episodes(env, td, goal[sl], encode, planner, steps, replan_every, bar)
+        env.close()
         for key in out:
             out[key].append(part.pop(key))
         plan_seconds += part["plan_seconds"]
@@ -269,31 +286,22 @@ def evaluate_maze(
     if replan_every < 1:
         raise ValueError(f"replan_every must be >= 1, got {replan_every}")
     cells, start, goal = maze_evaluation_problems(episodes, seed, num_layouts)
-    out = {k: [] for k in ("success", "steps", "final", "positions")}
-    plan_seconds, calls = 0.0, 0
-    total = episodes * episode_length
-    bar = tqdm(total=total, desc="MPC maze", unit="step", disable=not progress)
-    for s in range(0, episodes, chunk):
-        sl = slice(s, s + chunk)
+
+    def make_env(sl: slice):
         env = MazeBatchEnv(list(cells[sl].numpy()), episode_length=episode_length)
-        td = env.reset_to(start[sl], goal[sl])
-        part = _run_episodes(env, td, goal[sl], encode, planner, episode_length, replan_every, bar)
-        env.close()
-        for key in out:
-            out[key].append(part.pop(key))
-        plan_seconds += part["plan_seconds"]
-        calls += part["calls"]
-    bar.close()
-    return MPCResult(
-        success=torch.cat(out["success"]),
-        steps_to_success=torch.cat(out["steps"]),
-        final_distance=torch.cat(out["final"]),
-        positions=torch.cat(out["positions"]),
-        layouts=cells,
-        goals=goal,
-        plan_seconds=plan_seconds,
-        planner_calls=calls,
-        episode_steps=episode_length,
+        return env, env.reset_to(start[sl], goal[sl])
+
+    return _evaluate_chunks(
+        make_env,
+        cells,
+        goal,
+        encode,
+        planner,
+        episode_length,
+        replan_every,
+        chunk,
+        "MPC maze",
+        progress,
     )
 
 
