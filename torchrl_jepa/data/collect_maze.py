@@ -41,6 +41,18 @@ def random_velocities(rng: np.random.Generator, n: int, max_speed: float) -> np.
     return np.stack([np.cos(angle), np.sin(angle)], -1) * norm[:, None]
 
 
+def _empty_arrays(n: int, length: int) -> dict[str, np.ndarray]:
+    """Buffers for ``n`` trajectories of ``length`` actions (``length + 1`` frames)."""
+    frames = length + 1
+    return {
+        "pixels": np.empty((n, frames, 3, 64, 64), np.uint8),
+        "velocity": np.empty((n, frames, 2), np.float32),
+        "position": np.empty((n, frames, 2), np.float32),
+        "action": np.empty((n, length, 2), np.float32),
+        "layout_id": np.empty(n, np.int64),
+    }
+
+
 def _trajectories(
     indices: list[int], layouts: list[np.ndarray], seed: int, length: int, substeps: int
 ) -> dict[str, np.ndarray]:
@@ -48,14 +60,7 @@ def _trajectories(
     from torchrl_jepa.envs.maze_env import MAX_SPEED
 
     frames = length + 1
-    n = len(indices)
-    out = {
-        "pixels": np.empty((n, frames, 3, 64, 64), np.uint8),
-        "velocity": np.empty((n, frames, 2), np.float32),
-        "position": np.empty((n, frames, 2), np.float32),
-        "action": np.empty((n, length, 2), np.float32),
-        "layout_id": np.empty(n, np.int64),
-    }
+    out = _empty_arrays(len(indices), length)
     for j, i in enumerate(indices):
         rng = np.random.default_rng([seed, i])
         layout_id = i % len(layouts)
@@ -113,13 +118,7 @@ def generate_maze_trajectories(
         list(range(i, min(i + CHUNK, num_trajectories))) for i in range(0, num_trajectories, CHUNK)
     ]
     frames = length + 1
-    arrays = {
-        "pixels": np.empty((num_trajectories, frames, 3, 64, 64), np.uint8),
-        "velocity": np.empty((num_trajectories, frames, 2), np.float32),
-        "position": np.empty((num_trajectories, frames, 2), np.float32),
-        "action": np.empty((num_trajectories, length, 2), np.float32),
-        "layout_id": np.empty(num_trajectories, np.int64),
-    }
+    arrays = _empty_arrays(num_trajectories, length)
 
     def store(idx: list[int], part: dict[str, np.ndarray]) -> None:
         for key, value in part.items():

@@ -131,7 +131,11 @@ class MazeEnv(gym.Env):
             "distance": 10.0,
             "lookat": np.zeros(3),
         }
-        self._decay, self._gain = self._identify_dynamics()
+        # over `substeps` free steps with a constant ctrl u: v_n = a^n v_0 + c (1 - a^n) / (1 - a) u
+        a, c = self._identify_dynamics()
+        n = self.substeps
+        self._decay_n = a**n
+        self._gain_n = c * (n * np.ones_like(a) if np.allclose(a, 1) else (1 - a**n) / (1 - a))
         self._maze.reset(seed=0)  # initialises gymnasium-robotics' goal state; we set our own
 
         pix = gym.spaces.Box(0, 255, (3, IMAGE_SIZE, IMAGE_SIZE), np.uint8)
@@ -162,9 +166,7 @@ class MazeEnv(gym.Env):
 
     def control(self, velocity: np.ndarray, target: np.ndarray) -> np.ndarray:
         """The constant ctrl that takes ``velocity`` to ``target`` in ``substeps`` free steps."""
-        n, a, c = self.substeps, self._decay, self._gain
-        geometric = n * np.ones_like(a) if np.allclose(a, 1) else (1 - a**n) / (1 - a)
-        ctrl = (target - a**n * velocity) / (c * geometric)
+        ctrl = (target - self._decay_n * velocity) / self._gain_n
         low, high = self._sim.model.actuator_ctrlrange.T
         return np.clip(ctrl, low, high)
 
