@@ -41,6 +41,7 @@ from torchrl_jepa.planners.mpc import (  # noqa: E402
     random_policy_success,
     random_policy_success_maze,
 )
+from torchrl_jepa.training import WindowSampler  # noqa: E402
 from torchrl_jepa.viz import (  # noqa: E402
     plot_maze_trajectories,
     plot_saturation_curve,
@@ -214,8 +215,13 @@ def main(cfg: DictConfig) -> dict:
         seconds["train_before_resume"] = state["train_seconds"]
         curve = state.get("curve", [])
         print(f"resuming from {ckpt_path} at step {trainer.global_step}/{trainer.total_steps}")
-    replay_buffer = dataset.replay_buffer(
-        cfg.train.batch_size, cfg.train.slice_len, generator=sampler_rng
+    sample = WindowSampler(  # frames; latents encoded once for a frozen-encoder phase
+        trainer,
+        dataset,
+        cfg.train.batch_size,
+        cfg.train.slice_len,
+        generator=sampler_rng,
+        bf16=cfg.train.bf16,
     )
     loggers = make_loggers(cfg, run_dir)
     tic = time.perf_counter()
@@ -249,7 +255,7 @@ def main(cfg: DictConfig) -> dict:
         elif step % cfg.train.checkpoint_every == 0 and not trainer.done:
             checkpoint()
 
-    trainer.fit(replay_buffer.sample, on_step=on_step)
+    trainer.fit(sample, on_step=on_step)
     seconds["train"] = checkpoint()
     if curve:
         seconds["curve"] = sum(p["seconds"] for p in curve)

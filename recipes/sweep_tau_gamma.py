@@ -9,6 +9,8 @@ The sweeps are hydra configs (``recipes/config/sweep/{gamma,tau_vf,tau_vf_quasi}
 of ``data.seed=7`` (not the main dataset), gamma in {0.5 ... 0.99} with tau = 0.7, and tau in
 {0.5 ... 0.95} with the paper's gamma (VF 0.98, VF_quasi 0.93). Each is one
 ``offline_vf_jepa.py -m +sweep=NAME`` multirun; finished runs are skipped by the recipe itself.
+All sweeps share one run directory per (approach, gamma, tau, scale, seed), so the point where
+the gamma and tau curves meet (tau = 0.7 at the paper's gamma) is trained once.
 The figure (``results/tau_gamma.png``) has the appendix's two panels.
 """
 
@@ -22,8 +24,12 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from torchrl_jepa.approaches import get_approach
+from torchrl_jepa.training import VALUE_DEFAULTS
+
 ROOT = Path(__file__).resolve().parent
 SWEEPS = ("gamma", "tau_vf", "tau_vf_quasi")
+GAMMA_SWEEP_TAU = 0.7  # recipes/config/sweep/gamma.yaml
 
 
 def sweep_params(name: str) -> dict[str, list[str]]:
@@ -44,6 +50,19 @@ def sweep_jobs(name: str, seeds: int = 1, extra: list[str] | None = None) -> lis
         [f"+sweep={name}", *(extra or []), *(f"{k}={v}" for k, v in zip(keys, values, strict=True))]
         for values in itertools.product(*(params[k] for k in keys))
     ]
+
+
+def prepare_dataset(name: str, scale: str) -> Path:
+    """Generate the sweep's dataset once, before parallel jobs could race to write it."""
+    from hydra import compose, initialize_config_dir
+
+    sys.path.insert(0, str(ROOT))
+    from utils import dataset_path, make_dataset
+
+    with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
+        cfg = compose("offline_vf_jepa", overrides=[f"+sweep={name}", f"scale={scale}"])
+    make_dataset(cfg)
+    return dataset_path(cfg)
 
 
 def multirun_command(name: str, args: argparse.Namespace) -> list[str]:
@@ -68,7 +87,6 @@ def collect(outputs: Path) -> list[dict]:
         train = m["config"]["train"]
         records.append(
             {
-                "sweep": "gamma" if "/gamma/" in path.as_posix() else "tau",
                 "approach": m["approach"],
                 "gamma": train["gamma"],
                 "tau": train["expectile"],
@@ -79,6 +97,15 @@ def collect(outputs: Path) -> list[dict]:
             }
         )
     return records
+
+
+def on_curve(record: dict, sweep: str) -> bool:
+    """Whether a run is a point of the gamma curve (tau = 0.7) or of the tau curve (the paper's
+    gamma of its approach); the run at (paper's gamma, 0.7) is a point of both."""
+    if sweep == "gamma":
+        return record["tau"] == GAMMA_SWEEP_TAU
+    distance = get_approach(record["approach"]).value_distance
+    return record["gamma"] == VALUE_DEFAULTS[distance]["gamma"]
 
 
 def plot(records: list[dict], path: Path) -> Path:
@@ -93,7 +120,7 @@ def plot(records: list[dict], path: Path) -> Path:
     for ax, sweep, x_key in ((axes[0], "gamma", "gamma"), (axes[1], "tau", "tau")):
         groups: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
         for r in records:
-            if r["sweep"] == sweep:
+            if on_curve(r, sweep):
                 groups[r["approach"]][float(r[x_key])].append(r["success"])
         for approach, by_x in sorted(groups.items()):
             xs = sorted(by_x)
@@ -147,6 +174,7 @@ def main(argv: list[str] | None = None) -> None:
                 for job in jobs:
                     print("   ", " ".join(job))
                 continue
+            print(f"  data: {prepare_dataset(name, args.scale)}")
             subprocess.run(cmd, check=True)
     if args.dry_run:
         return

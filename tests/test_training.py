@@ -7,7 +7,7 @@ import torch
 
 from torchrl_jepa.approaches import APPROACHES, get_approach
 from torchrl_jepa.models import IQE, EuclideanDistance, Predictor, StateEncoder
-from torchrl_jepa.training import TrainConfig, WorldModelTrainer, lr_factor
+from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer, lr_factor
 
 PAPER_NAMES = [
     "Contrastive",
@@ -104,6 +104,60 @@ def test_sep_phase_two_freezes_the_encoder(tiny_ws):
     assert not all(torch.equal(predictor_before[k], v) for k, v in predictor.state_dict().items())
 
 
+def test_encode_latents_encodes_every_frame_in_eval_mode(tiny_ws):
+    encoder, _, _ = _models("VF")
+    encoder.train()
+    encoded = tiny_ws.encode_latents(encoder, batch_size=7)
+    assert encoder.training  # the mode is restored
+    assert (
+        "pixels" not in encoded.data.keys() and encoded.num_trajectories == tiny_ws.num_trajectories
+    )
+    encoder.eval()
+    with torch.no_grad():
+        expected = encoder(tiny_ws.data["pixels"][:20])
+    torch.testing.assert_close(encoded.data["latent"][:20], expected)
+    assert torch.equal(encoded.data["action"], tiny_ws.data["action"].contiguous())
+    with pytest.raises(ValueError, match="batch_size must be >= 1"):
+        tiny_ws.encode_latents(encoder, batch_size=0)
+
+
+def test_sep_predictor_phase_on_cached_latents_matches_frames(tiny_ws):
+    """The WindowSampler's encode-once latents train the Sep predictor like frames do."""
+
+    def run(use_sampler):
+        encoder, predictor, distance = _models("VF")
+        cfg = TrainConfig(steps=3, warmup_steps=1)
+        trainer = WorldModelTrainer("VF", encoder, predictor, distance, cfg)
+        gen = torch.Generator().manual_seed(0)
+        if use_sampler:
+            sample = WindowSampler(trainer, tiny_ws, 4, 5, generator=gen, progress=False)
+        else:
+            sample = tiny_ws.replay_buffer(batch_size=4, slice_len=5, generator=gen).sample
+        torch.manual_seed(1)
+        batches = []
+        while not trainer.done:
+            batch = sample()
+            batches.append("latent" in batch.keys())
+            trainer.train_step(batch)
+        return batches, trainer.history, predictor.state_dict()
+
+    kinds_a, hist_a, pred_a = run(False)
+    kinds_b, hist_b, pred_b = run(True)
+    assert kinds_a == [False] * 6 and kinds_b == [False] * 3 + [True] * 3
+    for a, b in zip(hist_a, hist_b, strict=True):
+        assert a["loss"] == pytest.approx(b["loss"], rel=1e-5)
+    for key, value in pred_a.items():
+        torch.testing.assert_close(pred_b[key], value, rtol=1e-4, atol=1e-6)
+
+
+def test_latent_batches_are_refused_where_the_encoder_trains(tiny_ws):
+    encoder, predictor, distance = _models("VF")
+    trainer = WorldModelTrainer("VF", encoder, predictor, distance, TrainConfig(steps=2))
+    batch = tiny_ws.encode_latents(encoder).replay_buffer(4, 5).sample()
+    with pytest.raises(ValueError, match="phase 'encoder' trains from frames"):
+        trainer.train_step(batch)
+
+
 def test_target_parameters_follow_online_ones_by_soft_update(tiny_ws):
     encoder, predictor, distance = _models("pred_EMA")
     trainer = WorldModelTrainer(
@@ -167,6 +221,24 @@ def test_resume_from_state_dict_is_exact(tiny_ws):
     hist_b, enc_b = run(2)
     assert [m["loss"] for m in hist_a] == [m["loss"] for m in hist_b]
     assert all(torch.equal(enc_a[k], enc_b[k]) for k in enc_a)
+
+
+def test_a_checkpoint_with_a_value_target_encoder_loads_without_it(tiny_ws):
+    """Checkpoints of a value loss with target parameters resume where tau = 1 needs none."""
+    encoder, predictor, distance = _models("VF")
+    old = WorldModelTrainer("VF", encoder, predictor, distance, TrainConfig(steps=2))
+    old.phase.losses["value"]._init_encoder(encoder, target=True)  # as written before
+    old.train_step(tiny_ws.replay_buffer(batch_size=4, slice_len=5).sample())
+    state = old.state_dict()
+    assert any(".target_encoder_params." in k for k in state["losses"][0])
+    encoder, predictor, distance = _models("VF")
+    new = WorldModelTrainer("VF", encoder, predictor, distance, TrainConfig(steps=2))
+    new.load_state_dict(state)
+    assert new.global_step == 1
+    assert all(torch.equal(v, old.encoder.state_dict()[k]) for k, v in encoder.state_dict().items())
+    state["losses"][0]["value.bogus"] = torch.zeros(1)
+    with pytest.raises(RuntimeError, match="bogus"):
+        new.load_state_dict(state)
 
 
 def test_lr_schedule_warmup_then_cosine():

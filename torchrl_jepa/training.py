@@ -24,6 +24,7 @@ from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
 from tqdm.auto import tqdm
 
 from torchrl_jepa.approaches import Approach, get_approach
+from torchrl_jepa.data import OfflineDataset
 from torchrl_jepa.objectives import (
     ContrastiveLoss,
     JEPAPredictionLoss,
@@ -87,6 +88,9 @@ class Phase:
 
     ``encoder`` encodes each window once for every loss (``latent`` key; None: the losses
     encode themselves); modules in ``frozen`` are not optimised and run in eval mode.
+    ``latent_inputs``: the losses read nothing but the frozen encoder's latents (and actions),
+    so windows of precomputed latents can replace the frames
+    (:meth:`~torchrl_jepa.data.OfflineDataset.encode_latents`).
     """
 
     name: str
@@ -94,6 +98,7 @@ class Phase:
     steps: int
     encoder: nn.Module | None
     frozen: tuple[nn.Module, ...] = ()
+    latent_inputs: bool = False
 
     @property
     def trains_encoder(self) -> bool:
@@ -102,6 +107,13 @@ class Phase:
 
 def _state(module: nn.Module | None) -> dict | None:
     return None if module is None else module.state_dict()
+
+
+def _without_unused_targets(state: dict[str, Any], losses: nn.Module) -> dict[str, Any]:
+    """Drop target-encoder entries that ``losses`` does not have: checkpoints written before
+    the value loss took its tau = 1 target as a stop-gradient (the same values) still load."""
+    own = losses.state_dict().keys()
+    return {k: v for k, v in state.items() if k in own or ".target_encoder_params." not in f".{k}"}
 
 
 def lr_factor(step: int, total: int, warmup: int, min_fraction: float = 0.0) -> float:
@@ -171,6 +183,8 @@ class WorldModelTrainer:
                 gamma=cfg.gamma if cfg.gamma is not None else defaults["gamma"],
                 expectile=cfg.expectile if cfg.expectile is not None else defaults["expectile"],
                 num_random_goals=cfg.num_random_goals,
+                # tau = 1 (a copy after every step) is the stop-gradient: no second encoder pass
+                target_encoder=cfg.value_target_tau < 1,
             )
         if "vcreg" in a.encoder_losses:
             coeffs = {"std_coeff": cfg.vcreg_std_coeff, "cov_coeff": cfg.vcreg_cov_coeff}
@@ -202,6 +216,7 @@ class WorldModelTrainer:
                     cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps,
                     self.encoder,
                     frozen=(self.encoder,),
+                    latent_inputs=True,
                 ),
             ]
         pred = JEPAPredictionLoss(
@@ -293,7 +308,8 @@ class WorldModelTrainer:
             return encoder(*args)
 
     def train_step(self, batch: TensorDictBase) -> dict[str, float]:
-        """One gradient step of the current phase on a ``[B, T+1]`` window batch."""
+        """One gradient step of the current phase on a ``[B, T+1]`` window batch (of frames, or
+        of precomputed ``latent`` when the phase has ``latent_inputs``)."""
         if self.done:
             raise RuntimeError("training is finished")
         phase = self.phase
@@ -301,7 +317,13 @@ class WorldModelTrainer:
             module.train(all(module is not m for m in phase.frozen))
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
             td = batch.copy()
-            if phase.encoder is not None:
+            if "latent" in batch.keys():
+                if not phase.latent_inputs:
+                    raise ValueError(
+                        f"phase {phase.name!r} trains from frames: a batch of precomputed "
+                        "'latent' is only accepted by phases with latent_inputs (frozen encoder)"
+                    )
+            elif phase.encoder is not None:
                 td.set("latent", self._encode(phase.encoder, batch, grad=phase.trains_encoder))
             outputs = {name: loss(td) for name, loss in phase.losses.items()}
         total = 0.0
@@ -406,8 +428,57 @@ class WorldModelTrainer:
         self.history = list(state["history"])
         self._start_phase()  # before loading targets: SoftUpdate's constructor re-initialises them
         for phase, losses in zip(self.phases, state["losses"], strict=True):
-            phase.losses.load_state_dict(losses)
+            phase.losses.load_state_dict(_without_unused_targets(losses, phase.losses))
         if not self.done:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
+
+
+class WindowSampler:
+    """``sample()`` for :meth:`WorldModelTrainer.fit`: windows of frames from ``dataset``, or,
+    in phases with ``latent_inputs``, windows of latents encoded once by the frozen encoder.
+
+    The latents are computed when such a phase is first sampled (also after a resume) with the
+    trainer's encoder as it is then; both replay buffers share ``generator``, so the windows are
+    those the frame buffer would have drawn.
+
+    Args:
+        trainer: the trainer whose current phase decides.
+        dataset: the offline trajectories.
+        batch_size, slice_len: windows per batch and frames per window.
+        generator: the sampling generator (its state is what a checkpoint stores).
+        bf16: encode under bf16 autocast.
+        progress: show the encoding progress.
+    """
+
+    def __init__(
+        self,
+        trainer: WorldModelTrainer,
+        dataset: OfflineDataset,
+        batch_size: int,
+        slice_len: int = 17,
+        generator: torch.Generator | None = None,
+        bf16: bool = False,
+        progress: bool = True,
+    ) -> None:
+        self.trainer, self.dataset = trainer, dataset
+        self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
+        self.bf16, self.progress = bf16, progress
+        self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
+        self.latents = None  # the latent replay buffer of the current frozen-encoder phase
+        self._latent_phase = None
+
+    def __call__(self) -> TensorDictBase:
+        phase = self.trainer.phase
+        if not phase.latent_inputs:
+            return self.frames.sample()
+        if self._latent_phase is not phase:
+            encoded = self.dataset.encode_latents(
+                phase.encoder, bf16=self.bf16, progress=self.progress
+            )
+            self.latents = encoded.replay_buffer(
+                self.batch_size, self.slice_len, generator=self.generator
+            )
+            self._latent_phase = phase
+        return self.latents.sample()

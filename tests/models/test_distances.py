@@ -50,10 +50,10 @@ def _tie_free(batch: int, k_comp: int, k_dim: int, seed: int) -> tuple[torch.Ten
 # ----------------------------------------------------------------------------- IQE values
 
 
-@pytest.mark.parametrize("with_grad", [True, False], ids=["sweep", "network"])
+@pytest.mark.parametrize("with_grad", [True, False], ids=["autograd", "in_place"])
 @pytest.mark.parametrize("k", [1, 2, 3, 5, 8, 12, 16])
 def test_iqe_components_match_brute_force(k: int, with_grad: bool) -> None:
-    """Both kernels (sort sweep with autograd, sorting network without) are exact."""
+    """The ends-sorted kernel is exact, with autograd and in place without it."""
     n, num_comp = 60, 3
     g = _gen(k)
     x = torch.randn(n, num_comp * k, generator=g, dtype=torch.float64)
@@ -71,6 +71,28 @@ def test_iqe_components_match_brute_force(k: int, with_grad: bool) -> None:
         [[_union_length(xs[b, i], ys[b, i]) for i in range(num_comp)] for b in range(n)]
     )
     np.testing.assert_allclose(comps.numpy(), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_iqe_kernel_gradients_and_broadcast_goals_match_the_sweep_line() -> None:
+    """Sorting the goals before broadcasting (one sort per goal) changes nothing: values and
+    gradients equal the 2k-endpoint sweep line on the materialised pairs."""
+    from torchrl_jepa.models.distances import _union_ends, _union_sweep
+
+    x, y = _tie_free(24, 4, 8, seed=11)
+    x = x.detach().reshape(6, 4, 1, 4, 8).requires_grad_()  # states [6, 4, 1]
+    y = y.detach().reshape(6, 4, 4, 8)[:1, :3].unsqueeze(0).requires_grad_()  # goals [1, 1, 3]
+    out = _union_ends(x, y)
+    assert out.shape == (6, 4, 3, 4)
+    xb, yb = torch.broadcast_tensors(x, y)
+    ref = _union_sweep(xb, yb)
+    torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12)
+    w = torch.randn(out.shape, generator=_gen(4), dtype=torch.float64)
+    gx, gy = torch.autograd.grad((out * w).sum(), (x, y))
+    rx, ry = torch.autograd.grad((ref * w).sum(), (x, y))
+    torch.testing.assert_close(gx, rx, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(gy, ry, rtol=1e-12, atol=1e-12)
+    with torch.no_grad():
+        torch.testing.assert_close(_union_ends(x, y), ref.detach(), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("reduction", ALL_REDUCTIONS)

@@ -222,6 +222,59 @@ def test_soft_update_moves_target_towards_online() -> None:
         assert p.grad is None
 
 
+def test_stop_gradient_target_equals_a_hard_copy_every_step() -> None:
+    """target_encoder=False trains exactly like a target encoder copied after every step
+    (BatchNorm in train mode included), without target parameters or an updater."""
+    from torchrl.objectives import HardUpdate
+
+    g = _gen(5)
+    window = TensorDict(
+        {
+            "pixels": torch.randint(0, 256, (3, 4, 2, 64, 64), dtype=torch.uint8, generator=g),
+            "episode": torch.arange(3)[:, None].expand(3, 4).clone(),
+            "step": torch.arange(4).expand(3, 4).clone(),
+        },
+        batch_size=[3, 4],
+    )
+    runs = []
+    for target_encoder in (True, False):
+        torch.manual_seed(0)
+        loss = ValueDistanceLoss(
+            StateEncoder.small(),
+            EuclideanDistance(),
+            num_random_goals=3,
+            generator=_gen(1),
+            target_encoder=target_encoder,
+        )
+        assert loss.has_target == target_encoder
+        assert ("target_encoder_params" in dict(loss.named_children())) == target_encoder
+        updater = HardUpdate(loss, value_network_update_interval=1) if target_encoder else None
+        optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
+        values = []
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no "No target network updater" warning
+            for _ in range(3):
+                out = loss(window)
+                values.append(out["loss_value"].detach())
+                optim.zero_grad()
+                out["loss_value"].backward()
+                optim.step()
+                if updater is not None:
+                    updater.step()
+        runs.append((torch.stack(values), loss.encoder_params.clone().detach()))
+    (values_a, params_a), (values_b, params_b) = runs
+    assert values_a[0] > 0 and not torch.equal(values_a[0], values_a[-1])  # it trains
+    torch.testing.assert_close(values_a, values_b, rtol=1e-5, atol=1e-6)
+    for key in params_a.keys(True, True):
+        torch.testing.assert_close(params_a.get(key), params_b.get(key), rtol=1e-4, atol=1e-6)
+    # without a target encoder the latents alone suffice
+    latent_only = TensorDict(
+        {"latent": torch.randn(3, 4, 512), "episode": window["episode"], "step": window["step"]},
+        batch_size=[3, 4],
+    )
+    assert torch.isfinite(loss(latent_only)["loss_value"])
+
+
 def test_set_keys_remaps_and_rejects_unknown() -> None:
     td = _flat_window()
     ref = _flat_loss()(td)["loss_value"]

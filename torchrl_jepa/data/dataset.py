@@ -21,7 +21,9 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
+from torch import nn
 from torchrl.data import ImmutableDatasetWriter, SliceSampler, TensorDictReplayBuffer, TensorStorage
+from tqdm.auto import tqdm
 
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
@@ -180,6 +182,60 @@ class OfflineDataset:
             prefetch=prefetch,
             generator=generator,
         )
+
+    @torch.no_grad()
+    def encode_latents(
+        self,
+        encoder: nn.Module,
+        *,
+        bf16: bool = False,
+        batch_size: int = 2048,
+        proprio_key: str = "velocity",
+        progress: bool = False,
+    ) -> OfflineDataset:
+        """The same trajectories with every frame encoded once by a frozen ``encoder``.
+
+        For training phases whose encoder is frozen (the Sep predictor phase): sampling windows
+        of ``latent`` instead of encoding ``pixels`` at every step gives the same latents (the
+        encoder runs in eval mode) for a fraction of the cost. The replay buffer of the returned
+        dataset samples the same windows as this one's for the same generator state.
+
+        Args:
+            encoder: ``encoder(pixels[, proprio]) -> [..., D]``, run in eval mode under
+                ``torch.no_grad`` (its previous mode is restored).
+            bf16: encode under bf16 autocast, as bf16 training does.
+            batch_size: frames per encoder call.
+            proprio_key: the key of the proprioceptive input, read when the encoder has
+                ``proprio_dim > 0``.
+            progress: show a progress bar.
+
+        Returns:
+            an in-memory :class:`OfflineDataset` with ``latent`` [num_frames, D] (the encoder's
+            output dtype) and every key but ``pixels``.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        proprio = getattr(encoder, "proprio_dim", 0) > 0
+        if proprio and proprio_key not in self.data.keys():
+            raise KeyError(f"the encoder takes proprioception but the data has no {proprio_key!r}")
+        modes = [(m, m.training) for m in encoder.modules()]
+        encoder.eval()
+        chunks = []
+        try:
+            num = self.data.batch_size[0]
+            for start in tqdm(
+                range(0, num, batch_size), desc="encode frames", disable=not progress
+            ):
+                frames = self.data[start : start + batch_size]
+                args = (frames["pixels"],) + ((frames[proprio_key],) if proprio else ())
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                    chunks.append(encoder(*args))
+        finally:
+            for module, mode in modes:
+                module.training = mode
+        data = self.data.exclude("pixels").to_tensordict()
+        data.set("latent", torch.cat(chunks))
+        return OfflineDataset(data, dict(self.meta), None)
 
     def __repr__(self) -> str:
         return (

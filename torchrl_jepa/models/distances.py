@@ -16,8 +16,6 @@ Distances:
 
 from __future__ import annotations
 
-import functools
-
 import torch
 from torch import Tensor, nn
 
@@ -114,7 +112,8 @@ class SquaredDistance(_Distance):
 def _union_sweep(x: Tensor, y: Tensor) -> Tensor:
     """Union length of the intervals ``[x_j, max(x_j, y_j)]``: x, y [..., k] -> [...].
 
-    Sort-based sweep line over the 2k endpoints (the fastest form with a backward pass here).
+    Sort-based sweep line over the 2k endpoints: the reference the tests and benchmarks
+    compare :func:`_union_ends` with.
     """
     w = (x < y).to(x.dtype)  # starts weigh +1, ends -1 for non-empty intervals, else 0
     points = torch.cat([x, y], dim=-1)  # [..., 2k]
@@ -127,43 +126,34 @@ def _union_sweep(x: Tensor, y: Tensor) -> Tensor:
     return (gaps * (coverage > 0.5).to(gaps.dtype)).sum(-1)
 
 
-@functools.cache
-def _batcher_pairs(n: int) -> tuple[tuple[int, int], ...]:
-    """Comparators of Batcher's odd-even merge sort for ``n`` elements (any ``n``)."""
-    pairs, p = [], 1
-    while p < n:
-        k = p
-        while k >= 1:
-            for j in range(k % p, n - k, 2 * k):
-                for i in range(min(k, n - j - k)):
-                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
-                        pairs.append((i + j, i + j + k))
-            k //= 2
-        p *= 2
-    return tuple(pairs)
+def _union_ends(x: Tensor, y: Tensor) -> Tensor:
+    """Same as :func:`_union_sweep`, sorting only the ends: x [..., k], y broadcastable -> [...].
 
-
-def _union_network(x: Tensor, y: Tensor) -> Tensor:
-    """Same as :func:`_union_sweep`, sort-free: x, y [..., k] -> [...].
-
-    Sorts the k starts (carrying their ends) with a sorting network of elementwise min/max,
-    then ``union = sum_j relu(e_j - max(s_j, max_{i<j} e_i))``. About 4x faster than the sweep
-    line without autograd (planning), slower with it.
+    With the intervals in order of decreasing end ``y_(1) >= y_(2) >= ...``, every earlier
+    interval reaches past ``y_(j)``, so below ``y_(j)`` their union is the single interval
+    ``[m_j, y_(j)]`` with ``m_j = min_{i<j} x_(i)`` and interval ``j`` adds
+    ``relu(min(y_(j), m_j) - x_(j))`` (0 for an empty interval, whose ``x`` then never lowers
+    ``min(y, m)`` later). Only ``y`` is sorted, *before* broadcasting: one sort per goal serves
+    every state it is compared with (all planning candidates and horizon steps, all windows of
+    a training batch). Differentiable; without autograd it runs in place.
     """
-    ends = torch.maximum(x, y)  # empty intervals become [x, x]: no length, never extend the front
-    starts = list(x.movedim(-1, 0).contiguous().unbind(0))
-    ends = list(ends.movedim(-1, 0).contiguous().unbind(0))
-    for a, b in _batcher_pairs(len(starts)):
-        swap = starts[a] > starts[b]
-        starts[a], starts[b] = (
-            torch.minimum(starts[a], starts[b]),
-            torch.maximum(starts[a], starts[b]),
-        )
-        ends[a], ends[b] = torch.where(swap, ends[b], ends[a]), torch.where(swap, ends[a], ends[b])
-    total, front = ends[0] - starts[0], ends[0]
+    ends, order = torch.sort(y, dim=-1, descending=True)
+    shape = torch.broadcast_shapes(x.shape, y.shape)
+    starts = torch.gather(x.expand(shape), -1, order.expand(shape)).movedim(-1, 0)
+    ends = ends.movedim(-1, 0)
+    if torch.is_grad_enabled() and (x.requires_grad or y.requires_grad):
+        total, low = torch.relu(ends[0] - starts[0]), starts[0]
+        for s_j, e_j in zip(starts[1:], ends[1:], strict=True):
+            total = total + torch.relu(torch.minimum(e_j, low) - s_j)
+            low = torch.minimum(low, s_j)
+        return total
+    starts, ends = starts.contiguous(), ends.contiguous()
+    total = torch.relu(ends[0] - starts[0]).expand(shape[:-1]).contiguous()
+    low, gain = starts[0].clone(), torch.empty_like(total)
     for s_j, e_j in zip(starts[1:], ends[1:], strict=True):
-        total = total + torch.relu(e_j - torch.maximum(s_j, front))
-        front = torch.maximum(front, e_j)
+        torch.minimum(e_j, low, out=gain)
+        total.add_(gain.sub_(s_j).relu_())
+        torch.minimum(low, s_j, out=low)
     return total
 
 
@@ -172,8 +162,10 @@ class IQE(_Distance):
 
     Inputs of size ``D = num_components * dim_per_component`` are reshaped to ``[K, k]``.
     Component ``i`` is the length of the union of intervals ``[x_ij, max(x_ij, y_ij)]`` over
-    ``j`` (only coordinates with ``x_ij < y_ij`` contribute), computed with a sort-based sweep
-    line (with autograd) or a sorting network (without: planning). ``d(x, x) = 0``, ``d >= 0``, the triangle inequality holds for any parameters, and
+    ``j`` (only coordinates with ``x_ij < y_ij`` contribute), computed exactly by sorting the
+    intervals by their ends ``y`` only, before ``y`` is broadcast against ``x`` (so a goal shared
+    by many states is sorted once). ``d(x, x) = 0``, ``d >= 0``, the triangle inequality holds
+    for any parameters, and
     ``d(x, y) = 0`` whenever ``x >= y`` coordinate-wise (pseudo-quasimetric).
 
     Reductions over components ``d_i``:
@@ -250,13 +242,8 @@ class IQE(_Distance):
                 f"{self.num_components}*{self.dim_per_component} = {self.input_dim}, "
                 f"got {x.shape[-1]}"
             )
-        x, y = torch.broadcast_tensors(x, y)
-        shape = (*x.shape[:-1], self.num_components, self.dim_per_component)
-        x = x.reshape(shape)
-        y = y.reshape(shape)
-        if torch.is_grad_enabled() and (x.requires_grad or y.requires_grad):
-            return _union_sweep(x, y)
-        return _union_network(x, y)
+        comp = (self.num_components, self.dim_per_component)
+        return _union_ends(x.reshape(*x.shape[:-1], *comp), y.reshape(*y.shape[:-1], *comp))
 
     def forward(self, x: Tensor, y: Tensor) -> Tensor:
         """x: float [..., K*k], y: float [..., K*k] (broadcastable) -> float [...] (>= float32)."""

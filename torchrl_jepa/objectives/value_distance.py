@@ -61,7 +61,10 @@ class ValueDistanceLoss(WindowLoss):
     **Latents.** ``V_θ(s_t, g_n)`` uses online latents for both arguments (with gradient, read
     from ``td[latent]`` when present, else encoded from ``pixels``). ``V_θ̄(s_{t+1}, g_n)`` uses the
     EMA target encoder (``target_encoder_params``, moved by :class:`torchrl.objectives.SoftUpdate`)
-    for both arguments, always encoded from ``pixels``. The distance module is a plain submodule
+    for both arguments, always encoded from ``pixels``. With ``target_encoder=False`` it uses the
+    online latents under a stop-gradient instead (``θ̄ = sg(θ)``): exactly what a target encoder
+    copied after every step gives (``HardUpdate`` with interval 1, the trainer's default), without
+    its second encoder pass. The distance module is a plain submodule
     (IQE's mixing weight ``raw_alpha`` is trained through ``V_θ``); the target side applies it with
     its current parameters under ``torch.no_grad()``. This is the paper's own definition of
     ``θ̄`` (a stop-gradient) for the distance; the EMA lag is kept for the encoder only, since a
@@ -89,6 +92,9 @@ class ValueDistanceLoss(WindowLoss):
         expectile: expectile τ in (0, 1). Defaults to 0.8.
         num_random_goals: random goals per batch (>= 0). Defaults to 16.
         use_last_state_goal: add each window's last frame as its own goal. Defaults to True.
+        target_encoder: keep EMA target encoder parameters for ``V_θ̄`` (default). ``False``:
+            ``V_θ̄`` reads the online latents under a stop-gradient; no target parameters, no
+            updater needed, one encoder pass fewer per step.
         reduction: ``"mean"`` (default when None), ``"sum"`` or ``"none"``.
         generator: optional :class:`torch.Generator` for the random goal indices (also settable
             later as the ``generator`` attribute); None uses the global RNG of the latents' device.
@@ -173,6 +179,7 @@ class ValueDistanceLoss(WindowLoss):
         expectile: float = 0.8,
         num_random_goals: int = 16,
         use_last_state_goal: bool = True,
+        target_encoder: bool = True,
         reduction: str | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
@@ -188,7 +195,7 @@ class ValueDistanceLoss(WindowLoss):
         if not callable(distance):
             raise TypeError(f"distance must be a callable nn.Module, got {type(distance).__name__}")
         super().__init__()
-        self._init_encoder(encoder, target=True)
+        self._init_encoder(encoder, target=bool(target_encoder))
         self.distance = distance
         self.gamma = gamma
         self.expectile = expectile
@@ -311,7 +318,7 @@ class ValueDistanceLoss(WindowLoss):
         """Compute ``loss_value`` and diagnostics on a ``[B, T+1]`` window (not modified)."""
         td = tensordict
         self.check_window(td, min_frames=2)
-        if td.get(self.tensor_keys.pixels, None) is None:
+        if self.has_target and td.get(self.tensor_keys.pixels, None) is None:
             raise KeyError(
                 f"{type(self).__name__} needs {self.tensor_keys.pixels!r} for the target latents "
                 f"V_θ̄(s_t+1, g), even when {self.tensor_keys.latent!r} is given"
@@ -321,7 +328,8 @@ class ValueDistanceLoss(WindowLoss):
         batch, frames = td.shape
 
         z = _at_least_float32(self.online_latents(td))  # [B, T+1, D], with gradient
-        z_target = _at_least_float32(self.target_latents(td))  # [B, T+1, D], no gradient
+        # [B, T+1, D], no gradient: the target encoder's, or the online latents' stop-gradient
+        z_target = _at_least_float32(self.target_latents(td)) if self.has_target else z.detach()
         if z.shape[:2] != td.shape or z.ndim != 3:
             raise ValueError(f"latents must have shape [B, T+1, D], got {list(z.shape)}")
 

@@ -10,7 +10,7 @@ data:
   seed: 7
 train:
   expectile: 0.7
-run_dir: outputs/sweeps/gamma/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
+run_dir: outputs/sweeps/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
 
 hydra:
   sweeper:

@@ -10,7 +10,7 @@ data:
   seed: 7
 train:
   gamma: 0.98
-run_dir: outputs/sweeps/tau/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
+run_dir: outputs/sweeps/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
 
 hydra:
   sweeper:
