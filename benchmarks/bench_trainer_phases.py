@@ -1,0 +1,99 @@
+"""The trainer's two cost savers side by side, on real Wall windows (64 x 17 frames, bf16).
+
+    python benchmarks/bench_trainer_phases.py [--encoder big] [--steps 6] [--trajectories 300]
+
+1. Encoder phase of VF_quasi: the value loss with an EMA target encoder (``value_target_tau``
+   < 1: a second encoder pass per step) against the stop-gradient target of tau = 1 (the
+   default: the online latents detached).
+2. Sep predictor phase: encoding every window's frames with the frozen encoder at each step
+   against sampling windows of latents encoded once (``WindowSampler``); the one-off encoding
+   is reported and amortised over ``--phase-steps`` (1000 at scale=cpu).
+
+Median seconds per step; ratios are measured in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from torchrl_jepa.data import generate_dataset
+from torchrl_jepa.models import Predictor, make_distance
+from torchrl_jepa.models.encoders import make_encoder
+from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer
+
+
+def make_trainer(encoder_size: str, value_target_tau: float) -> WorldModelTrainer:
+    torch.manual_seed(0)
+    encoder = make_encoder(encoder_size, in_channels=2)
+    predictor = Predictor(latent_dim=encoder.latent_dim, action_dim=2)
+    distance = make_distance("iqe", encoder.latent_dim)
+    cfg = TrainConfig(
+        steps=10_000, bf16=True, num_random_goals=4, value_target_tau=value_target_tau
+    )
+    return WorldModelTrainer("VF_quasi", encoder, predictor, distance, cfg)
+
+
+def step_time(trainer: WorldModelTrainer, sample, steps: int) -> float:
+    times = []
+    for _ in range(steps + 1):  # the first step warms up
+        batch = sample()
+        t = time.perf_counter()
+        trainer.train_step(batch)
+        times.append(time.perf_counter() - t)
+    return sorted(times[1:])[steps // 2]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--encoder", default="big", choices=("small", "big"))
+    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--trajectories", type=int, default=300)
+    ap.add_argument("--phase-steps", type=int, default=1000)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        data = generate_dataset(
+            "wb", Path(tmp) / "wb", num_trajectories=args.trajectories, progress=False
+        )
+        gen = torch.Generator().manual_seed(0)
+        frames = data.replay_buffer(64, 17, generator=gen).sample
+
+        ema = step_time(make_trainer(args.encoder, 0.5), frames, args.steps)
+        stop = step_time(make_trainer(args.encoder, 1.0), frames, args.steps)
+
+        trainer = make_trainer(args.encoder, 1.0)
+        trainer.phase_index, trainer.step_in_phase = 1, 0  # straight to the predictor phase
+        trainer._start_phase()
+        on_frames = step_time(trainer, frames, args.steps)
+        t = time.perf_counter()
+        sampler = WindowSampler(trainer, data, 64, 17, generator=gen, bf16=True, progress=False)
+        sampler()  # encodes the dataset once
+        encode = time.perf_counter() - t
+        on_latents = step_time(trainer, sampler, args.steps)
+    num_frames = data.data.batch_size[0]
+    print(f"VF_quasi, {args.encoder} encoder, 64 x 17 frames, bf16, {args.threads} threads")
+    print(
+        f"encoder phase   EMA target encoder {ema:.3f} s/step   stop-gradient {stop:.3f} s/step"
+        f"   {ema / stop:.2f}x"
+    )
+    amortised = on_latents + encode / args.phase_steps
+    print(
+        f"predictor phase frames {on_frames:.3f} s/step   latents {on_latents:.4f} s/step"
+        f"   {on_frames / on_latents:.1f}x per step"
+    )
+    print(
+        f"                encoding {num_frames} frames once: {encode:.1f} s;"
+        f" over {args.phase_steps} steps {amortised:.4f} s/step, {on_frames / amortised:.1f}x"
+    )
+
+
+if __name__ == "__main__":
+    main()
