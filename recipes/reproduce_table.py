@@ -19,7 +19,8 @@ Options (``config/reproduce_table.yaml``): ``tasks``, ``approaches`` (rows in Ta
 ``seeds`` (n: seeds 0..n-1), ``scale`` and ``logger`` (the recipe's groups, passed on to every run),
 ``launcher`` (basic | joblib | submitit_slurm), ``jobs`` (joblib's n_jobs), ``threads_per_job``,
 ``outputs``, ``results``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
-``prepare_data`` and ``extra``, overrides for every run, quoted for hydra's grammar:
+``curve`` (false: no training-length curve points, ``eval.curve_steps=[]``), ``prepare_data`` and
+``extra``, overrides for every run, quoted for hydra's grammar:
 ``'extra=["data.root=/scratch/datasets","eval.plots=false"]'``. The launch blocks until each
 multirun is done (with SLURM: until its job array finishes); ``render_only=true`` re-renders any
 time.
@@ -329,6 +330,8 @@ def main(cfg: DictConfig) -> None:
     seeds = seed_list(cfg.seeds if isinstance(cfg.seeds, int) else list(cfg.seeds))
     extra = [str(e) for e in cfg.extra]
     check_extra(extra)
+    if not cfg.curve:
+        extra = ["eval.curve_steps=[]", *extra]
     outputs = Path(cfg.outputs).expanduser().resolve()
     results = Path(cfg.results).expanduser().resolve()
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)

@@ -30,6 +30,9 @@ render_only: false  # only render the table from the runs already finished
 # task: one multirun per task over its approaches x seeds with anything missing (finished runs in
 # it are reported and skipped by the recipe); exact: groups covering only the missing runs (SLURM)
 grouping: task
+# the training-length curve points of the scale (scale=cpu: value quality + MPC at 4 points, about
+# 30 % of a run): off for the table, whose cells need only the final numbers
+curve: false
 prepare_data: true  # generate missing datasets first, one task at a time (parallel runs never race on them)
 # overrides passed to every run; quote them for hydra's grammar, e.g.
 #   'extra=["data.root=/scratch/datasets","eval.plots=false"]'

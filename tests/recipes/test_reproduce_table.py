@@ -263,7 +263,7 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
         f"'run_dir={outputs}/${{task.name}}/${{approach.name}}/${{scale_name}}-seed${{seed}}'",
         f"hydra.sweep.dir={outputs}/multirun/",
         "hydra/launcher=joblib hydra.launcher.n_jobs=2 hydra.launcher.batch_size=1",
-        f"data.root={data} eval.plots=false",
+        f"'eval.curve_steps=[]' data.root={data} eval.plots=false",
     ]:
         assert part in commands[0], part
     assert "(9 jobs, 8 to run, 1 finished, skipped by the recipe" in text

@@ -60,3 +60,27 @@ def test_a_real_sweep_multirun_and_its_figure(tmp_path):
     assert {r["approach"] for r in records} == {"VF"} and {r["gamma"] for r in records} == {0.98}
     figure = sweep_tau_gamma.plot(records, tmp_path / "fig.png")
     assert figure.read_bytes()[:8] == PNG
+
+
+def test_runs_are_shared_between_the_curves_they_lie_on():
+    """One run directory per (approach, gamma, tau): the point at tau 0.7 and the paper's gamma
+    is trained once and drawn on both curves."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        dirs = {
+            name: compose(
+                "offline_vf_jepa", overrides=[f"+sweep={name}", "train.gamma=0.98", *extra]
+            ).run_dir
+            for name, extra in (
+                ("gamma", ["approach=VF", "train.expectile=0.7"]),
+                ("tau_vf", ["train.expectile=0.7"]),
+            )
+        }
+    assert dirs["gamma"] == dirs["tau_vf"]
+    rec = {"approach": "VF", "gamma": 0.98, "tau": 0.7}
+    assert sweep_tau_gamma.on_curve(rec, "gamma") and sweep_tau_gamma.on_curve(rec, "tau")
+    assert not sweep_tau_gamma.on_curve({**rec, "tau": 0.9}, "gamma")
+    assert not sweep_tau_gamma.on_curve({**rec, "gamma": 0.9}, "tau")
+    quasi = {"approach": "VF_quasi", "gamma": 0.93, "tau": 0.6}
+    assert sweep_tau_gamma.on_curve(quasi, "tau") and not sweep_tau_gamma.on_curve(quasi, "gamma")
