@@ -18,6 +18,7 @@ Precisions: ``fp32`` and ``bf16`` (a bf16 copy of the predictor weights, distanc
 Usage:
     python benchmarks/bench_planner.py                       # WB preset (E=1), small (E=1, 10)
     python benchmarks/bench_planner.py --reps 3 --threads 2 --settings wb small:10
+    python benchmarks/bench_planner.py --distance iqe --settings cpu:50 --methods ours raw
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from torch import nn
 from torchrl.modules import MPPIPlanner as StockMPPIPlanner
 
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.models.distances import EuclideanDistance
+from torchrl_jepa.models.distances import make_distance
 from torchrl_jepa.models.predictor import Predictor
 from torchrl_jepa.planners.mppi import MPPIPlanner, get_config
 
@@ -51,7 +52,8 @@ class NormalisedReturn(nn.Module):
 
 
 def settings_from_args(specs: list[str]) -> list[tuple[str, int, int, int]]:
-    """``"wb"`` / ``"wb:E"`` / ``"small"`` / ``"small:E"`` -> (name, E, K, H)."""
+    """``"wb"`` / ``"small"`` / ``"cpu"`` (scale=cpu's K, H), each optionally ``":E"`` ->
+    (name, E, K, H)."""
     out = []
     for spec in specs:
         name, _, e = spec.partition(":")
@@ -68,8 +70,10 @@ def settings_from_args(specs: list[str]) -> list[tuple[str, int, int, int]]:
             )
         elif name == "small":
             out.append((f"small (K=200, H=32) E={e}", e, 200, 32))
+        elif name == "cpu":
+            out.append((f"cpu (K=500, H=64) E={e}", e, 500, 64))
         else:
-            raise ValueError(f"unknown setting {spec!r}: use wb[:E] or small[:E]")
+            raise ValueError(f"unknown setting {spec!r}: use wb[:E], small[:E] or cpu[:E]")
     return out
 
 
@@ -143,15 +147,18 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--chunk-size", type=int, default=4096)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--distance", choices=("euclidean", "iqe"), default="euclidean", help="planning cost"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
 
     predictor = Predictor(latent_dim=512, action_dim=2).eval()
     n_params = sum(p.numel() for p in predictor.parameters())
-    env = LatentGoalEnv(predictor, EuclideanDistance(), 512, action_bound=WB_BOUND)
+    env = LatentGoalEnv(predictor, make_distance(args.distance, 512), 512, action_bound=WB_BOUND)
     print(
-        f"predictor {n_params:,} params, latent 512, threads {torch.get_num_threads()}, "
+        f"predictor {n_params:,} params, latent 512, {args.distance} cost, threads {torch.get_num_threads()}, "
         f"torch {torch.__version__}, reps {args.reps} (median; methods and precisions interleaved), warmup {args.warmup}, "
         f"chunk {args.chunk_size}"
     )
