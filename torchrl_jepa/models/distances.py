@@ -148,7 +148,7 @@ def _union_ends(x: Tensor, y: Tensor) -> Tensor:
             low = torch.minimum(low, s_j)
         return total
     starts, ends = starts.contiguous(), ends.contiguous()
-    total = torch.relu(ends[0] - starts[0]).expand(shape[:-1]).contiguous()
+    total = torch.relu(ends[0] - starts[0])  # starts are [k, *shape[:-1]]: so is total
     low, gain = starts[0].clone(), torch.empty_like(total)
     for s_j, e_j in zip(starts[1:], ends[1:], strict=True):
         torch.minimum(e_j, low, out=gain)
@@ -165,8 +165,8 @@ class IQE(_Distance):
     ``j`` (only coordinates with ``x_ij < y_ij`` contribute), computed exactly by sorting the
     intervals by their ends ``y`` only, before ``y`` is broadcast against ``x`` (so a goal shared
     by many states is sorted once). ``d(x, x) = 0``, ``d >= 0``, the triangle inequality holds
-    for any parameters, and
-    ``d(x, y) = 0`` whenever ``x >= y`` coordinate-wise (pseudo-quasimetric).
+    for any parameters, and ``d(x, y) = 0`` whenever ``x >= y`` coordinate-wise
+    (pseudo-quasimetric).
 
     Reductions over components ``d_i``:
 
