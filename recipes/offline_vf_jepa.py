@@ -33,7 +33,7 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_jepa.metrics import wall_value_quality  # noqa: E402
+from torchrl_jepa.metrics import linear_probe_r2, wall_value_quality  # noqa: E402
 from torchrl_jepa.planners.mpc import (  # noqa: E402
     MPCResult,
     evaluate_maze,
@@ -110,6 +110,29 @@ def value_quality(cfg: DictConfig, encode, planning_distance) -> dict:
     )
 
 
+@torch.no_grad()
+def latent_probe(cfg: DictConfig, encode, dataset) -> dict:
+    """What the latents carry linearly: held-out R² of ridge probes from ``eval.probe_frames``
+    random training frames' latents to the agent position and, on Wall, the layout (wall x, door
+    y); each the mean over its two coordinates."""
+    total = dataset.data.batch_size[0]
+    n = min(int(cfg.eval.probe_frames), total)
+    if n < 6:
+        return {}
+    g = torch.Generator().manual_seed(cfg.eval.seed + 2)
+    frames = dataset.data[torch.randperm(total, generator=g)[:n]]
+    inputs = ["pixels", *(["velocity"] if cfg.task.proprio_dim else [])]
+    z = torch.cat(
+        [encode(*(frames[k][i : i + 500] for k in inputs)).float() for i in range(0, n, 500)]
+    )
+    probe = {"num_frames": n}
+    for key in ("position", "layout"):
+        if key in frames.keys() and frames[key].ndim == 2:
+            r2 = linear_probe_r2(z, frames[key])
+            probe[f"{key}_r2"] = sum(r2) / len(r2)
+    return probe
+
+
 def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics: dict) -> dict:
     """One point of the training-length curve, taken in the middle of training.
 
@@ -152,6 +175,14 @@ def summary(metrics: dict, run_dir: Path) -> str:
             f" {vq['spearman_cross']:.3f}), Pearson {vq['pearson']:.3f}"
             if vq
             else "  value quality  n/a (no ground-truth distances for this task)"
+        ),
+        (
+            "  latent probe   held-out R² from latents: "
+            + ", ".join(
+                f"{k[:-3]} {v:.3f}"
+                for k, v in metrics.get("latent_probe", {}).items()
+                if k.endswith("_r2")
+            )
         ),
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder; {b['train_steps']} steps x"
         f" {b['batch_size']} windows; MPPI {b['planner']}",
@@ -271,6 +302,7 @@ def main(cfg: DictConfig) -> dict:
     # ---- value quality: -V(s, g) against the true shortest-path distance on held-out pairs
     tic = time.perf_counter()
     quality = value_quality(cfg, encode, planning_distance)
+    probe = latent_probe(cfg, encode, dataset)
     seconds["value_quality"] = time.perf_counter() - tic
 
     # ---- plots
@@ -308,6 +340,7 @@ def main(cfg: DictConfig) -> dict:
         "seed": cfg.seed,
         "mpc": {**result.metrics(), "random_policy_success_rate": random_rate},
         "value_quality": quality,
+        "latent_probe": probe,
         "curve": curve
         + [
             {

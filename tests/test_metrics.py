@@ -46,3 +46,20 @@ def test_value_quality_of_oracles():
         naive["spearman_cross"] < exact["spearman_cross"] - 0.2
     )  # straight lines ignore the wall (0.64)
     assert exact["num_pairs"] == 400
+
+
+def test_linear_probe_r2_finds_linear_content_and_only_that():
+    from torchrl_jepa.metrics import linear_probe_r2
+
+    g = torch.Generator().manual_seed(0)
+    targets = torch.randn(3000, 2, generator=g)
+    noise = torch.randn(3000, 64, generator=g)
+    carried = torch.cat([targets @ torch.randn(2, 32, generator=g), noise], dim=1)
+    assert min(linear_probe_r2(carried, targets)) > 0.99
+    assert max(linear_probe_r2(noise, targets)) < 0.05
+    # a nonlinear code of the target is not linearly decodable
+    assert max(linear_probe_r2(torch.cos(3 * targets).repeat(1, 8), targets)) < 0.2
+    with pytest.raises(ValueError, match="targets must have shape"):
+        linear_probe_r2(noise, targets[:10])
+    with pytest.raises(ValueError, match="train_fraction"):
+        linear_probe_r2(noise, targets, train_fraction=1.0)

@@ -86,3 +86,53 @@ def wall_value_quality(
         "pearson_cross": pearson(learned[cross], true[cross]),
         "num_pairs": num_pairs,
     }
+
+
+def linear_probe_r2(
+    latents: torch.Tensor,
+    targets: torch.Tensor,
+    train_fraction: float = 2 / 3,
+    ridge: float = 1e-2,
+) -> list[float]:
+    """Held-out R² of a ridge-regression probe from latents to each target coordinate.
+
+    The first ``train_fraction`` of the rows fits ``targets ≈ [latents, 1] W`` (features and
+    targets standardised, ridge penalty ``ridge`` per row), the rest measures
+    ``R² = 1 - SSE / SST`` per target column: 1 when a coordinate is a linear function of the
+    latents, about 0 (or below) when the latents carry none of it linearly.
+
+    Args:
+        latents: float [N, D].
+        targets: [N, K] (or [N]) numbers.
+        train_fraction: the fraction of rows that fits the probe, in (0, 1).
+        ridge: the ridge penalty (>= 0), scaled by the number of fitting rows.
+
+    Returns:
+        K held-out R² values.
+    """
+    if latents.ndim != 2:
+        raise ValueError(f"latents must have shape [N, D], got {list(latents.shape)}")
+    targets = targets[:, None] if targets.ndim == 1 else targets
+    if targets.ndim != 2 or targets.shape[0] != latents.shape[0]:
+        raise ValueError(
+            f"targets must have shape [N, K] with N = {latents.shape[0]}, got {list(targets.shape)}"
+        )
+    if not 0 < train_fraction < 1:
+        raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction}")
+    n = latents.shape[0]
+    n_fit = int(n * train_fraction)
+    if n_fit < 2 or n - n_fit < 2:
+        raise ValueError(f"need at least 2 fitting and 2 held-out rows, got {n} rows")
+
+    def standardise(x: torch.Tensor) -> torch.Tensor:
+        x = x.double()
+        return (x - x[:n_fit].mean(0)) / x[:n_fit].std(0).clamp_min(1e-8)
+
+    x, y = standardise(latents), standardise(targets)
+    x = torch.cat([x, torch.ones(n, 1, dtype=x.dtype)], dim=1)
+    fit, held = slice(0, n_fit), slice(n_fit, n)
+    gram = x[fit].T @ x[fit] + ridge * n_fit * torch.eye(x.shape[1], dtype=x.dtype)
+    weights = torch.linalg.solve(gram, x[fit].T @ y[fit])
+    residual = (x[held] @ weights - y[held]).pow(2).sum(0)
+    total = (y[held] - y[held].mean(0)).pow(2).sum(0).clamp_min(1e-12)
+    return (1 - residual / total).tolist()

@@ -58,6 +58,7 @@ eval:
   replan_every: 1
   chunk: 50  # episodes planned per call
   value_pairs: 2000
+  probe_frames: 3000  # training frames of the linear probes (latent -> position, Wall layout)
   plots: true
   # Training-length curve: evaluate at these steps of each phase (value quality always, MPC
   # success with curve_episodes episodes once the predictor trains); [] for none.

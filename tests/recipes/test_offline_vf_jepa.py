@@ -55,6 +55,11 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
             "spearman_cross",
             "pearson_cross",
         }
+    probe = metrics["latent_probe"]
+    assert set(probe) == (
+        {"num_frames", "position_r2"} | ({"layout_r2"} if task != "maze" else set())
+    )
+    assert all(v <= 1.0 for k, v in probe.items() if k.endswith("_r2"))
     assert set(metrics["seconds"]) >= {"data", "train", "eval", "value_quality", "plots"}
     for name in plots:
         assert (run_dir / "plots" / f"{name}.png").read_bytes()[:8] == PNG
@@ -198,6 +203,12 @@ def test_resume_after_sigkill_matches_an_uninterrupted_run(data_root, tmp_path):
     untimed = lambda m: {k: v for k, v in m.items() if k != "plan_seconds_per_step"}  # noqa: E731
     assert untimed(a["mpc"]) == untimed(b["mpc"]) and a["value_quality"] == b["value_quality"]
     assert b["budget"]["train_steps"] == 30 and len(b["final_train"]) > 0  # VF_pred is joint
+    assert a["latent_probe"] == b["latent_probe"]
+
+    # recipes/probe_latents.py recomputes a run's probe from its overrides and checkpoint
+    import probe_latents
+
+    assert probe_latents.probe_run(reference) == pytest.approx(a["latent_probe"])
 
 
 @pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg"])

@@ -1,0 +1,57 @@
+"""Linear probes of a finished (or interrupted) run's encoder: what its latents carry.
+
+    python recipes/probe_latents.py outputs/wb/pred_VCReg/cpu-seed0 outputs/wb/VF_quasi/cpu-seed0
+
+For each run directory: the recipe's config with the run's overrides (``hydra/overrides.yaml``)
+and the run's last checkpoint are loaded, and
+the held-out R² of ridge probes from the latents of ``eval.probe_frames`` training frames to the
+agent position and (Wall) the layout is printed, as the recipe stores it under ``latent_probe``
+in ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parent
+sys.path.insert(0, str(ROOT))
+
+from offline_vf_jepa import latent_probe  # noqa: E402
+from utils import make_dataset, make_encode, make_models, validate_config  # noqa: E402
+
+
+def probe_run(run_dir: Path) -> dict:
+    from hydra import compose, initialize_config_dir
+
+    overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
+    with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
+        cfg = compose("offline_vf_jepa", overrides=overrides)
+    approach = validate_config(cfg)
+    models = make_models(cfg, approach)
+    state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
+    models.encoder.load_state_dict(state["trainer"]["encoder"])
+    encode = make_encode(models.encoder, cfg.train.bf16)
+    return latent_probe(cfg, encode, make_dataset(cfg, progress=False))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("run_dirs", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    for run_dir in args.run_dirs:
+        if not (run_dir / "checkpoints" / "last.pt").is_file():
+            raise SystemExit(f"{run_dir} has no checkpoints/last.pt")
+        probe = probe_run(run_dir)
+        r2 = ", ".join(f"{k[:-3]} {v:.3f}" for k, v in probe.items() if k.endswith("_r2"))
+        print(f"{run_dir}: held-out R² from latents ({probe['num_frames']} frames): {r2}")
+
+
+if __name__ == "__main__":
+    main()
