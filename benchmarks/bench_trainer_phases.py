@@ -4,7 +4,8 @@
 
 1. Encoder phase of VF_quasi: the value loss with an EMA target encoder (``value_target_tau``
    < 1: a second encoder pass per step) against the stop-gradient target of tau = 1 (the
-   default: the online latents detached).
+   default: the online latents detached), and the latter with ``TrainConfig(compile=True)``
+   (its one-off compile time is reported).
 2. Sep predictor phase: encoding every window's frames with the frozen encoder at each step
    against sampling windows of latents encoded once (``WindowSampler``); the one-off encoding
    is reported and amortised over ``--phase-steps`` (1000 at scale=cpu).
@@ -27,13 +28,19 @@ from torchrl_jepa.models.encoders import make_encoder
 from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer
 
 
-def make_trainer(encoder_size: str, value_target_tau: float) -> WorldModelTrainer:
+def make_trainer(
+    encoder_size: str, value_target_tau: float, compile_: bool = False
+) -> WorldModelTrainer:
     torch.manual_seed(0)
     encoder = make_encoder(encoder_size, in_channels=2)
     predictor = Predictor(latent_dim=encoder.latent_dim, action_dim=2)
     distance = make_distance("iqe", encoder.latent_dim)
     cfg = TrainConfig(
-        steps=10_000, bf16=True, num_random_goals=4, value_target_tau=value_target_tau
+        steps=10_000,
+        bf16=True,
+        num_random_goals=4,
+        value_target_tau=value_target_tau,
+        compile=compile_,
     )
     return WorldModelTrainer("VF_quasi", encoder, predictor, distance, cfg)
 
@@ -68,6 +75,11 @@ def main() -> None:
 
         ema = step_time(make_trainer(args.encoder, 0.5), frames, args.steps)
         stop = step_time(make_trainer(args.encoder, 1.0), frames, args.steps)
+        compiled = make_trainer(args.encoder, 1.0, compile_=True)
+        t = time.perf_counter()
+        compiled.train_step(frames())  # compiles
+        compile_seconds = time.perf_counter() - t
+        compiled_step = step_time(compiled, frames, args.steps)
 
         trainer = make_trainer(args.encoder, 1.0)
         trainer.phase_index, trainer.step_in_phase = 1, 0  # straight to the predictor phase
@@ -83,6 +95,10 @@ def main() -> None:
     print(
         f"encoder phase   EMA target encoder {ema:.3f} s/step   stop-gradient {stop:.3f} s/step"
         f"   {ema / stop:.2f}x"
+    )
+    print(
+        f"                compiled {compiled_step:.3f} s/step   {stop / compiled_step:.2f}x vs eager"
+        f" (compile + first step {compile_seconds:.0f} s)"
     )
     amortised = on_latents + encode / args.phase_steps
     print(

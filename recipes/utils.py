@@ -175,6 +175,7 @@ def make_trainer(cfg: DictConfig, approach: Approach, models: Models) -> WorldMo
         value_target_tau=t.value_target_tau,
         prediction_target_tau=t.prediction_target_tau,
         vcreg_over=cfg.task.vcreg_over,
+        compile=t.compile,
     )
     return WorldModelTrainer(
         approach,

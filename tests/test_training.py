@@ -241,6 +241,39 @@ def test_a_checkpoint_with_a_value_target_encoder_loads_without_it(tiny_ws):
         new.load_state_dict(state)
 
 
+@pytest.mark.slow
+def test_compiled_encoder_trains_like_the_eager_one(tiny_ws):
+    """train.compile: the same module and parameters through torch.compile, same losses."""
+
+    def run(compile_):
+        encoder, predictor, distance = _models("VF_pred")
+        cfg = TrainConfig(steps=3, warmup_steps=1, compile=compile_)
+        trainer = WorldModelTrainer("VF_pred", encoder, predictor, distance, cfg)
+        rb = tiny_ws.replay_buffer(
+            batch_size=4, slice_len=5, generator=torch.Generator().manual_seed(0)
+        )
+        torch.manual_seed(1)
+        history = trainer.fit(rb.sample, progress=False)
+        return trainer, [m["loss"] for m in history], encoder.state_dict()
+
+    _, eager, enc_eager = run(False)
+    trainer, compiled, enc_compiled = run(True)
+    assert len(trainer._compiled) == 1  # one compiled encoder, shared parameters
+    # the same first step; later ones drift apart by float reassociation only (Adam amplifies it)
+    assert compiled[0] == pytest.approx(eager[0], rel=1e-4)
+    assert compiled == pytest.approx(eager, rel=2e-2)
+    # Adam moves each weight by ~lr per step whatever the gradient's size, so a near-zero
+    # gradient can flip a weight's step; on average the weights agree far below that
+    gaps = torch.cat(
+        [
+            (enc_compiled[k] - v).abs().flatten()
+            for k, v in enc_eager.items()
+            if v.is_floating_point()
+        ]
+    )
+    assert gaps.mean() < 0.05 * 0.0028
+
+
 def test_lr_schedule_warmup_then_cosine():
     assert lr_factor(0, 100, 10) == pytest.approx(0.1)
     assert lr_factor(9, 100, 10) == pytest.approx(1.0)

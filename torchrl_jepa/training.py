@@ -67,6 +67,7 @@ class TrainConfig:
     vcreg_over: str = "batch"
     contrastive_temperature: float = 1.0
     teacher_forcing: bool = False
+    compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
 
     def __post_init__(self):
         for name in ("steps", "warmup_steps", "num_random_goals"):
@@ -163,6 +164,7 @@ class WorldModelTrainer:
         self.encoder, self.predictor, self.distance = encoder, predictor, distance
         self.planning_encoder, self.latent_map = planning_encoder, latent_map
         self.phases = self._build_phases()
+        self._compiled: dict[int, nn.Module] = {}
         self.phase_index = 0
         self.step_in_phase = 0
         self.history: list[dict[str, float]] = []
@@ -300,10 +302,11 @@ class WorldModelTrainer:
     def global_step(self) -> int:
         return sum(p.steps for p in self.phases[: self.phase_index]) + self.step_in_phase
 
-    @staticmethod
-    def _encode(encoder: nn.Module, batch: TensorDictBase, grad: bool) -> torch.Tensor:
+    def _encode(self, encoder: nn.Module, batch: TensorDictBase, grad: bool) -> torch.Tensor:
         proprio_dim = getattr(encoder, "proprio_dim", 0)
         args = (batch["pixels"],) + ((batch["velocity"],) if proprio_dim else ())
+        if grad and self.config.compile:  # the same module and parameters, compiled once
+            encoder = self._compiled.setdefault(id(encoder), torch.compile(encoder))
         with torch.set_grad_enabled(grad):
             return encoder(*args)
 

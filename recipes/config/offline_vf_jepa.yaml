@@ -44,6 +44,7 @@ train:
   prediction_target_tau: 0.01
   checkpoint_every: 100
   threads: 2
+  compile: false  # torch.compile the encoder's training forward (~40 s once; worth it from ~500 big-encoder steps)
 
 planner:
   preset: ${task.planner_preset}
