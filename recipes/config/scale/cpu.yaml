@@ -4,7 +4,7 @@
 # Training length from the measured curve (README "Results", VF_quasi WB): the value quality
 # saturates by 1000 encoder steps (Spearman 0.22 / 0.37 / 0.53 / 0.56 at 100 / 250 / 500 / 1000)
 # and success is flat within noise beyond 250 predictor steps (0.06 / 0.32 / 0.22 over 50
-# episodes at 100 / 250 / 500, 0.36 over 200 at 1000). About 1.6 h per IQE run here.
+# episodes at 100 / 250 / 500, 0.36 over 200 at 1000).
 scale_name: cpu
 data:
   num_trajectories: 1000
@@ -15,6 +15,7 @@ train:
   predictor_steps: 1000
   batch_size: 64
   num_random_goals: 4
+  compile: true  # 1.15x per VF_quasi encoder step for ~40 s of compiling (bench_trainer_phases.py)
 eval:
   episodes: ${task.eval_episodes}  # the paper's: 200 Wall, 80 Maze
   curve_steps: [100, 250, 500, 1000]
