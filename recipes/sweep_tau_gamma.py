@@ -11,7 +11,8 @@ of ``data.seed=7`` (not the main dataset), gamma in {0.5 ... 0.99} with tau = 0.
 ``offline_vf_jepa.py -m +sweep=NAME`` multirun; finished runs are skipped by the recipe itself.
 All sweeps share one run directory per (approach, gamma, tau, scale, seed), so the point where
 the gamma and tau curves meet (tau = 0.7 at the paper's gamma) is trained once.
-The figure (``results/tau_gamma.png``) has the appendix's two panels.
+The figure (``results/tau_gamma.png``) has the appendix's two panels (success against gamma and
+tau) and below them the value quality of the same runs; ``results/tau_gamma.md`` lists the numbers.
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ def collect(outputs: Path) -> list[dict]:
                 "tau": train["expectile"],
                 "seed": m["seed"],
                 "success": m["mpc"]["success_rate"],
+                "spearman": m.get("value_quality", {}).get("spearman"),
                 "episodes": m["mpc"]["episodes"],
                 "scale": m["scale"],
             }
@@ -108,42 +110,97 @@ def on_curve(record: dict, sweep: str) -> bool:
     return record["gamma"] == VALUE_DEFAULTS[distance]["gamma"]
 
 
+CURVES = (("gamma", "gamma (tau = 0.7)"), ("tau", "tau (VF: gamma 0.98, VF_quasi: 0.93)"))
+
+
+def curve_points(records: list[dict], sweep: str, key: str) -> dict[str, dict[float, list]]:
+    """``{approach: {x: [values of key over seeds]}}`` of one curve (x = gamma or tau)."""
+    groups: dict[str, dict[float, list]] = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        if on_curve(r, sweep) and r.get(key) is not None:
+            groups[r["approach"]][float(r[sweep])].append(r)
+    return groups
+
+
 def plot(records: list[dict], path: Path) -> Path:
-    """The appendix figure: success vs gamma (tau = 0.7) and success vs tau (paper's gamma)."""
+    """The appendix figure: success vs gamma (tau = 0.7) and vs tau (paper's gamma), with the
+    value quality (Spearman of -V against the true distance) of the same runs below.
+
+    Error bars: the std over seeds, or for one seed the 95 % Wilson interval of its episodes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-    for ax, sweep, x_key in ((axes[0], "gamma", "gamma"), (axes[1], "tau", "tau")):
-        groups: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
-        for r in records:
-            if on_curve(r, sweep):
-                groups[r["approach"]][float(r[x_key])].append(r["success"])
-        for approach, by_x in sorted(groups.items()):
-            xs = sorted(by_x)
-            mean = np.array([np.mean(by_x[x]) for x in xs])
-            std = np.array([np.std(by_x[x]) for x in xs])
-            n = min(len(v) for v in by_x.values())
-            ax.errorbar(xs, mean, yerr=std, fmt="o-", capsize=3, label=f"{approach} ({n} seeds)")
-        ax.set_xlabel(x_key if x_key == "gamma" else "tau (expectile)")
-        ax.set_title(
-            "gamma (tau = 0.7)" if sweep == "gamma" else "tau (VF: gamma 0.98, VF_quasi: 0.93)"
-        )
-        ax.set_ylim(0, 1)
-        if not groups:
-            ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
-        else:
-            ax.legend(fontsize=8)
-    axes[0].set_ylabel("planning success (WS)")
+    from torchrl_jepa.metrics import wilson_interval
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex="col", sharey="row")
+    for col, (sweep, title) in enumerate(CURVES):
+        for row, key in enumerate(("success", "spearman")):
+            ax = axes[row, col]
+            groups = curve_points(records, sweep, key)
+            for approach, by_x in sorted(groups.items()):
+                xs = sorted(by_x)
+                values = [[r[key] for r in by_x[x]] for x in xs]
+                mean = np.array([np.mean(v) for v in values])
+                n = min(len(v) for v in values)
+                if n > 1 or key != "success":
+                    err = np.array([np.std(v) for v in values])
+                    label = f"{approach} ({n} seed{'s' if n > 1 else ''})"
+                else:  # one run per point: its binomial interval
+                    lo_hi = [
+                        wilson_interval(round(r["success"] * r["episodes"]), r["episodes"])
+                        for x in xs
+                        for r in by_x[x][:1]
+                    ]
+                    err = np.abs(np.array(lo_hi).T - mean)
+                    label = f"{approach} (1 seed, 95 % CI)"
+                ax.errorbar(xs, mean, yerr=err, fmt="o-", capsize=3, label=label)
+            if not groups:
+                ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
+            else:
+                ax.legend(fontsize=8)
+            if row == 0:
+                ax.set_title(title)
+                ax.set_ylim(0, 1)
+            else:
+                ax.set_xlabel("gamma" if sweep == "gamma" else "tau (expectile)")
+    axes[0, 0].set_ylabel("planning success (WS)")
+    axes[1, 0].set_ylabel("value quality (Spearman)")
     scales = sorted({r["scale"] for r in records})
-    fig.suptitle(f"tau/gamma sweep, scale={','.join(scales) or '-'}")
+    episodes = sorted({r["episodes"] for r in records})
+    fig.suptitle(
+        f"tau/gamma sweep, scale={','.join(scales) or '-'},"
+        f" {','.join(map(str, episodes)) or '-'} episodes per run"
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def write_markdown(records: list[dict], path: Path) -> Path:
+    """The sweep's numbers as markdown tables, one per curve (mean over seeds)."""
+    lines = ["# tau/gamma sweep (WS, data.seed=7)", ""]
+    for sweep, title in CURVES:
+        lines += [f"## {title}", "", f"| approach | {sweep} | seeds | success | Spearman |"]
+        lines.append("|---|---|---|---|---|")
+        for approach, by_x in sorted(curve_points(records, sweep, "success").items()):
+            for x in sorted(by_x):
+                runs = by_x[x]
+                success = sum(r["success"] for r in runs) / len(runs)
+                rho = [r["spearman"] for r in runs if r.get("spearman") is not None]
+                rho_text = f"{sum(rho) / len(rho):.3f}" if rho else "n/a"
+                lines.append(f"| {approach} | {x:g} | {len(runs)} | {success:.2f} | {rho_text} |")
+        lines.append("")
+    scales = sorted({r["scale"] for r in records})
+    lines.append(f"scale={','.join(scales) or '-'}; success over each run's evaluation episodes.")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(path)
     return path
 
@@ -179,7 +236,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.dry_run:
         return
     records = collect(args.outputs)
-    print(f"{len(records)} finished runs -> {plot(records, args.figure)}")
+    table = write_markdown(records, args.figure.with_suffix(".md"))
+    print(f"{len(records)} finished runs -> {plot(records, args.figure)}, {table}")
 
 
 if __name__ == "__main__":

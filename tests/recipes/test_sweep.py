@@ -60,6 +60,11 @@ def test_a_real_sweep_multirun_and_its_figure(tmp_path):
     assert {r["approach"] for r in records} == {"VF"} and {r["gamma"] for r in records} == {0.98}
     figure = sweep_tau_gamma.plot(records, tmp_path / "fig.png")
     assert figure.read_bytes()[:8] == PNG
+    assert all(-1 <= r["spearman"] <= 1 for r in records)
+    table = sweep_tau_gamma.write_markdown(records, tmp_path / "fig.md").read_text()
+    for r in records:
+        assert f"| VF | {r['tau']:g} | 1 | {r['success']:.2f} | {r['spearman']:.3f} |" in table
+    assert "| VF | 0.98 |" not in table  # neither run lies on the gamma curve (tau = 0.7)
 
 
 def test_runs_are_shared_between_the_curves_they_lie_on():
