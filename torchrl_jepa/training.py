@@ -306,7 +306,9 @@ class WorldModelTrainer:
         proprio_dim = getattr(encoder, "proprio_dim", 0)
         args = (batch["pixels"],) + ((batch["velocity"],) if proprio_dim else ())
         if grad and self.config.compile:  # the same module and parameters, compiled once
-            encoder = self._compiled.setdefault(id(encoder), torch.compile(encoder))
+            if id(encoder) not in self._compiled:
+                self._compiled[id(encoder)] = torch.compile(encoder)
+            encoder = self._compiled[id(encoder)]
         with torch.set_grad_enabled(grad):
             return encoder(*args)
 
