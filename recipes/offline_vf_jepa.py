@@ -33,22 +33,13 @@ from utils import (  # noqa: E402
     validate_config,
 )
 
-from torchrl_jepa.metrics import linear_probe_r2, wall_value_quality  # noqa: E402
-from torchrl_jepa.planners.mpc import (  # noqa: E402
-    MPCResult,
-    evaluate_maze,
-    evaluate_wall,
-    random_policy_success,
-    random_policy_success_maze,
-)
+from torchrl_jepa.metrics import linear_probe_r2  # noqa: E402
+from torchrl_jepa.planners.mpc import MPCResult, evaluate  # noqa: E402
+from torchrl_jepa.tasks import register_config_resolvers, task_from_config  # noqa: E402
 from torchrl_jepa.training import WindowSampler  # noqa: E402
-from torchrl_jepa.viz import (  # noqa: E402
-    plot_maze_trajectories,
-    plot_saturation_curve,
-    plot_training_curves,
-    plot_value_landscape,
-    plot_wall_trajectories,
-)
+from torchrl_jepa.viz import plot_saturation_curve, plot_training_curves  # noqa: E402
+
+register_config_resolvers()
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path):
@@ -79,33 +70,26 @@ def make_loggers(cfg: DictConfig, run_dir: Path):
 
 def run_mpc(cfg: DictConfig, encode, planner, episodes: int, progress: bool = True) -> MPCResult:
     """Closed-loop MPC on the task's fixed evaluation problems."""
-    common = dict(
+    return evaluate(
+        task_from_config(cfg.task),
+        encode,
+        planner,
         episodes=episodes,
         seed=cfg.eval.seed,
         replan_every=cfg.eval.replan_every,
-        episode_length=cfg.task.episode_length,
         chunk=cfg.eval.chunk,
         progress=progress,
     )
-    if cfg.task.env == "maze":
-        return evaluate_maze(encode, planner, **common)
-    return evaluate_wall(encode, planner, preset=cfg.task.preset, **common)
 
 
 def random_success(cfg: DictConfig) -> float:
     """Success rate of random actions on the same problems (the floor to compare with)."""
-    if cfg.task.env == "maze":
-        return random_policy_success_maze(cfg.eval.episodes, cfg.eval.seed, cfg.task.episode_length)
-    return random_policy_success(
-        cfg.task.preset, cfg.eval.episodes, cfg.eval.seed, cfg.task.episode_length
-    )
+    return task_from_config(cfg.task).random_policy_success(cfg.eval.episodes, cfg.eval.seed)
 
 
 def value_quality(cfg: DictConfig, encode, planning_distance) -> dict:
-    """Correlation of -V(s, g) with the true shortest-path distance (Wall only: {} for Maze)."""
-    if cfg.task.env != "wall":
-        return {}
-    return wall_value_quality(
+    """Correlation of -V(s, g) with the true shortest-path distance ({} without ground truth)."""
+    return task_from_config(cfg.task).value_quality(
         encode, planning_distance, num_pairs=cfg.eval.value_pairs, seed=cfg.eval.seed + 1
     )
 
@@ -114,19 +98,20 @@ def value_quality(cfg: DictConfig, encode, planning_distance) -> dict:
 def latent_probe(cfg: DictConfig, encode, dataset) -> dict:
     """What the latents carry linearly: held-out R² of ridge probes from ``eval.probe_frames``
     random training frames' latents to the agent position and, on Wall, the layout (wall x, door
-    y); each the mean over its two coordinates."""
+    y, random layouts only); each the mean over its coordinates."""
+    task = task_from_config(cfg.task)
     total = dataset.data.batch_size[0]
     n = min(int(cfg.eval.probe_frames), total)
     if n < 6:
         return {}
     g = torch.Generator().manual_seed(cfg.eval.seed + 2)
     frames = dataset.data[torch.randperm(total, generator=g)[:n]]
-    inputs = ["pixels", *(["velocity"] if cfg.task.proprio_dim else [])]
+    inputs = task.encoder_inputs()
     z = torch.cat(
         [encode(*(frames[k][i : i + 500] for k in inputs)).float() for i in range(0, n, 500)]
     )
     probe = {"num_frames": n}
-    for key in ("position", "layout"):
+    for key in task.probe_targets():
         if key in frames.keys() and frames[key].ndim == 2:
             r2 = linear_probe_r2(z, frames[key])
             probe[f"{key}_r2"] = sum(r2) / len(r2)
@@ -163,11 +148,14 @@ def evaluate_snapshot(cfg: DictConfig, trainer, planning_distance, step_metrics:
 def summary(metrics: dict, run_dir: Path) -> str:
     m, b = metrics["mpc"], metrics["budget"]
     vq = metrics.get("value_quality", {})
+    layout = f", {metrics['layout']} layout" if metrics.get("layout") else ""
+    unit = "cells" if metrics["task"] == "maze" else "px"
     lines = [
-        f"{metrics['approach']} on {metrics['task'].upper()} (scale={metrics['scale']}, seed={metrics['seed']})",
+        f"{metrics['approach']} on {metrics['task'].upper()}{layout}"
+        f" (scale={metrics['scale']}, seed={metrics['seed']})",
         f"  success rate   {m['success_rate']:.3f}  (95% CI {m['success_ci95_low']:.3f}-{m['success_ci95_high']:.3f},"
         f" {m['episodes']} episodes; random actions: {m['random_policy_success_rate']:.3f})",
-        f"  final distance {m['mean_final_distance']:.2f} {'cells' if metrics['task'] == 'maze' else 'px'};"
+        f"  final distance {m['mean_final_distance']:.2f} {unit};"
         " steps to success "
         + ("-" if m["mean_steps_to_success"] is None else f"{m['mean_steps_to_success']:.1f}"),
         (
@@ -310,23 +298,10 @@ def main(cfg: DictConfig) -> dict:
     plots = run_dir / "plots"
     plots.mkdir(exist_ok=True)
     if cfg.eval.plots:
-        title = f"{approach.name} {cfg.task.name.upper()}"
-        plot_trajectories = (
-            plot_maze_trajectories if cfg.task.env == "maze" else plot_wall_trajectories
-        )
-        plot_trajectories(
-            result.positions,
-            result.layouts,
-            result.goals,
-            result.success,
-            plots / "trajectories.png",
-            title=title,
-        )
-        if cfg.task.env == "wall":
-            goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
-            plot_value_landscape(
-                encode, planning_distance, (32, 30), goals, plots / "value_landscape.png", step=2.0
-            )
+        task = task_from_config(cfg.task)
+        title = f"{approach.name} {task.label.upper()}"
+        task.plot_trajectories(result, plots / "trajectories.png", title=title)
+        task.plot_value(encode, planning_distance, plots / "value_landscape.png")
         plot_training_curves(trainer.history, plots / "training_curves.png")
         if curve:
             plot_saturation_curve(curve, plots / "saturation_curve.png", title=title)
@@ -335,6 +310,7 @@ def main(cfg: DictConfig) -> dict:
     planner_cfg = planner.config
     metrics = {
         "task": cfg.task.name,
+        "layout": task_from_config(cfg.task).mode or None,
         "approach": approach.name,
         "scale": cfg.scale_name,
         "seed": cfg.seed,

@@ -14,8 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from torchrl_jepa.approaches import ALL_APPROACHES, Approach, get_approach
-from torchrl_jepa.data import OfflineDataset, generate_dataset, load_dataset
-from torchrl_jepa.envs import wall
+from torchrl_jepa.data import OfflineDataset, load_dataset, save_dataset
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.models import (
     IQE,
@@ -27,17 +26,16 @@ from torchrl_jepa.models import (
 )
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.tasks import task_from_config
 from torchrl_jepa.training import TrainConfig, WorldModelTrainer
 
-TASKS = ("ws", "wb", "maze")
 ENCODER_WIDTHS = {"big": (32, 64, 128, 176), "small": (16, 32, 64, 32), "tiny": (8, 16, 16, 16)}
 
 
 # ------------------------------------------------------------------------------------ config
 def validate_config(cfg: DictConfig) -> Approach:
     """Fail before any work, with a message naming the offending key."""
-    if cfg.task.name not in TASKS:
-        raise ValueError(f"task={cfg.task.name!r} is not a known task; valid: {list(TASKS)}")
+    task_from_config(cfg.task)  # raises on an unknown task or option
     if cfg.approach.name not in ALL_APPROACHES:
         raise ValueError(
             f"approach={cfg.approach.name!r} is unknown; valid: {list(ALL_APPROACHES)}"
@@ -77,31 +75,20 @@ def validate_config(cfg: DictConfig) -> Approach:
 
 # ------------------------------------------------------------------------------------ data
 def dataset_path(cfg: DictConfig) -> Path:
-    root = Path(cfg.data.root)
-    return (
-        root
-        / f"{cfg.task.preset}-n{cfg.data.num_trajectories}-len{cfg.data.length}-seed{cfg.data.seed}"
-    )
+    task = task_from_config(cfg.task)
+    d = cfg.data
+    return Path(d.root) / task.dataset_name(d.num_trajectories, d.length, d.seed)
 
 
 def make_dataset(cfg: DictConfig, progress: bool = True) -> OfflineDataset:
     """Load the task's dataset, generating and caching it first if it is missing."""
-    path = dataset_path(cfg)
+    task, path = task_from_config(cfg.task), dataset_path(cfg)
     if not path.exists():
-        generate_dataset(
-            cfg.task.preset,
-            path,
-            num_trajectories=cfg.data.num_trajectories,
-            seed=cfg.data.seed,
-            length=cfg.data.length,
-            progress=progress,
-            workers=cfg.data.workers,
-        )
+        d = cfg.data
+        data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
+        save_dataset(data, meta, path)
     ds = load_dataset(path)
-    if ds.meta.get("preset") != cfg.task.preset:
-        raise ValueError(
-            f"dataset {path} is of preset {ds.meta.get('preset')!r}, but task={cfg.task.name!r}"
-        )
+    task.check_meta(ds.meta, path)
     return ds
 
 
@@ -122,20 +109,21 @@ class Models:
 def make_models(cfg: DictConfig, approach: Approach) -> Models:
     """The encoder(s), predictor, value distance of L_VF and planning distance of ``approach``."""
     d = cfg.model.latent_dim
+    task = task_from_config(cfg.task)
 
     def encoder() -> StateEncoder:
         return StateEncoder(
-            in_channels=cfg.task.in_channels,
+            in_channels=task.in_channels,
             widths=ENCODER_WIDTHS[cfg.model.encoder],
             latent_dim=d,
-            proprio_dim=cfg.task.proprio_dim,
+            proprio_dim=task.proprio_dim,
         )
 
     models = Models(
         encoder=encoder(),
         predictor=Predictor(
             latent_dim=d,
-            action_dim=2,
+            action_dim=task.action_dim,
             hidden_dims=tuple(cfg.model.predictor_hidden),
             residual=cfg.model.predictor_residual,
         ),
@@ -174,7 +162,7 @@ def make_trainer(cfg: DictConfig, approach: Approach, models: Models) -> WorldMo
         num_random_goals=t.num_random_goals,
         value_target_tau=t.value_target_tau,
         prediction_target_tau=t.prediction_target_tau,
-        vcreg_over=cfg.task.vcreg_over,
+        vcreg_over=task_from_config(cfg.task).vcreg_over,
         compile=t.compile,
     )
     return WorldModelTrainer(
@@ -200,25 +188,17 @@ def make_encode(encoder: nn.Module, bf16: bool):
     return encode
 
 
-def action_bound(cfg: DictConfig) -> float:
-    """The task's bound on the action norm (Wall displacement in px, Maze target speed)."""
-    if cfg.task.env == "maze":
-        from torchrl_jepa.envs.maze_env import MAX_SPEED
-
-        return MAX_SPEED
-    return wall.get_preset(cfg.task.preset).max_norm
-
-
 def make_planner(
     cfg: DictConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int
 ) -> MPPIPlanner:
     predictor.eval()
+    task = task_from_config(cfg.task)
     env = LatentGoalEnv(
         predictor,
         planning_distance,
         latent_dim=cfg.model.latent_dim,
-        action_dim=2,
-        action_bound=action_bound(cfg),
+        action_dim=task.action_dim,
+        action_bound=task.action_bound,
     )
     overrides = {
         k: cfg.planner[k]

@@ -50,22 +50,25 @@ def wall_value_quality(
     num_pairs: int = 2000,
     seed: int = 12345,
     batch_size: int = 500,
+    layouts: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """Correlation between the planning distance d(E(s), E(g)) = −V(s, g) and the true
-    shortest-path distance, on random held-out (state, goal) pairs of random layouts.
+    shortest-path distance, on random held-out (state, goal) pairs.
 
     Args:
         encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``.
         distance: ``(z_s [N, D], z_g [N, D]) -> d [N]``.
         num_pairs: number of pairs; half of them are forced onto opposite sides of the wall.
         seed: seed of the pairs (keep it apart from the training data seed).
+        layouts: ``long [P, 2]``, the layouts the pairs are drawn on (the task's evaluation
+            layouts, :func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
 
     Returns:
         ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
         the pairs on opposite sides of the wall, plus ``num_pairs``.
     """
     g = torch.Generator().manual_seed(seed)
-    layouts = wall.sample_layouts(num_pairs, g)
+    layouts = wall.sample_layouts(num_pairs, g, layouts)
     s = wall.sample_free_positions(layouts, g)
     goal = wall.sample_free_positions(layouts, g)
     half = num_pairs // 2  # the second half: start/goal in opposite rooms

@@ -11,13 +11,13 @@ seed: 0
 # Re-running the same command resumes in the same run directory (or reports the finished run).
 resume: true
 force: false  # re-run even if metrics.json says the run is finished
-run_dir: outputs/${task.name}/${approach.name}/${scale_name}-seed${seed}
+run_dir: outputs/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}
 
 data:
   root: datasets  # cached datasets (relative to the launch directory)
   seed: 0  # training data seed; evaluation uses eval.seed, disjoint
   num_trajectories: 1000
-  length: ${task.data_length}  # actions per trajectory
+  length: ${task_attr:data_length}  # actions per trajectory
   workers: 2  # Maze rendering processes
 
 model:
@@ -47,7 +47,7 @@ train:
   compile: false  # torch.compile the encoder's training forward (~40 s once; worth it from ~500 big-encoder steps)
 
 planner:
-  preset: ${task.planner_preset}
+  preset: ${task_attr:planner_preset}
   num_samples: null  # null: the preset's value
   horizon: null
   iterations: null

@@ -70,8 +70,10 @@ def simulate(
     return torch.stack(positions, dim=1)
 
 
-def _crossing_candidates(rng: np.random.Generator, preset: wall.WallPreset, n: int, length: int):
-    layouts = _layouts(rng, n)
+def _crossing_candidates(
+    rng: np.random.Generator, preset: wall.WallPreset, n: int, length: int, pool
+):
+    layouts = _layouts(rng, n, pool)
     door = np.stack(
         [
             layouts[:, 0] + rng.uniform(-wall._HALF_WALL, wall._HALF_WALL, n),
@@ -88,14 +90,18 @@ def _crossing_candidates(rng: np.random.Generator, preset: wall.WallPreset, n: i
     return layouts, start.astype(np.float32), actions
 
 
-def _random_candidates(rng: np.random.Generator, preset: wall.WallPreset, n: int, length: int):
-    layouts = _layouts(rng, n)
+def _random_candidates(
+    rng: np.random.Generator, preset: wall.WallPreset, n: int, length: int, pool
+):
+    layouts = _layouts(rng, n, pool)
     start = rng.uniform(wall.FREE_LO, wall.FREE_HI, size=(n, 2)).astype(np.float32)
     actions = heading_walk_actions(rng, preset, n, length)
     return layouts, start, actions
 
 
-def _layouts(rng: np.random.Generator, n: int) -> np.ndarray:
+def _layouts(rng: np.random.Generator, n: int, pool: np.ndarray | None) -> np.ndarray:
+    if pool is not None:
+        return pool[rng.integers(0, len(pool), n)]
     return np.stack(
         [rng.integers(*wall.WALL_X_RANGE, n), rng.integers(*wall.DOOR_Y_RANGE, n)], axis=-1
     )
@@ -107,6 +113,7 @@ def generate_wall_trajectories(
     seed: int = 0,
     length: int = 64,
     progress: bool = True,
+    layouts: torch.Tensor | None = None,
 ) -> tuple[TensorDict, dict]:
     """Generate a WS/WB offline dataset.
 
@@ -117,6 +124,8 @@ def generate_wall_trajectories(
         seed: seed of every random draw; the same arguments give byte-identical arrays.
         length: actions per trajectory (frames = ``length + 1``).
         progress: show a tqdm progress bar.
+        layouts: ``long [P, 2]``, the layouts a trajectory's own layout is drawn from
+            (:func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
 
     Returns:
         ``(data, stats)``: ``data`` is a flat TensorDict ``[num_trajectories * (length + 1)]`` with
@@ -130,6 +139,7 @@ def generate_wall_trajectories(
         raise ValueError(f"num_trajectories must be >= 2, got {num_trajectories}")
     if length < 1:
         raise ValueError(f"length must be >= 1, got {length}")
+    pool = None if layouts is None else wall.check_layouts(layouts).reshape(-1, 2).numpy()
     rng = np.random.default_rng(seed)
     want = {True: num_trajectories // 2, False: num_trajectories - num_trajectories // 2}
     kept: dict[bool, list] = {True: [], False: []}
@@ -144,7 +154,7 @@ def generate_wall_trajectories(
                     continue
                 n = max(64, 3 * missing)
                 layouts, start, actions = (
-                    torch.from_numpy(x) for x in make(rng, preset, n, length)
+                    torch.from_numpy(x) for x in make(rng, preset, n, length, pool)
                 )
                 ok = wall.is_free(start, layouts)
                 layouts, start, actions = layouts[ok], start[ok], actions[ok]

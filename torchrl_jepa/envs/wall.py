@@ -80,8 +80,53 @@ def get_preset(preset: str | WallPreset) -> WallPreset:
 # --------------------------------------------------------------------------------------------
 # Layouts
 # --------------------------------------------------------------------------------------------
-def sample_layouts(n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Sample ``n`` random layouts: ``long [n, 2]`` of ``(wall_x, door_y)``."""
+# The layout modes of a Wall task (``task.layout``):
+# * ``fixed``: every trajectory, evaluation problem and value-quality pair uses PLDM's single
+#   layout (``fix_wall: true`` in PLDM's ``configs/wall/``: wall x = 32, door y = 10);
+# * ``random``: a layout per trajectory drawn from the *train* layouts, evaluation on the
+#   *held-out* layouts (a fixed seeded split of all 24 x 44), so the problems test generalisation
+#   to layouts the dataset never shows.
+LAYOUT_MODES = ("fixed", "random")
+PLDM_LAYOUT = (32, 10)
+HELDOUT_LAYOUT_FRACTION = 0.2
+_LAYOUT_SPLIT_SEED = 20_261_214
+
+
+def all_layouts() -> torch.Tensor:
+    """Every possible layout, ``long [24 * 44, 2]`` in :func:`_layout_index` order."""
+    wx, dy = torch.meshgrid(torch.arange(*WALL_X_RANGE), torch.arange(*DOOR_Y_RANGE), indexing="ij")
+    return torch.stack([wx, dy], -1).reshape(-1, 2)
+
+
+def layout_pool(mode: str, split: str = "train") -> torch.Tensor:
+    """The layouts ``long [P, 2]`` a task of layout ``mode`` draws from for ``split``.
+
+    ``fixed``: ``[PLDM_LAYOUT]`` for both splits. ``random``: ``split="train"`` (data) and
+    ``split="eval"`` (evaluation problems, value quality) are disjoint; the held-out part is
+    ``HELDOUT_LAYOUT_FRACTION`` of all layouts, the same on every machine.
+    """
+    if mode not in LAYOUT_MODES:
+        raise ValueError(f"layout mode must be one of {list(LAYOUT_MODES)}, got {mode!r}")
+    if split not in ("train", "eval"):
+        raise ValueError(f"layout split must be 'train' or 'eval', got {split!r}")
+    if mode == "fixed":
+        return torch.tensor([PLDM_LAYOUT])
+    layouts = all_layouts()
+    order = torch.randperm(
+        len(layouts), generator=torch.Generator().manual_seed(_LAYOUT_SPLIT_SEED)
+    )
+    n_eval = round(HELDOUT_LAYOUT_FRACTION * len(layouts))
+    chosen = order[:n_eval] if split == "eval" else order[n_eval:]
+    return layouts[chosen.sort().values]
+
+
+def sample_layouts(
+    n: int, generator: torch.Generator | None = None, pool: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Sample ``n`` layouts ``long [n, 2]`` of ``(wall_x, door_y)``: uniform over ``pool``
+    (``long [P, 2]``, see :func:`layout_pool`), or over all layouts when ``pool`` is None."""
+    if pool is not None:
+        return pool[torch.randint(len(pool), (n,), generator=generator)]
     wall_x = torch.randint(*WALL_X_RANGE, (n,), generator=generator)
     door_y = torch.randint(*DOOR_Y_RANGE, (n,), generator=generator)
     return torch.stack([wall_x, door_y], dim=-1)
@@ -275,10 +320,7 @@ def _wall_table() -> torch.Tensor:
     """All ``24 * 44`` possible wall channels, ``uint8 [L, 64, 64]`` (4 MiB, built once)."""
     global _WALL_TABLE
     if _WALL_TABLE is None:
-        wx, dy = torch.meshgrid(
-            torch.arange(*WALL_X_RANGE), torch.arange(*DOOR_Y_RANGE), indexing="ij"
-        )
-        _WALL_TABLE = render_walls(torch.stack([wx, dy], -1).reshape(-1, 2))
+        _WALL_TABLE = render_walls(all_layouts())
     return _WALL_TABLE
 
 

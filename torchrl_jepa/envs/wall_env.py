@@ -24,14 +24,14 @@ OBS_SHAPE = (2, wall.SIZE, wall.SIZE)
 
 
 def sample_tasks(
-    n: int, generator: torch.Generator | None = None
+    n: int, generator: torch.Generator | None = None, pool: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``n`` goal-reaching problems: ``(layouts long [n, 2], start float [n, 2], goal float [n, 2])``.
 
-    Each has its own random layout; start and goal lie in opposite rooms, at least
-    ``wall.TASK_MARGIN`` from any wall.
+    Each has its own layout, uniform over ``pool`` (``long [P, 2]``; None: all layouts); start
+    and goal lie in opposite rooms, at least ``wall.TASK_MARGIN`` from any wall.
     """
-    layouts = wall.sample_layouts(n, generator)
+    layouts = wall.sample_layouts(n, generator, pool)
     start, goal = wall.sample_start_goal(layouts, generator)
     return layouts, start, goal
 

@@ -1,6 +1,6 @@
 """MPPI planning on a learned world model and closed-loop MPC evaluation."""
 
-from torchrl_jepa.planners.mpc import MPCResult, evaluate_wall, evaluation_problems
+from torchrl_jepa.planners.mpc import MPCResult, evaluate
 from torchrl_jepa.planners.mppi import (
     MAZE,
     PRESETS,
@@ -20,8 +20,7 @@ __all__ = [
     "MPCResult",
     "MPPIConfig",
     "MPPIPlanner",
-    "evaluate_wall",
-    "evaluation_problems",
+    "evaluate",
     "get_config",
     "shift_plan",
 ]

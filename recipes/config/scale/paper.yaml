@@ -15,8 +15,8 @@ train:
   batch_size: 64
   num_random_goals: 16
 eval:
-  episodes: ${task.eval_episodes}  # 200 Wall, 80 Maze
-  replan_every: ${task.replan_every}  # 1 Wall, 4 Maze
+  episodes: ${task_attr:paper_eval_episodes}  # 200 Wall, 80 Maze
+  replan_every: ${task_attr:paper_replan_every}  # 1 Wall, 4 Maze
 planner:
   num_samples: null
   horizon: null

@@ -1,13 +1,5 @@
-# Wall, big actions (paper WB): norms N(2, 0.8) clipped to [0.4, 3.6], 64-step episodes
+# Wall, big actions (paper WB). Everything else about the task (action bound 3.6, 64-step
+# episodes, planner preset, ...) is written once, in torchrl_jepa.tasks (get_task("wb")).
 name: wb
-env: wall
-preset: wb
-in_channels: 2
-proprio_dim: 0
-episode_length: 64
-planner_preset: wall_wb
-vcreg_over: batch
-data_length: 64  # actions per trajectory (65 frames)
-eval_episodes: 200  # the paper's evaluation instances
-replan_every: 1  # the paper's (replan every step)
-cpu_replan_every: 2
+layout: fixed  # fixed: PLDM's single layout (wall x 32, door y 10) | random: a layout per trajectory, evaluated on held-out layouts
+episode_length: null  # null: the task's (WB 64)

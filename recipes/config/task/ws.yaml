@@ -1,13 +1,5 @@
-# Wall, small actions (paper WS): norms N(1, 0.4) clipped to [0.2, 1.8], 200-step episodes
+# Wall, small actions (paper WS). Everything else about the task (action bound 1.8, 200-step
+# episodes, planner preset, ...) is written once, in torchrl_jepa.tasks (get_task("ws")).
 name: ws
-env: wall
-preset: ws
-in_channels: 2
-proprio_dim: 0
-episode_length: 200
-planner_preset: wall_ws
-vcreg_over: batch
-data_length: 64  # actions per trajectory (65 frames)
-eval_episodes: 200  # the paper's evaluation instances
-replan_every: 1  # the paper's (replan every step)
-cpu_replan_every: 2
+layout: fixed  # fixed: PLDM's single layout (wall x 32, door y 10) | random: a layout per trajectory, evaluated on held-out layouts
+episode_length: null  # null: the task's (WS 200)
