@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_jepa.data import generate_dataset
+from torchrl_jepa.generate import generate_dataset
 from torchrl_jepa.models import Predictor, make_distance
 from torchrl_jepa.models.encoders import make_encoder
 from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer

@@ -149,22 +149,7 @@ def make_models(cfg: DictConfig, approach: Approach) -> Models:
 
 
 def make_trainer(cfg: DictConfig, approach: Approach, models: Models) -> WorldModelTrainer:
-    t = cfg.train
-    config = TrainConfig(
-        steps=t.steps,
-        predictor_steps=t.predictor_steps,
-        lr=t.lr,
-        warmup_steps=t.warmup_steps,
-        grad_clip=t.grad_clip,
-        bf16=t.bf16,
-        gamma=t.gamma,
-        expectile=t.expectile,
-        num_random_goals=t.num_random_goals,
-        value_target_tau=t.value_target_tau,
-        prediction_target_tau=t.prediction_target_tau,
-        vcreg_over=task_from_config(cfg.task).vcreg_over,
-        compile=t.compile,
-    )
+    config = TrainConfig(**OmegaConf.to_container(cfg.train, resolve=True))
     return WorldModelTrainer(
         approach,
         models.encoder,

@@ -8,7 +8,7 @@ os.environ.setdefault("WANDB_MODE", "offline")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from torchrl_jepa.data import generate_dataset  # noqa: E402
+from torchrl_jepa.generate import generate_dataset  # noqa: E402
 
 torch.set_num_threads(min(2, torch.get_num_threads()))
 

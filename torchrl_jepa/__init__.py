@@ -1,1 +1,74 @@
-"""torchrl-jepa: TorchRL components for value-guided JEPA world models."""
+"""torchrl-jepa: TorchRL components for planning with value-guided JEPA world models.
+
+The public API, one import away::
+
+    from torchrl_jepa import ValueDistanceLoss, MPPIPlanner, LatentGoalEnv, get_task
+"""
+
+from torchrl_jepa.approaches import ALL_APPROACHES, Approach, get_approach
+from torchrl_jepa.data import DatasetError, OfflineDataset, load_dataset, save_dataset
+from torchrl_jepa.envs import LatentGoalEnv, MazeEnv, WallBatchEnv, WallEnv
+from torchrl_jepa.generate import generate_dataset
+from torchrl_jepa.models import (
+    IQE,
+    EuclideanDistance,
+    MappedDistance,
+    Predictor,
+    SquaredDistance,
+    StateEncoder,
+    make_distance,
+    make_encoder,
+)
+from torchrl_jepa.objectives import (
+    ContrastiveLoss,
+    JEPAPredictionLoss,
+    LatentMapLoss,
+    RegressiveLoss,
+    ValueDistanceLoss,
+    VCRegLoss,
+)
+from torchrl_jepa.planners import MPCResult, MPPIConfig, MPPIPlanner, evaluate
+from torchrl_jepa.tasks import TASKS, MazeTask, Problems, Task, WallTask, get_task
+from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer
+
+__all__ = [
+    "ALL_APPROACHES",
+    "IQE",
+    "TASKS",
+    "Approach",
+    "ContrastiveLoss",
+    "DatasetError",
+    "EuclideanDistance",
+    "JEPAPredictionLoss",
+    "LatentGoalEnv",
+    "LatentMapLoss",
+    "MPCResult",
+    "MPPIConfig",
+    "MPPIPlanner",
+    "MappedDistance",
+    "MazeEnv",
+    "MazeTask",
+    "OfflineDataset",
+    "Predictor",
+    "Problems",
+    "RegressiveLoss",
+    "SquaredDistance",
+    "StateEncoder",
+    "Task",
+    "TrainConfig",
+    "VCRegLoss",
+    "ValueDistanceLoss",
+    "WallBatchEnv",
+    "WallEnv",
+    "WallTask",
+    "WindowSampler",
+    "WorldModelTrainer",
+    "evaluate",
+    "generate_dataset",
+    "get_approach",
+    "get_task",
+    "load_dataset",
+    "make_distance",
+    "make_encoder",
+    "save_dataset",
+]

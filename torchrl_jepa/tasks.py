@@ -199,7 +199,7 @@ class WallTask(Task):
             self.name,
             num_trajectories,
             seed,
-            length or self.data_length,
+            self.data_length if length is None else length,
             progress=progress,
             layouts=self.layouts("train"),
         )
@@ -278,7 +278,11 @@ class MazeTask(Task):
         from torchrl_jepa.data.collect_maze import generate_maze_trajectories
 
         data, stats = generate_maze_trajectories(
-            num_trajectories, seed, length or self.data_length, workers=workers, progress=progress
+            num_trajectories,
+            seed,
+            self.data_length if length is None else length,
+            workers=workers,
+            progress=progress,
         )
         meta = {
             "task": "maze",

@@ -51,11 +51,17 @@ class TrainConfig:
 
     steps: int = 1000
     predictor_steps: int | None = None
+    batch_size: int = 64
+    slice_len: int = 17
+    schedule: str = "cosine"
     lr: float = 0.0028
     warmup_steps: int = 50
     min_lr_fraction: float = 0.0
     weight_decay: float = 0.0
     grad_clip: float | None = 1.0
+    goals: str = "batch"
+    p_trajgoal: float = 0.625
+    p_futuregoal: float = 0.0
     bf16: bool = False
     value_target_tau: float = 1.0
     prediction_target_tau: float = 0.01
@@ -67,12 +73,30 @@ class TrainConfig:
     vcreg_over: str = "batch"
     contrastive_temperature: float = 1.0
     teacher_forcing: bool = False
+    checkpoint_every: int = 100  # the recipe's checkpoint period (steps)
+    threads: int = 2  # the recipe's torch threads
     compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
 
     def __post_init__(self):
         for name in ("steps", "warmup_steps", "num_random_goals"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.slice_len < 2:
+            raise ValueError(f"slice_len must be >= 2, got {self.slice_len}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {list(SCHEDULES)}, got {self.schedule!r}")
+        if self.goals not in GOALS:
+            raise ValueError(f"goals must be one of {list(GOALS)}, got {self.goals!r}")
+        for name in ("p_trajgoal", "p_futuregoal"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        if self.p_trajgoal + self.p_futuregoal > 1:
+            raise ValueError(
+                f"p_trajgoal + p_futuregoal must be <= 1 (the rest are random goals), got"
+                f" {self.p_trajgoal} + {self.p_futuregoal}"
+            )
         if self.predictor_steps is not None and self.predictor_steps < 0:
             raise ValueError(f"predictor_steps must be >= 0, got {self.predictor_steps}")
         if self.lr <= 0:
@@ -81,6 +105,50 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not 0 < value < 1:
                 raise ValueError(f"{name} must lie in (0, 1), got {value}")
+
+    def optimizer_settings(self, phase_steps: int) -> OptimizerSettings:
+        """The Adam + warm-up + cosine settings of one phase of ``phase_steps`` steps.
+
+        ``schedule="cosine"``: peak ``lr``, ``warmup_steps``, decay to ``min_lr_fraction`` of the
+        peak, ``weight_decay``, ``grad_clip``. ``schedule="pldm"``: PLDM's optimiser, reading
+        ``lr`` as PLDM's ``base_lr`` (the paper's "0.0028"): peak ``lr * batch_size / 256``,
+        warm-up over 10 % of the phase, cosine decay to 1e-3 of the peak, weight decay 1e-6,
+        no gradient clipping.
+        """
+        if self.schedule == "pldm":
+            return OptimizerSettings(
+                peak_lr=self.lr * self.batch_size / 256,
+                warmup_steps=int(0.1 * phase_steps),
+                min_lr_fraction=1e-3,
+                weight_decay=1e-6,
+                grad_clip=None,
+            )
+        return OptimizerSettings(
+            self.lr,
+            min(self.warmup_steps, phase_steps),
+            self.min_lr_fraction,
+            self.weight_decay,
+            self.grad_clip,
+        )
+
+
+SCHEDULES = ("cosine", "pldm")
+GOALS = ("batch", "trajectory")
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """What :meth:`TrainConfig.optimizer_settings` resolves a schedule to."""
+
+    peak_lr: float
+    warmup_steps: int
+    min_lr_fraction: float
+    weight_decay: float
+    grad_clip: float | None
+
+    def lr(self, step: int, total: int) -> float:
+        """The learning rate of step ``step`` (0-based) of a ``total``-step phase."""
+        return self.peak_lr * lr_factor(step, total, self.warmup_steps, self.min_lr_fraction)
 
 
 @dataclass
@@ -200,6 +268,14 @@ class WorldModelTrainer:
             losses["regressive"] = RegressiveLoss(encoder)
         return losses
 
+    @property
+    def value_gamma(self) -> float | None:
+        """γ of the value loss (None if the approach has none)."""
+        if self.approach.value_distance is None:
+            return None
+        default = VALUE_DEFAULTS[self.approach.value_distance]["gamma"]
+        return self.config.gamma if self.config.gamma is not None else default
+
     def _build_phases(self) -> list[Phase]:
         cfg, a = self.config, self.approach
         if a.sep:
@@ -262,12 +338,14 @@ class WorldModelTrainer:
         frozen_ids = {id(p) for m in phase.frozen for p in m.parameters()}
         params = {k: p for k, p in params.items() if k not in frozen_ids}
         self.params = list(params.values())
+        opt = self.config.optimizer_settings(phase.steps)
+        self.grad_clip = opt.grad_clip
         self.optimizer = torch.optim.Adam(
-            self.params, lr=self.config.lr, weight_decay=self.config.weight_decay
+            self.params, lr=opt.peak_lr, weight_decay=opt.weight_decay
         )
-        total, warmup = phase.steps, min(self.config.warmup_steps, phase.steps)
+        total = phase.steps
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda s: lr_factor(s, total, warmup, self.config.min_lr_fraction)
+            self.optimizer, lambda s: lr_factor(s, total, opt.warmup_steps, opt.min_lr_fraction)
         )
         self.updaters = []
         for name, loss in phase.losses.items():
@@ -347,9 +425,9 @@ class WorldModelTrainer:
                     metrics[f"{name}/{key}"] = value.float().mean().item()
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
-        if self.config.grad_clip:
+        if self.grad_clip:
             metrics["grad_norm"] = torch.nn.utils.clip_grad_norm_(
-                self.params, self.config.grad_clip
+                self.params, self.grad_clip
             ).item()
         self.optimizer.step()
         self.scheduler.step()
@@ -471,6 +549,18 @@ class WindowSampler:
         self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
         self.bf16, self.progress = bf16, progress
         self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
+        config = trainer.config
+        if config.goals == "trajectory":
+            if trainer.value_gamma is None:
+                raise ValueError(
+                    f"train.goals='trajectory' relabels the goals of the value loss, but"
+                    f" {trainer.approach.name} has none"
+                )
+            self.frames.append_transform(
+                dataset.trajectory_goals(
+                    trainer.value_gamma, config.p_trajgoal, config.p_futuregoal, generator
+                )
+            )
         self.latents = None  # the latent replay buffer of the current frozen-encoder phase
         self._latent_phase = None
 

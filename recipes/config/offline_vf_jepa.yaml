@@ -28,20 +28,37 @@ model:
   iqe_dim_per_component: 8
   latent_map_hidden: 1024  # two_level: h = Linear(D, 1024) -> GELU -> Linear(1024, D)
 
-train:
+train:  # maps 1:1 onto torchrl_jepa.training.TrainConfig (tests/recipes check it)
   steps: 1000  # per phase (Sep: encoder phase, then predictor_steps predictor steps)
   predictor_steps: null  # null: same as steps
   batch_size: 64  # windows per step
   slice_len: 17  # frames per window (16 transitions, the paper's segments)
+  # cosine: peak lr, warmup_steps, cosine to min_lr_fraction, weight_decay, grad_clip (ours);
+  # pldm: PLDM's optimiser, lr read as its base_lr (peak lr * batch / 256, 10 % warm-up, decay to
+  # 1e-3 of the peak, weight decay 1e-6, no clipping; the other four keys are ignored)
+  schedule: cosine
   lr: 0.0028
   warmup_steps: 50
+  min_lr_fraction: 0.0
+  weight_decay: 0.0
   grad_clip: 1.0
   bf16: true
   gamma: null  # null: the paper's (0.98 Euclidean, 0.93 IQE)
   expectile: null  # null: the paper's (0.80 Euclidean, 0.60 IQE)
   num_random_goals: 16
+  # goals of L_VF: batch (the paper's: each window's last frame + num_random_goals batch frames)
+  # | trajectory (also one goal per state from its own trajectory: p_trajgoal geometric offsets
+  # of parameter 1 - gamma, p_futuregoal uniform later frames, the rest random dataset frames)
+  goals: batch
+  p_trajgoal: 0.625
+  p_futuregoal: 0.0
   value_target_tau: 1.0  # 1.0: V_bar is a plain stop-gradient (the paper); HILP uses an EMA, 0.005
   prediction_target_tau: 0.01
+  vcreg_std_coeff: null  # null: VCRegLoss's defaults (PLDM's Wall values)
+  vcreg_cov_coeff: null
+  vcreg_over: ${task_attr:vcreg_over}  # batch (Wall) | batch_time (Maze)
+  contrastive_temperature: 1.0
+  teacher_forcing: false
   checkpoint_every: 100
   threads: 2
   compile: false  # torch.compile the encoder's training forward (~40 s once; worth it from ~500 big-encoder steps)

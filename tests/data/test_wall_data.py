@@ -14,11 +14,11 @@ import torch
 from torchrl_jepa.data import (
     FORMAT_VERSION,
     DatasetError,
-    generate_dataset,
     generate_wall_trajectories,
     load_dataset,
 )
 from torchrl_jepa.envs import wall
+from torchrl_jepa.generate import generate_dataset
 
 
 @pytest.fixture(scope="module", params=["ws", "wb"])

@@ -6,8 +6,16 @@ from oracles import GeodesicDistance, PositionDistance, WallDynamics
 
 from torchrl_jepa.envs import wall
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.planners.mpc import evaluate_wall, evaluation_problems
+from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.tasks import get_task
+
+WB = get_task("wb", layout="random")  # the oracles read any layout back from the pixels
+
+
+def evaluation_problems(episodes: int, seed: int):
+    p = WB.evaluation_problems(episodes, seed)
+    return p.layouts, p.start, p.goal
 
 
 @pytest.fixture(autouse=True)
@@ -51,9 +59,9 @@ def test_oracle_encoder_reads_the_state_back():
 
 
 def test_geodesic_oracle_reaches_goals_and_euclidean_gets_stuck():
-    kw = dict(preset="wb", episodes=24, seed=11, replan_every=2, chunk=12, progress=False)
-    geo = evaluate_wall(oracle_encode, _planner(GeodesicDistance()), **kw)
-    euc = evaluate_wall(oracle_encode, _planner(PositionDistance()), **kw)
+    kw = dict(episodes=24, seed=11, replan_every=2, chunk=12, progress=False)
+    geo = evaluate(WB, oracle_encode, _planner(GeodesicDistance()), **kw)
+    euc = evaluate(WB, oracle_encode, _planner(PositionDistance()), **kw)
     g, e = geo.metrics(), euc.metrics()
     print(
         f"MPC oracle on WB, 24 episodes: geodesic {g['success_rate']:.2f}, euclidean {e['success_rate']:.2f}"
@@ -78,9 +86,9 @@ def test_geodesic_oracle_reaches_goals_and_euclidean_gets_stuck():
 
 
 def test_evaluation_is_deterministic_and_chunking_does_not_matter():
-    kw = dict(preset="wb", episodes=6, seed=2, replan_every=4, progress=False, episode_length=20)
-    a = evaluate_wall(oracle_encode, _planner(GeodesicDistance(), seed=1), chunk=6, **kw)
-    b = evaluate_wall(oracle_encode, _planner(GeodesicDistance(), seed=1), chunk=6, **kw)
+    kw = dict(episodes=6, seed=2, replan_every=4, progress=False, episode_length=20)
+    a = evaluate(WB, oracle_encode, _planner(GeodesicDistance(), seed=1), chunk=6, **kw)
+    b = evaluate(WB, oracle_encode, _planner(GeodesicDistance(), seed=1), chunk=6, **kw)
     assert torch.equal(a.positions, b.positions)
     la, sa, ga = evaluation_problems(10, seed=7)
     lb, sb, gb = evaluation_problems(10, seed=7)
@@ -91,14 +99,12 @@ def test_evaluation_is_deterministic_and_chunking_does_not_matter():
 def test_bad_arguments():
     planner = _planner(GeodesicDistance())
     with pytest.raises(ValueError, match="episodes must be >= 1"):
-        evaluate_wall(oracle_encode, planner, episodes=0, progress=False)
+        evaluate(WB, oracle_encode, planner, episodes=0, progress=False)
     with pytest.raises(ValueError, match="replan_every must be >= 1"):
-        evaluate_wall(oracle_encode, planner, episodes=2, replan_every=0, progress=False)
+        evaluate(WB, oracle_encode, planner, episodes=2, replan_every=0, progress=False)
 
 
 def test_random_policy_floor_is_deterministic_and_low():
-    from torchrl_jepa.planners.mpc import random_policy_success
-
-    a = random_policy_success("wb", episodes=40, seed=3)
-    assert a == random_policy_success("wb", episodes=40, seed=3)
+    a = WB.random_policy_success(episodes=40, seed=3)
+    assert a == WB.random_policy_success(episodes=40, seed=3)
     assert 0.0 <= a <= 0.1  # random displacements rarely cross the wall and stop on the goal

@@ -13,12 +13,16 @@ from torchrl_jepa.envs.maze_env import IMAGE_SIZE, MAX_SPEED, MazeBatchEnv, to_p
 from torchrl_jepa.models.distances import EuclideanDistance
 from torchrl_jepa.models.encoders import StateEncoder
 from torchrl_jepa.models.predictor import Predictor
-from torchrl_jepa.planners.mpc import (
-    evaluate_maze,
-    maze_evaluation_problems,
-    random_policy_success_maze,
-)
+from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.tasks import get_task
+
+MAZE = get_task("maze")
+
+
+def maze_evaluation_problems(episodes: int, seed: int):
+    p = MAZE.evaluation_problems(episodes, seed)
+    return p.layouts, p.start, p.goal
 
 
 @pytest.fixture(autouse=True)
@@ -64,11 +68,11 @@ def test_evaluation_problems_are_deterministic_unseen_and_far_apart():
 
 
 def test_random_policy_floor_is_a_deterministic_rate():
-    a = random_policy_success_maze(episodes=6, seed=3, episode_length=40)
+    a = MAZE.random_policy_success(6, 3, episode_length=40)
     assert 0.0 <= a <= 1.0 and a * 6 == pytest.approx(round(a * 6))
-    assert a == random_policy_success_maze(episodes=6, seed=3, episode_length=40)
+    assert a == MAZE.random_policy_success(6, 3, episode_length=40)
     # a start >= 3 cells from the goal cannot be solved in 2 steps (0.4 cells at most)
-    assert random_policy_success_maze(episodes=6, seed=3, episode_length=2) == 0.0
+    assert MAZE.random_policy_success(6, 3, episode_length=2) == 0.0
 
 
 # ------------------------------------------------------------------------------ tiny JEPA
@@ -93,7 +97,8 @@ def test_evaluate_maze_runs_a_tiny_random_model_end_to_end():
         return encoder(pixels, velocity)
 
     episodes, steps, k = 3, 12, 4
-    result = evaluate_maze(
+    result = evaluate(
+        MAZE,
         encode,
         planner,
         episodes=episodes,
@@ -152,13 +157,13 @@ def test_evaluate_maze_is_deterministic_and_validates():
     runs = []
     for _ in range(2):
         encoder, planner = _tiny_jepa()
-        runs.append(evaluate_maze(lambda p, v, e=encoder: e(p, v), planner, **kw))
+        runs.append(evaluate(MAZE, lambda p, v, e=encoder: e(p, v), planner, **kw))
     assert torch.equal(runs[0].positions, runs[1].positions)
     encoder, planner = _tiny_jepa()
     with pytest.raises(ValueError, match="episodes must be >= 1"):
-        evaluate_maze(encoder, planner, episodes=0, progress=False)
+        evaluate(MAZE, encoder, planner, episodes=0, progress=False)
     with pytest.raises(ValueError, match="replan_every must be >= 1"):
-        evaluate_maze(encoder, planner, episodes=2, replan_every=0, progress=False)
+        evaluate(MAZE, encoder, planner, episodes=2, replan_every=0, progress=False)
 
 
 # ------------------------------------------------------------------------------ oracle
@@ -308,10 +313,10 @@ def test_geodesic_oracle_solves_unseen_mazes_and_euclidean_gets_trapped():
     cell diagonally towards the goal is a dead end where the straight-line distance has a local
     minimum (the Euclidean planner ends there, ~2.3 cells away, for every planner seed tried)."""
     kw = dict(episodes=4, seed=11, episode_length=80, replan_every=4, chunk=4, progress=False)
-    geo = evaluate_maze(oracle_encode, _oracle_planner(MazeGeodesic()), **kw)
-    euc = evaluate_maze(oracle_encode, _oracle_planner(PositionDistance()), **kw)
+    geo = evaluate(MAZE, oracle_encode, _oracle_planner(MazeGeodesic()), **kw)
+    euc = evaluate(MAZE, oracle_encode, _oracle_planner(PositionDistance()), **kw)
     g, e = geo.metrics(), euc.metrics()
-    floor = random_policy_success_maze(episodes=4, seed=11, episode_length=80)
+    floor = MAZE.random_policy_success(4, 11, episode_length=80)
     print(
         f"MPC oracle on 4 unseen mazes: geodesic {g['success_rate']:.2f} "
         f"(mean steps {g['mean_steps_to_success']}), euclidean {e['success_rate']:.2f}, "

@@ -8,14 +8,11 @@ from torchrl_jepa.data.dataset import (
     load_dataset,
     save_dataset,
 )
-from torchrl_jepa.data.generate import PRESETS, generate_dataset
 
 __all__ = [
     "FORMAT_VERSION",
-    "PRESETS",
     "DatasetError",
     "OfflineDataset",
-    "generate_dataset",
     "generate_wall_trajectories",
     "load_dataset",
     "save_dataset",

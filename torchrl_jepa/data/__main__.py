@@ -1,3 +1,3 @@
-from torchrl_jepa.data.generate import main
+from torchrl_jepa.generate import main
 
 main()

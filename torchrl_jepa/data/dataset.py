@@ -25,6 +25,8 @@ from torch import nn
 from torchrl.data import ImmutableDatasetWriter, SliceSampler, TensorDictReplayBuffer, TensorStorage
 from tqdm.auto import tqdm
 
+from torchrl_jepa.data.goals import TrajectoryGoals
+
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
 DATA_DIR = "data"
@@ -180,6 +182,28 @@ class OfflineDataset:
             writer=ImmutableDatasetWriter(),
             batch_size=batch_size * slice_len,
             prefetch=prefetch,
+            generator=generator,
+        )
+
+    def trajectory_goals(
+        self,
+        gamma: float,
+        p_trajgoal: float = 0.625,
+        p_futuregoal: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> TrajectoryGoals:
+        """A :class:`~torchrl_jepa.data.goals.TrajectoryGoals` transform over this dataset, for
+        ``replay_buffer(...).append_transform(...)``: one goal per frame from its own trajectory
+        (geometric offsets of parameter ``1 - gamma`` with probability ``p_trajgoal``, uniform
+        later frames with ``p_futuregoal``, random dataset frames otherwise)."""
+        keys = tuple(k for k in ("pixels", "velocity") if k in self.data.keys())
+        return TrajectoryGoals(
+            self.data,
+            self.frames_per_trajectory,
+            gamma,
+            p_trajgoal=p_trajgoal,
+            p_futuregoal=p_futuregoal,
+            keys=keys,
             generator=generator,
         )
 

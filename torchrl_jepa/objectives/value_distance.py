@@ -50,7 +50,13 @@ class ValueDistanceLoss(WindowLoss):
     * then ``num_random_goals`` frames drawn uniformly, with replacement, from all ``B·(T+1)``
       frames of the batch and shared by all windows. Frame ``n`` is the flat (row-major
       ``(b, t)``) index ``torch.randint(B * (T+1), (num_random_goals,), generator=generator)``
-      (one call per forward); pass a seeded ``generator`` for reproducible goals.
+      (one call per forward); pass a seeded ``generator`` for reproducible goals;
+    * last, if the window carries a ``goal`` sub-TensorDict ``[B, T+1]`` (``pixels``, the
+      proprioception if the encoder takes it, ``episode``, ``step``; added by
+      :class:`~torchrl_jepa.data.goals.TrajectoryGoals`), each state ``s_t`` is also paired with
+      its own goal ``goal[:, t]`` (HILP's relabelled goals: reachable ones from the state's own
+      trajectory). The goal is encoded online (with gradient) and bootstrapped with the same
+      goal: ``x = -1[s_t ≠ g_t] + γ V̄(s_{t+1}, g_t) - V(s_t, g_t)``.
 
     **Indicator.** ``s_t == g_n`` iff their ``(episode, step)`` indices are equal, never by value:
     two frames with identical pixels but different indices are different states. Following the
@@ -149,6 +155,9 @@ class ValueDistanceLoss(WindowLoss):
                 state for the ``s == g`` indicator. Defaults to ``"episode"``.
             step (NestedKey): integer time index within the episode ``[B, T+1]``. Defaults to
                 ``"step"``.
+            goal (NestedKey): optional sub-TensorDict ``[B, T+1]`` of one goal per state, with
+                the ``pixels``/``proprio``/``episode``/``step`` keys above. Defaults to
+                ``"goal"``.
         """
 
         pixels: NestedKey = "pixels"
@@ -156,6 +165,7 @@ class ValueDistanceLoss(WindowLoss):
         latent: NestedKey = "latent"
         episode: NestedKey = "episode"
         step: NestedKey = "step"
+        goal: NestedKey = "goal"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -272,7 +282,7 @@ class ValueDistanceLoss(WindowLoss):
         if value is None:
             raise KeyError(
                 f"{type(self).__name__} needs the integer {name} index {key!r} [B, T+1] to decide "
-                f"s_t == g by (episode, step); the window has keys {list(td.keys(True, True))}"
+                f"s_t == g by (episode, step); it has keys {list(td.keys(True, True))}"
             )
         if value.ndim == td.batch_dims + 1 and value.shape[-1] == 1:
             value = value.squeeze(-1)
@@ -313,6 +323,30 @@ class ValueDistanceLoss(WindowLoss):
             parts.append(self.distance(states[:, :, None, :], rand_z[None, None, :, :]))
         return torch.cat(parts, dim=-1)
 
+    def _own_goal_terms(
+        self, goals: TensorDictBase, td: TensorDictBase, z: Tensor, z_target: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``V(s_t, g_t)``, ``V̄(s_{t+1}, g_t)`` and ``1[s_t ≠ g_t]``, each ``[B, T, 1]``."""
+        if goals.shape != td.shape:
+            raise ValueError(
+                f"{self.tensor_keys.goal!r} must be a [B, T+1] = {list(td.shape)} TensorDict of "
+                f"one goal per state, got batch_size {list(goals.shape)}"
+            )
+        zg = _at_least_float32(self._encode(goals[:, :-1], self.encoder_params))  # [B, T, D]
+        if self.has_target:
+            with torch.no_grad():
+                zg_target = self._encode(goals[:, :-1], self.target_encoder_params)
+            zg_target = _at_least_float32(zg_target)
+        else:
+            zg_target = zg.detach()
+        ids = torch.stack([self._index(goals, "episode"), self._index(goals, "step")], -1)
+        state_ids = torch.stack([self._index(td, "episode"), self._index(td, "step")], -1)
+        cost = (state_ids[:, :-1] != ids[:, :-1]).any(-1)[..., None]
+        value = -self.distance(z[:, :-1], zg)[..., None]
+        with torch.no_grad():
+            next_value = -self.distance(z_target[:, 1:], zg_target)[..., None]
+        return value, next_value, cost
+
     # ------------------------------------------------------------------ forward
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute ``loss_value`` and diagnostics on a ``[B, T+1]`` window (not modified)."""
@@ -351,6 +385,12 @@ class ValueDistanceLoss(WindowLoss):
         value = -self._distances(z[:, :-1], last_z, rand_z)  # V_θ(s_t, g_n)
         with torch.no_grad():
             next_value = -self._distances(z_target[:, 1:], last_zt, rand_zt)  # V_θ̄(s_t+1, g_n)
+        goals = td.get(self.tensor_keys.goal, None)
+        if goals is not None:  # each state's own (relabelled) goal: one more column
+            goal_value, goal_next, goal_cost = self._own_goal_terms(goals, td, z, z_target)
+            value = torch.cat([value, goal_value], dim=-1)
+            next_value = torch.cat([next_value, goal_next], dim=-1)
+            cost = torch.cat([cost, goal_cost.to(cost.dtype)], dim=-1)
         x = -cost + self.gamma * next_value - value
         weight = torch.where(x < 0, 1.0 - self.expectile, self.expectile)
         per_term = weight * x.pow(2)  # [B, T, N]

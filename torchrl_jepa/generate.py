@@ -1,4 +1,4 @@
-"""Generate a dataset preset and write it to disk (the ``python -m torchrl_jepa.data`` CLI)."""
+"""Generate a task's offline dataset and write it to disk (the ``python -m torchrl_jepa.data`` CLI)."""
 
 from __future__ import annotations
 
@@ -7,17 +7,13 @@ import os
 import time
 from pathlib import Path
 
-from torchrl_jepa.data.collect import generate_wall_trajectories
-from torchrl_jepa.data.collect_maze import generate_maze_trajectories
 from torchrl_jepa.data.dataset import OfflineDataset, load_dataset, save_dataset
-from torchrl_jepa.envs import wall
-
-PRESETS = ("ws", "wb", "maze")
-DEFAULT_LENGTH = {"ws": 64, "wb": 64, "maze": 100}
+from torchrl_jepa.envs.wall import LAYOUT_MODES
+from torchrl_jepa.tasks import TASKS, Task, get_task
 
 
 def generate_dataset(
-    preset: str,
+    task: str | Task,
     out: str | os.PathLike,
     num_trajectories: int = 1000,
     seed: int = 0,
@@ -25,43 +21,22 @@ def generate_dataset(
     overwrite: bool = False,
     progress: bool = True,
     workers: int = 2,
+    layout: str | None = None,
 ) -> OfflineDataset:
-    """Generate the ``preset`` dataset, write it atomically to ``out`` and load it back.
+    """Generate ``task``'s dataset, write it atomically to ``out`` and load it back.
 
-    ``length`` is the number of actions per trajectory (None: 64 for Wall, 100 for Maze);
-    ``workers`` the rendering processes of the Maze generator.
+    Args:
+        task: a :class:`~torchrl_jepa.tasks.Task` or its name (``"ws"``, ``"wb"``, ``"maze"``).
+        length: actions per trajectory (None: the task's, 64 Wall, 100 Maze).
+        workers: rendering processes of the Maze generator.
+        layout: Wall layout mode, ``"fixed"`` (default) or ``"random"``.
     """
-    if preset not in PRESETS:
-        raise ValueError(f"unknown dataset preset {preset!r}; valid presets: {list(PRESETS)}")
+    task = get_task(task, layout=layout)
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
-    length = DEFAULT_LENGTH[preset] if length is None else length
     start = time.perf_counter()
-    if preset == "maze":
-        from torchrl_jepa.envs.maze_env import MAX_SPEED
-
-        data, stats = generate_maze_trajectories(
-            num_trajectories, seed, length, workers=workers, progress=progress
-        )
-        task, max_norm = "maze", MAX_SPEED
-        description = "i.i.d. target velocities, uniform angle, norm ~ U[0, 5), 5 train layouts"
-    else:
-        data, stats = generate_wall_trajectories(
-            preset, num_trajectories, seed, length, progress=progress
-        )
-        task, max_norm = "wall", wall.get_preset(preset).max_norm
-        description = "heading random walk, von Mises kappa=5, door-anchored crossing half"
-    meta = {
-        "task": task,
-        "preset": preset,
-        "seed": seed,
-        **stats,
-        "action_max_norm": max_norm,
-        "action_dim": 2,
-        "pixel_shape": list(data["pixels"].shape[1:]),
-        "generator": description,
-    }
+    data, meta = task.generate(num_trajectories, seed, length, progress=progress, workers=workers)
     save_dataset(data, meta, out, overwrite=overwrite)
     dataset = load_dataset(out)
     dataset.generation_seconds = time.perf_counter() - start
@@ -76,7 +51,10 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchrl_jepa.data", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="generate an offline dataset")
-    gen.add_argument("--preset", required=True, choices=PRESETS)
+    gen.add_argument("--task", "--preset", dest="task", required=True, choices=sorted(TASKS))
+    gen.add_argument(
+        "--layout", choices=LAYOUT_MODES, default=None, help="Wall layout mode (default fixed)"
+    )
     gen.add_argument("--num-trajectories", type=int, default=1000)
     gen.add_argument(
         "--length", type=int, default=None, help="actions per trajectory (64 Wall, 100 Maze)"
@@ -90,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
 
     try:
         ds = generate_dataset(
-            args.preset,
+            args.task,
             args.out,
             num_trajectories=args.num_trajectories,
             seed=args.seed,
@@ -98,13 +76,16 @@ def main(argv: list[str] | None = None) -> None:
             overwrite=args.overwrite,
             progress=not args.no_progress,
             workers=args.workers,
+            layout=args.layout,
         )
     except (ValueError, FileExistsError) as err:
         parser.error(str(err))
     m = ds.meta
     seconds = ds.generation_seconds
     print(
-        f"{m['preset']} dataset written to {ds.path}\n"
+        f"{m['preset']} dataset"
+        + (f" ({m['layout_mode']} layout)" if m.get("layout_mode") else "")
+        + f" written to {ds.path}\n"
         f"  trajectories      {m['num_trajectories']} x {m['frames_per_trajectory']} frames = {m['num_frames']} frames\n"
         + (
             f"  crossing the wall {m['crossing_count']} ({m['crossing_fraction']:.1%})\n"
