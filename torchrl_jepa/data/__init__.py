@@ -8,11 +8,13 @@ from torchrl_jepa.data.dataset import (
     load_dataset,
     save_dataset,
 )
+from torchrl_jepa.data.goals import TrajectoryGoals
 
 __all__ = [
     "FORMAT_VERSION",
     "DatasetError",
     "OfflineDataset",
+    "TrajectoryGoals",
     "generate_wall_trajectories",
     "load_dataset",
     "save_dataset",

@@ -1,0 +1,109 @@
+"""Tasks: the registry, the Wall layout modes (fixed: one layout everywhere; random: evaluation
+layouts disjoint from the dataset's), dataset identity and the checks that refuse a cache of the
+other mode."""
+
+import pytest
+import torch
+
+from torchrl_jepa import TASKS, MazeTask, WallTask, get_task, save_dataset
+from torchrl_jepa.data import load_dataset
+from torchrl_jepa.envs import wall
+from torchrl_jepa.tasks import task_from_config
+
+
+def _layout_set(layouts: torch.Tensor) -> set[tuple[int, int]]:
+    return {tuple(x) for x in layouts.reshape(-1, 2).tolist()}
+
+
+def test_registry_and_options():
+    assert set(TASKS) == {"ws", "wb", "maze"}
+    wb = get_task("wb")
+    assert isinstance(wb, WallTask) and wb.layout == "fixed", "Table-2 tasks default to fixed"
+    assert (wb.action_bound, wb.episode_length, wb.planner_preset) == (3.6, 64, "wall_wb")
+    assert get_task("ws").episode_length == 200 and get_task("ws").action_bound == 1.8
+    maze = get_task("maze")
+    assert isinstance(maze, MazeTask) and maze.proprio_dim == 2 and maze.in_channels == 3
+    assert get_task("wb", episode_length=24).episode_length == 24
+    assert get_task("wb", layout="random").label == "wb-random" and maze.label == "maze"
+    with pytest.raises(ValueError, match="unknown task 'wc'"):
+        get_task("wc")
+    with pytest.raises(ValueError, match=r"task 'maze' has no option\(s\) \['layout'\]"):
+        get_task("maze", layout="fixed")
+    with pytest.raises(ValueError, match="layout mode must be one of"):
+        get_task("wb", layout="sometimes")
+    cfg = {"name": "wb", "layout": "random", "episode_length": None}
+    assert task_from_config(cfg) == get_task("wb", layout="random")
+
+
+def test_layout_pools():
+    fixed_train, fixed_eval = wall.layout_pool("fixed", "train"), wall.layout_pool("fixed", "eval")
+    assert _layout_set(fixed_train) == _layout_set(fixed_eval) == {wall.PLDM_LAYOUT}
+    train, held_out = wall.layout_pool("random", "train"), wall.layout_pool("random", "eval")
+    everything = _layout_set(wall.all_layouts())
+    assert len(everything) == 24 * 44
+    assert not _layout_set(train) & _layout_set(held_out)
+    assert _layout_set(train) | _layout_set(held_out) == everything
+    assert len(held_out) == round(wall.HELDOUT_LAYOUT_FRACTION * len(everything))
+    assert torch.equal(held_out, wall.layout_pool("random", "eval")), "the split is fixed"
+
+
+def test_fixed_mode_uses_one_layout_for_data_problems_and_value_quality():
+    task = get_task("wb", layout="fixed")
+    data, meta = task.generate(40, seed=3, progress=False)
+    assert _layout_set(data["layout"]) == {wall.PLDM_LAYOUT}
+    assert meta["layout_mode"] == "fixed" and meta["preset"] == "wb"
+    problems = task.evaluation_problems(30, seed=5)
+    assert _layout_set(problems.layouts) == {wall.PLDM_LAYOUT}
+    # start and goal in opposite rooms of that layout
+    assert (
+        wall.side_of_wall(problems.start, problems.layouts)
+        != wall.side_of_wall(problems.goal, problems.layouts)
+    ).all()
+    walls = []
+
+    def encode(pixels):
+        walls.append(pixels[:, 1].clone())
+        return pixels[:, 0].flatten(1).float()
+
+    quality = task.value_quality(encode, lambda a, b: (a - b).norm(dim=-1), num_pairs=40, seed=1)
+    assert quality["num_pairs"] == 40
+    expected = wall.render_walls(torch.tensor([wall.PLDM_LAYOUT]))[0]
+    assert all(torch.equal(w, expected) for frames in walls for w in frames)
+
+
+def test_random_mode_evaluates_on_layouts_not_in_the_dataset():
+    task = get_task("wb", layout="random")
+    data, meta = task.generate(200, seed=0, progress=False)
+    seen = _layout_set(data["layout"])
+    assert meta["layout_mode"] == "random" and len(seen) > 100, "a layout per trajectory"
+    problems = task.evaluation_problems(200, seed=1_000_003)
+    unseen = _layout_set(problems.layouts)
+    assert len(unseen) > 50 and not seen & unseen
+    assert unseen <= _layout_set(wall.layout_pool("random", "eval"))
+
+
+def test_dataset_names_and_meta_checks_carry_the_mode(tmp_path):
+    fixed, random = get_task("wb", layout="fixed"), get_task("wb", layout="random")
+    assert fixed.dataset_name(10, 64, 0) != random.dataset_name(10, 64, 0)
+    data, meta = fixed.generate(4, seed=0, length=8, progress=False)
+    path = save_dataset(data, meta, tmp_path / "d")
+    ds = load_dataset(path)
+    fixed.check_meta(ds.meta, path)
+    with pytest.raises(ValueError, match="layout mode 'fixed'.*asks for 'wb' with 'random'"):
+        random.check_meta(ds.meta, path)
+    with pytest.raises(ValueError, match="task 'wb'.*asks for 'ws'"):
+        get_task("ws").check_meta(ds.meta, path)
+    legacy = {k: v for k, v in ds.meta.items() if k != "layout_mode"}  # written before modes
+    with pytest.raises(ValueError, match="layout mode None"):
+        fixed.check_meta(legacy, path)
+
+
+def test_random_policy_floor_and_problems_are_deterministic():
+    task = get_task("wb")
+    a = task.evaluation_problems(12, seed=4)
+    b = task.evaluation_problems(12, seed=4)
+    assert torch.equal(a.start, b.start) and torch.equal(a.goal, b.goal)
+    assert not torch.equal(a.start, task.evaluation_problems(12, seed=5).start)
+    assert a[2:5].start.shape == (3, 2) and len(a[2:5]) == 3
+    rate = task.random_policy_success(20, seed=4)
+    assert rate == task.random_policy_success(20, seed=4) and 0.0 <= rate <= 0.2
