@@ -1,0 +1,150 @@
+"""The planning ladder's oracles: state read-back, true dynamics, geodesic and discounted-value
+costs, the learned-distance table, and the ladder script on a smoke run."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_jepa import MPPIPlanner, evaluate, get_task
+from torchrl_jepa.diagnostics import (
+    STATE_DIM,
+    DiscountedValueCost,
+    GeodesicCost,
+    LearnedDistanceTable,
+    TrueWallDynamics,
+    read_wall_state,
+)
+from torchrl_jepa.envs import wall
+from torchrl_jepa.envs.latent import LatentGoalEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _problems(n=30, seed=3, layout="random"):
+    return get_task("wb", layout=layout).evaluation_problems(n, seed)
+
+
+def test_state_read_back_and_costs():
+    p = _problems()
+    z = read_wall_state(wall.render(p.start, p.layouts))
+    g = read_wall_state(wall.render(p.goal, p.layouts))
+    assert z.shape == (30, STATE_DIM)
+    assert torch.allclose(z[:, :2], p.start, atol=0.15)
+    assert torch.equal(z[:, 2:4].long(), p.layouts)
+    true = wall.geodesic_distance(z[:, :2], g[:, :2], p.layouts)
+    assert torch.allclose(GeodesicCost()(z, g), true, atol=1e-3)
+    assert torch.allclose(GeodesicCost()(g, g), torch.zeros(30), atol=1e-4)
+    cost = DiscountedValueCost(0.9, 2.0)(z, g)
+    assert torch.allclose(cost, (1 - 0.9 ** (true / 2.0)) / 0.1, atol=1e-3)
+    assert (cost < 10).all(), "saturates below 1 / (1 - gamma)"
+    with pytest.raises(ValueError, match="gamma must lie in"):
+        DiscountedValueCost(1.0, 2.0)
+
+
+def test_true_dynamics_is_the_simulator():
+    p = _problems(8)
+    z = read_wall_state(wall.render(p.start, p.layouts))
+    a = torch.randn(8, 2) * 3
+    nxt = TrueWallDynamics(3.6)(z, a)
+    expected = wall.step_positions(z[:, :2], a, p.layouts, 3.6)
+    assert torch.allclose(nxt[:, :2], expected) and torch.equal(nxt[:, 2:], z[:, 2:])
+
+
+def test_distance_table_is_exact_on_the_grid_and_close_between():
+    def encode(pixels):  # a smooth "learned" latent: the blob's centroid
+        return read_wall_state(pixels)[:, :2]
+
+    table = LearnedDistanceTable(encode, lambda a, b: (a - b).norm(dim=-1), grid_step=1.0)
+    layout, goal = wall.PLDM_LAYOUT, torch.tensor([50.0, 40.0])
+    grid = table.coords[[3, 10, 40]]
+    positions = torch.stack([grid, grid.flip(0)], -1)
+    exact = (
+        encode(wall.render(positions, torch.tensor([layout]).expand(3, 2)))
+        - encode(wall.render(goal[None], torch.tensor([layout])))
+    ).norm(dim=-1)
+    assert torch.allclose(table.lookup(positions, table.table(goal, layout)), exact, atol=1e-4)
+    err = table.interpolation_error(goal, layout, num=200)
+    assert err["mean_abs_error"] < 0.05 * err["mean_distance"]
+    # through the cost interface: rows grouped by goal
+    z = torch.cat([positions, torch.tensor([layout]).float().expand(3, 2), torch.zeros(3, 4)], -1)
+    g = torch.cat([goal, torch.tensor(layout).float(), torch.zeros(4)])[None].expand(3, -1)
+    assert torch.allclose(table(z, g), exact, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_ladder_row_a_solves_wb_at_the_cpu_budget():
+    """Row (a): the true model and cost, scale=cpu's planner (K = 500, H = 64, replan every 2)."""
+    task = get_task("wb")
+    env = LatentGoalEnv(
+        TrueWallDynamics(task.action_bound),
+        GeodesicCost(),
+        latent_dim=STATE_DIM,
+        action_bound=task.action_bound,
+    )
+    planner = MPPIPlanner(env, "wall_wb", seed=0, num_samples=500, horizon=64, iterations=1)
+    result = evaluate(
+        task,
+        read_wall_state,
+        planner,
+        episodes=40,
+        seed=1_000_003,
+        replan_every=2,
+        chunk=20,
+        progress=False,
+    )
+    rate = result.metrics()["success_rate"]
+    print(f"ladder (a), 40 WB fixed-layout problems, K=500 H=64 replan 2: {rate:.3f}")
+    assert rate >= 0.9
+
+
+@pytest.mark.slow
+def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
+    env = {"MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PATH": "/usr/bin:/bin"}
+    run_dir = tmp_path / "run"
+    common = [f"run_dir={run_dir}", f"data.root={tmp_path / 'data'}", "scale=smoke", "logger=none"]
+    subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "offline_vf_jepa.py"), *common, "eval.plots=false"],
+        check=True,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+    )
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "diagnose_planning.py"),
+            str(run_dir),
+            "--budgets",
+            "32:4",
+            "--grid-step",
+            "4",
+        ],
+        check=True,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    for name in (
+        "(a) true dynamics",
+        "(b) true dynamics",
+        "(c) true dynamics",
+        "(d) learned",
+        "K=32",
+        "fp32",
+    ):
+        assert name in out.stdout
+    report = (run_dir / "diagnosis" / "ladder.md").read_text()
+    assert report.count("| (") == 6 and "|table − exact|" in report
+    assert (run_dir / "diagnosis" / "ladder.png").stat().st_size > 1000
