@@ -44,6 +44,10 @@ from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from torchrl_jepa.tasks import register_config_resolvers  # noqa: E402
+
+register_config_resolvers()
+
 from table import (  # noqa: E402
     APPROACH_ORDER,
     HYDRA_RUN_DIR,
@@ -134,12 +138,13 @@ def pending_jobs(
     seeds: Sequence[int],
     outputs: str | os.PathLike,
     scale_name: str,
+    layout: str | None = None,
 ) -> list[Job]:
     """The jobs whose run directory has no parseable ``metrics.json`` (:func:`table.finished`)."""
     return [
         job
         for job in all_jobs(tasks, approaches, seeds)
-        if not finished(run_dir_for(outputs, job.task, job.approach, scale_name, job.seed))
+        if not finished(run_dir_for(outputs, job.task, job.approach, scale_name, job.seed, layout))
     ]
 
 
@@ -311,12 +316,15 @@ def prepare_datasets(pending: Sequence[Job], scale: str, extra: Sequence[str], d
             make_dataset(cfg)
 
 
-def move_invalid_metrics(pending: Sequence[Job], outputs: Path, scale_name: str, dry_run: bool):
+def move_invalid_metrics(
+    pending: Sequence[Job], outputs: Path, scale_name: str, dry_run: bool, layout: str | None = None
+):
     """A pending run with an unparseable metrics.json: move the file aside, or the recipe would
     take the run as finished (it checks only that the file exists) and fail to read it."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     for job in pending:
-        path = run_dir_for(outputs, job.task, job.approach, scale_name, job.seed) / "metrics.json"
+        run_dir = run_dir_for(outputs, job.task, job.approach, scale_name, job.seed, layout)
+        path = run_dir / "metrics.json"
         if path.exists():
             print(f"{'would move' if dry_run else 'moving'} unparseable {path} aside")
             if not dry_run:
@@ -341,9 +349,10 @@ def main(cfg: DictConfig) -> None:
     command_line = shlex.join(["python", "recipes/reproduce_table.py", *sys.argv[1:]])
 
     jobs = all_jobs(tasks, approaches, seeds)
-    pending = pending_jobs(tasks, approaches, seeds, outputs, scale_name)
+    layout = cfg.layout
+    pending = pending_jobs(tasks, approaches, seeds, outputs, scale_name, layout)
     print(
-        f"Table 2 at scale={scale} (run dirs {outputs}/<task>/<approach>/{scale_name}-seed<seed>):"
+        f"Table 2 at scale={scale} (run dirs {outputs}/<task>-<layout>/<approach>/{scale_name}-seed<seed>):"
         f" {len(jobs)} jobs, {len(jobs) - len(pending)} finished, {len(pending)} to run"
     )
     failed: list[tuple[list[str], int]] = []
@@ -362,12 +371,12 @@ def main(cfg: DictConfig) -> None:
                 threads=threads,
                 logger=logger,
                 launcher=launcher_overrides(launcher),
-                extra=extra,
+                extra=[*([f"task.layout={layout}"] if layout else []), *extra],
                 sweep_dir=outputs / "multirun" / f"{stamp}-{i}",
             )
             for i, group in enumerate(groups)
         ]
-        move_invalid_metrics(pending, outputs, scale_name, cfg.dry_run)
+        move_invalid_metrics(pending, outputs, scale_name, cfg.dry_run, layout)
         if cfg.prepare_data:
             prepare_datasets(pending, scale, extra, cfg.dry_run)
         for i, (group, command) in enumerate(zip(groups, commands, strict=True)):
@@ -391,7 +400,7 @@ def main(cfg: DictConfig) -> None:
         return
 
     md, png, cells = write_table(
-        outputs, results, tasks, approaches, seeds, scale_name, command=command_line
+        outputs, results, tasks, approaches, seeds, scale_name, command=command_line, layout=layout
     )
     missing = [(a, t) for (a, t), cell in cells.items() if cell.n < len(seeds)]
     print(f"wrote {md} and {png}")

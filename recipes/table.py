@@ -12,6 +12,7 @@ filled in from elsewhere: the paper's numbers are shown beside the measured ones
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -25,6 +26,8 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
+
+from torchrl_jepa.tasks import Task, get_task
 
 # Table 1 order (the same as torchrl_jepa.approaches.APPROACHES; a test checks it).
 APPROACH_ORDER: tuple[str, ...] = (
@@ -58,16 +61,37 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 }
 
 # The run directory of one job; the reproduction passes the same layout to the recipe as
-# run_dir=<outputs>/${task.name}/${approach.name}/${scale_name}-seed${seed}.
+# run_dir=<outputs>/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}, where the
+# task's label names its layout mode (wb-fixed, wb-random; maze).
 RUN_DIR_TEMPLATE = "{outputs}/{task}/{approach}/{scale_name}-seed{seed}"
-HYDRA_RUN_DIR = "{outputs}/${{task.name}}/${{approach.name}}/${{scale_name}}-seed${{seed}}"
+HYDRA_RUN_DIR = "{outputs}/${{task_attr:label}}/${{approach.name}}/${{scale_name}}-seed${{seed}}"
 
 
-def run_dir_for(outputs: str | os.PathLike, task: str, approach: str, scale_name: str, seed: int):
+def task_of(name: str, layout: str | None = None) -> Task:
+    """The task ``name`` with the Wall layout mode ``layout`` (None: the task's default; tasks
+    without layout modes ignore it)."""
+    task = get_task(name)
+    if layout is not None and "layout" in {f.name for f in dataclasses.fields(task)}:
+        task = task.with_options(layout=layout)
+    return task
+
+
+def run_dir_for(
+    outputs: str | os.PathLike,
+    task: str,
+    approach: str,
+    scale_name: str,
+    seed: int,
+    layout: str | None = None,
+):
     """The run directory of ``(task, approach, seed)`` at ``scale_name`` under ``outputs``."""
     return Path(
         RUN_DIR_TEMPLATE.format(
-            outputs=outputs, task=task, approach=approach, scale_name=scale_name, seed=seed
+            outputs=outputs,
+            task=task_of(task, layout).label,
+            approach=approach,
+            scale_name=scale_name,
+            seed=seed,
         )
     )
 
@@ -141,6 +165,7 @@ def collect(
     approaches: Sequence[str],
     seeds: Sequence[int],
     scale_name: str,
+    layout: str | None = None,
 ) -> dict[tuple[str, str], Cell]:
     """``{(approach, task): Cell}`` from the finished runs under ``outputs``."""
     cells = {}
@@ -148,7 +173,9 @@ def collect(
         for task in tasks:
             cell = Cell(task, approach, tuple(seeds))
             for seed in seeds:
-                metrics = load_metrics(run_dir_for(outputs, task, approach, scale_name, seed))
+                metrics = load_metrics(
+                    run_dir_for(outputs, task, approach, scale_name, seed, layout)
+                )
                 if metrics is not None:
                     cell.runs[seed] = metrics
             cells[approach, task] = cell
@@ -193,13 +220,21 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
+def layout_of(metrics: dict) -> str:
+    """The layout mode a run used: ``fixed``, ``random``, ``-`` (Maze), or — for Wall runs from
+    before layout modes existed — a random layout per trajectory, evaluated on random layouts."""
+    if "layout" in metrics:
+        return metrics["layout"] or "-"
+    return "-" if metrics.get("task") == "maze" else "random (all layouts, before modes)"
+
+
 def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> list[list[str]]:
     """One row per task with the budget its finished runs used (distinct values listed)."""
     rows = []
     for task in tasks:
         runs = [m for (_, t), cell in cells.items() if t == task for m in cell.runs.values()]
         if not runs:
-            rows.append([TASK_LABELS.get(task, task), "0", *["-"] * 8])
+            rows.append([TASK_LABELS.get(task, task), "0", *["-"] * 9])
             continue
         budgets = [m.get("budget", {}) for m in runs]
         total = [
@@ -210,6 +245,7 @@ def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> lis
             [
                 TASK_LABELS.get(task, task),
                 str(len(runs)),
+                _distinct(layout_of(m) for m in runs),
                 _distinct(m.get("scale", "?") for m in runs),
                 _distinct(b.get("num_trajectories", "?") for b in budgets),
                 _distinct(b.get("encoder", "?") for b in budgets),
@@ -288,6 +324,7 @@ def render_markdown(
             [
                 "Task",
                 "runs",
+                "layout",
                 "scale",
                 "data (traj.)",
                 "encoder",
@@ -404,9 +441,10 @@ def write_table(
     seeds: Sequence[int],
     scale_name: str,
     command: str | None = None,
+    layout: str | None = None,
 ) -> tuple[Path, Path, dict[tuple[str, str], Cell]]:
     """Render ``results/table2.md`` and ``results/table2.png`` from the runs under ``outputs``."""
-    cells = collect(outputs, tasks, approaches, seeds, scale_name)
+    cells = collect(outputs, tasks, approaches, seeds, scale_name, layout)
     results = Path(results)
     md, png = results / "table2.md", results / "table2.png"
     text = render_markdown(cells, tasks, approaches, seeds, scale_name, command=command)

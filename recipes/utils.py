@@ -26,8 +26,10 @@ from torchrl_jepa.models import (
 )
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.mppi import MPPIPlanner
-from torchrl_jepa.tasks import task_from_config
+from torchrl_jepa.tasks import register_config_resolvers, task_from_config
 from torchrl_jepa.training import TrainConfig, WorldModelTrainer
+
+register_config_resolvers()  # ${task_attr:...} in the recipe's yaml
 
 ENCODER_WIDTHS = {"big": (32, 64, 128, 176), "small": (16, 32, 64, 32), "tiny": (8, 16, 16, 16)}
 

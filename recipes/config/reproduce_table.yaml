@@ -18,12 +18,15 @@ defaults:
   - override hydra/job_logging: stdout  # no log file in the launch directory
 
 tasks: [ws, wb, maze]
+# Wall layout mode of the runs (task.layout): null = the tasks' default (fixed: PLDM's layout);
+# random = a layout per trajectory, evaluated on held-out layouts. Maze has no modes.
+layout: null
 # Table 1 order
 approaches: [Contrastive, Regressive, pred_VCReg, pred_EMA, VF, VF_pred, VF_quasi, VF_quasi_pred, VF_VCReg, VF_VCReg_pred]
 seeds: 3  # seeds 0..seeds-1 (or an explicit list, e.g. [3,4])
 jobs: 2  # parallel runs of the joblib launcher (hydra.launcher.n_jobs)
 threads_per_job: null  # train.threads of each run; null: the launcher's (joblib: max(1, cores // jobs))
-outputs: outputs  # root of the run directories: <outputs>/<task>/<approach>/<scale>-seed<seed>
+outputs: outputs  # root of the run directories: <outputs>/<task>-<layout>/<approach>/<scale>-seed<seed>
 results: results  # where table2.md and table2.png go
 dry_run: false  # print the jobs and the exact commands, launch nothing, write nothing
 render_only: false  # only render the table from the runs already finished

@@ -55,9 +55,9 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
             "spearman_cross",
             "pearson_cross",
         }
-    probe = metrics["latent_probe"]
-    assert set(probe) == (
-        {"num_frames", "position_r2"} | ({"layout_r2"} if task != "maze" else set())
+    probe = metrics["latent_probe"]  # the layout is probed only where it varies
+    assert set(probe) == {"num_frames", "position_r2"} | (
+        {"layout_r2"} if metrics["layout"] == "random" else set()
     )
     assert all(v <= 1.0 for k, v in probe.items() if k.endswith("_r2"))
     assert set(metrics["seconds"]) >= {"data", "train", "eval", "value_quality", "plots"}
@@ -121,8 +121,11 @@ def test_maze_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
     )
     _check_outputs(run_dir, approach, "maze")
     config = metrics["config"]
-    assert config["task"]["in_channels"] == 3 and config["task"]["proprio_dim"] == 2
-    assert config["task"]["vcreg_over"] == "batch_time"
+    from torchrl_jepa.tasks import task_from_config
+
+    task = task_from_config(config["task"])
+    assert task.in_channels == 3 and task.proprio_dim == 2
+    assert config["train"]["vcreg_over"] == "batch_time"
     assert config["planner"]["preset"] == "maze"
 
 
@@ -283,5 +286,5 @@ def test_unknown_approach_or_task_and_wrong_dataset_fail_clearly(data_root, tmp_
     wb_cfg = _compose("scale=smoke", "task=wb", f"data.root={tmp_path}")
     make_dataset(wb_cfg, progress=False)
     dataset_path(wb_cfg).rename(dataset_path(cfg))
-    with pytest.raises(ValueError, match="is of preset 'wb', but task='ws'"):
+    with pytest.raises(ValueError, match="is of task 'wb' with layout mode 'fixed'.*asks for 'ws'"):
         make_dataset(cfg, progress=False)

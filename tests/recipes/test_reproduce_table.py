@@ -39,6 +39,7 @@ def fake_run(outputs, task, approach, seed, success, spearman=None, scale="cpu",
     run_dir.mkdir(parents=True, exist_ok=True)
     metrics = {
         "task": task,
+        "layout": None if task == "maze" else "fixed",
         "approach": approach,
         "scale": scale,
         "seed": seed,
@@ -113,8 +114,11 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     assert "| Approach | WB | Maze |" in text
     assert "6/18 runs finished" in text
     # the budget, from the runs' metrics
-    assert "| WB | 5 | cpu | 1000 | big | 2000 | 64 | 200 | K=500 H=64 I=1 replan every 2 |" in text
-    assert "| Maze | 1 | cpu | 1000 | big | 1000 | 64 | 80 |" in text
+    assert (
+        "| WB | 5 | fixed | cpu | 1000 | big | 2000 | 64 | 200 | K=500 H=64 I=1 replan every 2 |"
+        in text
+    )
+    assert "| Maze | 1 | - | cpu | 1000 | big | 1000 | 64 | 80 |" in text
     assert "1.0 h per run" in text
     assert "## Machine" in text and "CPU cores available" in text and "torch " in text
     assert cells["VF", "wb"].success == [0.5, 0.6, 0.7]
@@ -252,7 +256,10 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
     assert "to run: task=wb approach=VF_quasi seed=0" not in text
     for job in ["approach=VF_quasi seed=1", "approach=VF seed=0", "approach=pred_VCReg seed=2"]:
         assert f"to run: task=wb {job}" in text
-    assert f"dataset wb: {data}/wb-n16-len64-seed0 (missing: generated before the launch)" in text
+    assert (
+        f"dataset wb: {data}/wb-fixed-n16-len64-seed0 (missing: generated before the launch)"
+        in text
+    )
     commands = [line.strip() for line in text.splitlines() if "offline_vf_jepa.py -m" in line]
     assert len(commands) == 1
     assert commands[0].startswith(
@@ -260,7 +267,7 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
     )
     for part in [
         "task=wb approach=pred_VCReg,VF,VF_quasi seed=0,1,2 scale=smoke logger=none train.threads=1",
-        f"'run_dir={outputs}/${{task.name}}/${{approach.name}}/${{scale_name}}-seed${{seed}}'",
+        f"'run_dir={outputs}/${{task_attr:label}}/${{approach.name}}/${{scale_name}}-seed${{seed}}'",
         f"hydra.sweep.dir={outputs}/multirun/",
         "hydra/launcher=joblib hydra.launcher.n_jobs=2 hydra.launcher.batch_size=1",
         f"'eval.curve_steps=[]' data.root={data} eval.plots=false",
@@ -269,7 +276,7 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
     assert "(9 jobs, 8 to run, 1 finished, skipped by the recipe" in text
     assert "dry run: nothing launched" in text
     assert not data.exists() and not results.exists()
-    assert sorted(p.name for p in outputs.iterdir()) == ["wb"]  # no multirun dir either
+    assert sorted(p.name for p in outputs.iterdir()) == ["wb-fixed"]  # no multirun dir either
 
     # exact grouping, basic launcher: only the missing runs, 2 threads per run (2 cores here)
     out = _run([*common, "grouping=exact", "prepare_data=false", extra, "dry_run=true"])
