@@ -186,6 +186,7 @@ def make_planner(
         latent_dim=cfg.model.latent_dim,
         action_dim=task.action_dim,
         action_bound=task.action_bound,
+        predictor_dtype=torch.bfloat16 if cfg.planner.bf16 else None,
     )
     overrides = {
         k: cfg.planner[k]
@@ -196,8 +197,6 @@ def make_planner(
         env,
         cfg.planner.preset,
         seed=seed,
-        replan_every=cfg.eval.replan_every,
-        predictor_dtype=torch.bfloat16 if cfg.planner.bf16 else None,
         **overrides,
     )
 

@@ -105,10 +105,10 @@ def random_problems(e, seed=0, lo=wall.FREE_LO + 2, hi=wall.FREE_HI - 2):
 def test_presets_match_paper():
     assert set(PRESETS) == {"wall_ws", "wall_wb", "maze"}
     assert (WALL_WS.num_samples, WALL_WS.noise_sigma, WALL_WS.temperature) == (2000, 12.0, 0.005)
-    assert (WALL_WS.horizon, WALL_WS.episode_steps) == (96, 200)
-    assert (WALL_WB.num_samples, WALL_WB.horizon, WALL_WB.episode_steps) == (2000, 64, 64)
+    assert WALL_WS.horizon == 96
+    assert (WALL_WB.num_samples, WALL_WB.horizon) == (2000, 64)
     assert (MAZE.num_samples, MAZE.noise_sigma, MAZE.temperature) == (500, 5.0, 0.0025)
-    assert (MAZE.horizon, MAZE.episode_steps) == (100, 200)
+    assert MAZE.horizon == 100
     # noise_sigma is PLDM's variance in normalised action units -> std in env units
     assert WALL_WS.init_std == pytest.approx(math.sqrt(12) * 0.75)
     assert WALL_WB.init_std == pytest.approx(2 * WALL_WS.init_std)
@@ -490,8 +490,9 @@ def test_bf16_predictor_copy():
     torch.testing.assert_close(c16, c32, rtol=0.05, atol=0.05)
     assert pred.mlp[0].weight.dtype == torch.float32  # the original is untouched
     assert all(v.dtype == torch.float32 for v in env16.state_dict().values())
-    planner = MPPIPlanner(env32, num_samples=16, horizon=5, seed=0, predictor_dtype=torch.bfloat16)
+    env32.set_predictor_dtype(torch.bfloat16)  # the env owns its predictor's dtype
     assert env32.predictor_dtype == torch.bfloat16
+    planner = MPPIPlanner(env32, num_samples=16, horizon=5, seed=0)
     assert torch.isfinite(planner.plan(z, g)).all()
 
 

@@ -236,7 +236,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
         if t.ndim < 1 or t.shape[-1] != size:
             raise ValueError(f"{name} must have shape [..., {size}], got {_shape(t)}")
 
-    def _state_from_td(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def state_from_td(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         latent = td.get("latent", None)
         goal = td.get("goal_latent", None)
         if latent is None or goal is None:
@@ -266,7 +266,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
             shape = self.batch_size if tensordict is None else tensordict.batch_size
             out = self.state_spec.rand(shape)
         else:
-            self._state_from_td(tensordict)  # validates presence and shapes
+            self.state_from_td(tensordict)  # validates presence and shapes
             out = tensordict.select(*keys).clone()
         flag = torch.zeros((*out.batch_size, 1), dtype=torch.bool, device=self.device)
         out.set("done", flag)
@@ -274,7 +274,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        state, goal = self._state_from_td(tensordict)
+        state, goal = self.state_from_td(tensordict)
         action = tensordict.get("action")
         self._check_last("action", action, self.action_dim)
         nxt = self._predict(state, self.project_action(action))

@@ -90,9 +90,10 @@ class MPPIConfig:
         pad: how the shifted warm-start plan is padded: ``"zero"`` or ``"last"`` (repeat the
             last kept action).
         chunk_size: rows (problems × samples) imagined per chunk; 2000-4000 is best on CPU.
-        episode_steps: evaluation length for the MPC loop (informational, not used here).
-        replan_every: steps executed per plan in the MPC loop (informational; pass as ``shift``).
         name: preset name.
+
+    The episode length and the replanning period belong to the task and the MPC loop
+    (:class:`~torchrl_jepa.tasks.Task`, :func:`~torchrl_jepa.planners.mpc.evaluate`), not here.
     """
 
     num_samples: int = 200
@@ -110,8 +111,6 @@ class MPPIConfig:
     control_cost: bool = False
     pad: str = "zero"
     chunk_size: int = 4096
-    episode_steps: int | None = None
-    replan_every: int = 1
     name: str = "custom"
 
     def __post_init__(self) -> None:
@@ -120,10 +119,8 @@ class MPPIConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
 
-        for name in ("num_samples", "horizon", "iterations", "chunk_size", "replan_every"):
+        for name in ("num_samples", "horizon", "iterations", "chunk_size"):
             positive_int(name)
-        if self.episode_steps is not None:
-            positive_int("episode_steps")
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"temperature must be > 0, got {self.temperature!r}")
         if self.noise_sigma is not None and self.noise_std is not None:
@@ -171,7 +168,7 @@ class MPPIConfig:
         return dataclasses.replace(self, **changes)
 
 
-#: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96, 200 steps.
+#: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
 WALL_WS = MPPIConfig(
     name="wall_ws",
     num_samples=2000,
@@ -179,13 +176,10 @@ WALL_WS = MPPIConfig(
     temperature=0.005,
     noise_sigma=12.0,
     action_scale=0.75,
-    episode_steps=200,
-    replan_every=1,
 )
-#: Paper, Wall-WB: as WS with horizon 64 and 64 steps; actions twice as large (scale 1.5 px).
-WALL_WB = WALL_WS.replace(name="wall_wb", horizon=64, episode_steps=64, action_scale=1.5)
-#: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100, 200
-#: steps; PLDM replans every 4 steps in the maze.
+#: Paper, Wall-WB: as WS with horizon 64; actions twice as large (scale 1.5 px).
+WALL_WB = WALL_WS.replace(name="wall_wb", horizon=64, action_scale=1.5)
+#: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100.
 MAZE = MPPIConfig(
     name="maze",
     num_samples=500,
@@ -193,8 +187,6 @@ MAZE = MPPIConfig(
     temperature=0.0025,
     noise_sigma=5.0,
     action_scale=1.0,
-    episode_steps=200,
-    replan_every=4,
 )
 PRESETS: dict[str, MPPIConfig] = {c.name: c for c in (WALL_WS, WALL_WB, MAZE)}
 
@@ -276,8 +268,6 @@ class MPPIPlanner(MPCPlannerBase):
         plan_key: where :meth:`forward` writes the full mean plan ``[..., H, A]`` and reads the
             previous one for the warm start.
         shift: steps executed between two :meth:`forward` calls (1 for ``env.rollout``).
-        predictor_dtype: if given (e.g. ``torch.bfloat16``), switches the env to a planning copy
-            of the predictor in that dtype (:meth:`LatentGoalEnv.set_predictor_dtype`).
         **overrides: :class:`MPPIConfig` fields replacing those of ``config``.
 
     As a policy: ``planner(td)`` reads ``"latent"``, ``"goal_latent"`` (and ``"proprio"``) with
@@ -303,7 +293,6 @@ class MPPIPlanner(MPCPlannerBase):
         action_key: NestedKey = "action",
         plan_key: NestedKey = "plan",
         shift: int = 1,
-        predictor_dtype: torch.dtype | None = None,
         **overrides,
     ) -> None:
         if not callable(getattr(env, "imagine", None)):
@@ -316,8 +305,6 @@ class MPPIPlanner(MPCPlannerBase):
         if shift < 0:
             raise ValueError(f"shift must be >= 0, got {shift}")
         self.shift = int(shift)
-        if predictor_dtype is not None:
-            env.set_predictor_dtype(predictor_dtype)
         if generator is not None and seed is not None:
             raise ValueError("give seed or generator, not both")
         if generator is None:
@@ -476,7 +463,7 @@ class MPPIPlanner(MPCPlannerBase):
     # ------------------------------------------------------------------ TorchRL policy API
     def _plan_td(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         env = self.env
-        state, goal = env._state_from_td(td)
+        state, goal = env.state_from_td(td)
         batch = td.batch_size
         if state.shape[:-1] != batch or goal.shape[:-1] != batch:
             raise ValueError(
