@@ -23,28 +23,14 @@ holds success back.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parent
-sys.path.insert(0, str(ROOT))
-
-from utils import (  # noqa: E402
-    atomic_write_json,
-    make_dataset,
-    make_encode,
-    make_models,
-    make_planner,
-    make_trainer,
-    validate_config,
-)
-
-from torchrl_jepa.diagnostics import (  # noqa: E402
+from torchrl_jepa.diagnostics import (
     STATE_DIM,
     DiscountedValueCost,
     GeodesicCost,
@@ -52,40 +38,42 @@ from torchrl_jepa.diagnostics import (  # noqa: E402
     TrueWallDynamics,
     read_wall_state,
 )
-from torchrl_jepa.envs.latent import LatentGoalEnv  # noqa: E402
-from torchrl_jepa.metrics import wilson_interval  # noqa: E402
-from torchrl_jepa.planners.mpc import evaluate  # noqa: E402
-from torchrl_jepa.planners.mppi import MPPIPlanner  # noqa: E402
-from torchrl_jepa.tasks import WallTask, register_config_resolvers, task_from_config  # noqa: E402
-
-register_config_resolvers()
+from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.experiment import (
+    make_dataset,
+    make_encode,
+    make_models,
+    make_planner,
+    make_trainer,
+)
+from torchrl_jepa.experiment.run import load_run_config
+from torchrl_jepa.io import atomic_write_json
+from torchrl_jepa.metrics import wilson_interval
+from torchrl_jepa.planners.mpc import evaluate
+from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.tasks import WallTask
 
 
 def load_run(run_dir: Path):
-    """The run's config (recipe defaults + its overrides) and its trained trainer."""
-    from hydra import compose, initialize_config_dir
-
-    overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
-    with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
-        cfg = compose("offline_vf_jepa", overrides=overrides)
-    approach = validate_config(cfg)
-    models = make_models(cfg, approach)
-    trainer = make_trainer(cfg, approach, models)
+    """The run's validated config and its trained models and trainer."""
+    run = load_run_config(run_dir)
+    models = make_models(run)
+    trainer = make_trainer(run, models)
     ckpt = run_dir / "checkpoints" / "last.pt"
     trainer.load_state_dict(torch.load(ckpt, weights_only=False)["trainer"])
     if not trainer.done:
         raise SystemExit(f"{ckpt} is not a finished training ({trainer.global_step} steps)")
-    return cfg, approach, models, trainer
+    return run, models, trainer
 
 
-def oracle_planner(task: WallTask, cost, cfg, seed: int, **budget) -> MPPIPlanner:
+def oracle_planner(task: WallTask, cost, run, seed: int) -> MPPIPlanner:
     env = LatentGoalEnv(
         TrueWallDynamics(task.action_bound),
         cost,
         latent_dim=STATE_DIM,
         action_bound=task.action_bound,
     )
-    return MPPIPlanner(env, cfg.planner.preset, seed=seed, **budget)
+    return MPPIPlanner(env, run.planner.preset, seed=seed, **run.planner.overrides())
 
 
 def row(name: str, result, seconds: float, **extra) -> dict:
@@ -110,71 +98,66 @@ def ladder(
     grid_step: float,
     fp32: bool,
 ) -> list[dict]:
-    cfg, approach, models, trainer = load_run(run_dir)
-    task = task_from_config(cfg.task)
+    run, models, trainer = load_run(run_dir)
+    task = run.task
     if not isinstance(task, WallTask):
         raise SystemExit(f"the ladder needs Wall ground truth; {run_dir} is a {task.name} run")
-    torch.set_num_threads(cfg.train.threads)
-    episodes = episodes or cfg.eval.episodes
-    run_budget = {
-        k: cfg.planner[k] for k in ("num_samples", "horizon", "iterations") if cfg.planner[k]
-    }
-    common = dict(episodes=episodes, seed=cfg.eval.seed, chunk=cfg.eval.chunk)
-    replan = cfg.eval.replan_every
-    encode = make_encode(models.encoder, cfg.train.bf16)
+    torch.set_num_threads(run.train.threads)
+    replan = run.eval.replan_every
+    common = dict(episodes=episodes or run.eval.episodes, seed=run.eval.seed, chunk=run.eval.chunk)
+    encode = make_encode(models.encoder, run.train.bf16)
     distance = models.planning_distance
     gamma = trainer.value_gamma or 0.98
-    step_length = make_dataset(cfg, progress=False).meta["action_norm_mean"]
+    step_length = make_dataset(run, progress=False).meta["action_norm_mean"]
     table = LearnedDistanceTable(encode, distance, grid_step=grid_step)
     rows = []
 
-    def run(name, planner, encoder, replan_every=replan, **extra):
+    def measure(name, planner, encoder, replan_every=replan, **extra):
         tic = time.perf_counter()
         result = evaluate(task, encoder, planner, replan_every=replan_every, **common)
         rows.append(row(name, result, time.perf_counter() - tic, **extra))
         print(f"{name:<58} success {rows[-1]['success']:.3f}  ({rows[-1]['seconds']:.0f} s)")
 
-    budget = f"K={cfg.planner.num_samples} H={cfg.planner.horizon} replan {replan}"
-    run(
+    p = make_planner(run, models.predictor, distance, seed=run.seed).config
+    budget = f"K={p.num_samples} H={p.horizon} replan {replan}"
+    measure(
         f"(a) true dynamics + true geodesic [{budget}]",
-        oracle_planner(task, GeodesicCost(), cfg, cfg.seed, **run_budget),
+        oracle_planner(task, GeodesicCost(), run, run.seed),
         read_wall_state,
     )
-    run(
+    measure(
         f"(b) true dynamics + optimal value, gamma {gamma} [{budget}]",
-        oracle_planner(task, DiscountedValueCost(gamma, step_length), cfg, cfg.seed, **run_budget),
+        oracle_planner(task, DiscountedValueCost(gamma, step_length), run, run.seed),
         read_wall_state,
     )
-    problems = task.evaluation_problems(1, cfg.eval.seed)
+    problems = task.evaluation_problems(1, run.eval.seed)
     exactness = table.interpolation_error(problems.goal[0], tuple(problems.layouts[0].tolist()))
-    run(
+    measure(
         f"(c) true dynamics + learned distance [{budget}]",
-        oracle_planner(task, table, cfg, cfg.seed, **run_budget),
+        oracle_planner(task, table, run, run.seed),
         read_wall_state,
         table_error=exactness,
         grid_step=grid_step,
     )
-    run(
+    measure(
         f"(d) learned predictor + learned distance [{budget}]",
-        make_planner(cfg, models.predictor, distance, seed=cfg.seed),
+        make_planner(run, models.predictor, distance, seed=run.seed),
         encode,
     )
     for k, every in budgets:
-        cfg_k = OmegaConf.merge(
-            cfg, {"planner": {"num_samples": k}, "eval": {"replan_every": every}}
-        )
-        run(
-            f"(d) learned model, K={k} H={cfg.planner.horizon} replan {every}",
-            make_planner(cfg_k, models.predictor, distance, seed=cfg.seed),
+        run_k = dataclasses.replace(run, planner=dataclasses.replace(run.planner, num_samples=k))
+        measure(
+            f"(d) learned model, K={k} H={p.horizon} replan {every}",
+            make_planner(run_k, models.predictor, distance, seed=run.seed),
             encode,
             replan_every=every,
             num_samples=k,
         )
-    if fp32 and cfg.planner.bf16:
-        cfg_32 = OmegaConf.merge(cfg, {"planner": {"bf16": False}})
-        run(
+    if fp32 and run.planner.bf16:
+        run_32 = dataclasses.replace(run, planner=dataclasses.replace(run.planner, bf16=False))
+        measure(
             f"(d) learned model, fp32 imagined states [{budget}]",
-            make_planner(cfg_32, models.predictor, distance, seed=cfg.seed),
+            make_planner(run_32, models.predictor, distance, seed=run.seed),
             encode,
         )
     return rows

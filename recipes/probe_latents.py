@@ -12,31 +12,21 @@ in ``metrics.json``.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parent
-sys.path.insert(0, str(ROOT))
-
-from offline_vf_jepa import latent_probe  # noqa: E402
-from utils import make_dataset, make_encode, make_models, validate_config  # noqa: E402
+from torchrl_jepa.experiment import latent_probe, make_dataset, make_encode, make_models
+from torchrl_jepa.experiment.run import load_run_config
 
 
 def probe_run(run_dir: Path) -> dict:
-    from hydra import compose, initialize_config_dir
-
-    overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
-    with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
-        cfg = compose("offline_vf_jepa", overrides=overrides)
-    approach = validate_config(cfg)
-    models = make_models(cfg, approach)
+    run = load_run_config(run_dir)
+    models = make_models(run)
     state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
     models.encoder.load_state_dict(state["trainer"]["encoder"])
-    encode = make_encode(models.encoder, cfg.train.bf16)
-    return latent_probe(cfg, encode, make_dataset(cfg, progress=False))
+    encode = make_encode(models.encoder, run.train.bf16)
+    return latent_probe(run, encode, make_dataset(run, progress=False))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -42,13 +42,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from torchrl_jepa.tasks import register_config_resolvers  # noqa: E402
-
-register_config_resolvers()
-
-from table import (  # noqa: E402
+from torchrl_jepa.experiment.table import (
     APPROACH_ORDER,
     HYDRA_RUN_DIR,
     TASK_ORDER,
@@ -56,6 +50,9 @@ from table import (  # noqa: E402
     run_dir_for,
     write_table,
 )
+from torchrl_jepa.tasks import register_config_resolvers
+
+register_config_resolvers()
 
 RECIPE = Path(__file__).resolve().parent / "offline_vf_jepa.py"
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -300,20 +297,19 @@ def recipe_config(task: str, approach: str, scale: str, extra: Sequence[str]) ->
 def prepare_datasets(pending: Sequence[Job], scale: str, extra: Sequence[str], dry_run: bool):
     """Validate each task's config and generate its dataset if missing, one task at a time, so
     that parallel runs never generate (and replace) the same dataset concurrently."""
-    from utils import dataset_path, make_dataset, validate_config
+    from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
 
     for task in dict.fromkeys(job.task for job in pending):
         approach = next(job.approach for job in pending if job.task == task)
-        cfg = recipe_config(task, approach, scale, extra)
-        validate_config(cfg)
-        path = dataset_path(cfg).resolve()
+        run = load_config(recipe_config(task, approach, scale, extra))
+        path = dataset_path(run).resolve()
         if path.exists():
             print(f"dataset {task}: {path} (present)")
         elif dry_run:
             print(f"dataset {task}: {path} (missing: generated before the launch)")
         else:
             print(f"dataset {task}: generating {path}", flush=True)
-            make_dataset(cfg)
+            make_dataset(run)
 
 
 def move_invalid_metrics(
@@ -350,6 +346,8 @@ def main(cfg: DictConfig) -> None:
 
     jobs = all_jobs(tasks, approaches, seeds)
     layout = cfg.layout
+    if layout:  # every run (and its dataset) of the table in this Wall layout mode
+        extra = [f"task.layout={layout}", *extra]
     pending = pending_jobs(tasks, approaches, seeds, outputs, scale_name, layout)
     print(
         f"Table 2 at scale={scale} (run dirs {outputs}/<task>-<layout>/<approach>/{scale_name}-seed<seed>):"
@@ -371,7 +369,7 @@ def main(cfg: DictConfig) -> None:
                 threads=threads,
                 logger=logger,
                 launcher=launcher_overrides(launcher),
-                extra=[*([f"task.layout={layout}"] if layout else []), *extra],
+                extra=extra,
                 sweep_dir=outputs / "multirun" / f"{stamp}-{i}",
             )
             for i, group in enumerate(groups)

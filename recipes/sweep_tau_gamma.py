@@ -57,13 +57,15 @@ def prepare_dataset(name: str, scale: str) -> Path:
     """Generate the sweep's dataset once, before parallel jobs could race to write it."""
     from hydra import compose, initialize_config_dir
 
-    sys.path.insert(0, str(ROOT))
-    from utils import dataset_path, make_dataset
+    from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
+    from torchrl_jepa.tasks import register_config_resolvers
 
+    register_config_resolvers()
     with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
         cfg = compose("offline_vf_jepa", overrides=[f"+sweep={name}", f"scale={scale}"])
-    make_dataset(cfg)
-    return dataset_path(cfg)
+    run = load_config(cfg)
+    make_dataset(run)
+    return dataset_path(run)
 
 
 def multirun_command(name: str, args: argparse.Namespace) -> list[str]:

@@ -252,17 +252,21 @@ def test_training_length_curve(approach, data_root, tmp_path):
         ("train.steps=-3", "train.steps must be >= 0, got -3"),
         ("train.expectile=1.2", r"train.expectile must lie in \(0, 1\), got 1.2"),
         ("train.gamma=0", r"train.gamma must lie in \(0, 1\), got 0"),
-        ("model.encoder=huge", "model.encoder='huge'"),
+        ("model.encoder=huge", "model.encoder must be one of .*got 'huge'"),
+        ("planner.num_samples=0", "planner.num_samples must be >= 1, got 0"),
+        ("eval.chunk=0", "eval.chunk must be >= 1, got 0"),
+        ("train.schedule=linear", "train.schedule must be one of"),
+        ("task.layout=sometimes", "task: layout mode must be one of"),
         ("eval.episodes=0", "eval.episodes must be >= 1, got 0"),
         ("eval.curve_steps=[2,0]", r"eval.curve_steps must be positive integers, got \[0\]"),
     ],
 )
 def test_bad_config_values_fail_before_any_work(override, message, tmp_path):
-    from utils import validate_config
+    from torchrl_jepa.experiment import load_config
 
     cfg = _compose("scale=smoke", override, f"run_dir={tmp_path}", f"data.root={tmp_path / 'data'}")
     with pytest.raises(ValueError, match=message):
-        validate_config(cfg)
+        load_config(cfg)
     assert not (tmp_path / "data").exists()
 
 
@@ -280,10 +284,10 @@ def test_unknown_approach_or_task_and_wrong_dataset_fail_clearly(data_root, tmp_
             and "Available options" in result.stderr
         )
     # a cached dataset of the wrong task
-    from utils import dataset_path, make_dataset
+    from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
 
-    cfg = _compose("scale=smoke", "task=ws", f"data.root={tmp_path}")
-    wb_cfg = _compose("scale=smoke", "task=wb", f"data.root={tmp_path}")
+    cfg = load_config(_compose("scale=smoke", "task=ws", f"data.root={tmp_path}"))
+    wb_cfg = load_config(_compose("scale=smoke", "task=wb", f"data.root={tmp_path}"))
     make_dataset(wb_cfg, progress=False)
     dataset_path(wb_cfg).rename(dataset_path(cfg))
     with pytest.raises(ValueError, match="is of task 'wb' with layout mode 'fixed'.*asks for 'ws'"):

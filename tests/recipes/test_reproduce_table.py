@@ -18,7 +18,9 @@ CONFIG_DIR = str(ROOT / "recipes" / "config")
 sys.path.insert(0, str(ROOT / "recipes"))
 
 import reproduce_table as rt  # noqa: E402
-from table import (  # noqa: E402
+
+from torchrl_jepa.approaches import APPROACHES  # noqa: E402
+from torchrl_jepa.experiment.table import (  # noqa: E402
     APPROACH_ORDER,
     PAPER_TABLE2,
     collect,
@@ -27,8 +29,6 @@ from table import (  # noqa: E402
     run_dir_for,
     write_table,
 )
-
-from torchrl_jepa.approaches import APPROACHES  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -127,7 +127,7 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
 
 
 def test_cell_formats_and_an_empty_table(tmp_path):
-    from table import Cell, render_markdown
+    from torchrl_jepa.experiment.table import Cell, render_markdown
 
     cells = collect(tmp_path, ["ws"], ["VF"], [0, 1], "cpu")
     text = render_markdown(cells, ["ws"], ["VF"], [0, 1], "cpu", machine="test machine")

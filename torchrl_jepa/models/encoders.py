@@ -39,6 +39,7 @@ __all__ = [
 ENCODER_SIZES: dict[str, tuple[int, ...]] = {
     "big": (32, 64, 128, 176),
     "small": (16, 32, 64, 32),
+    "tiny": (8, 16, 16, 16),  # smoke runs and tests
 }
 
 

@@ -1,8 +1,8 @@
 """Table 2 of the paper from finished runs of ``recipes/offline_vf_jepa.py``: Markdown and PNG.
 
-Importable without hydra or torch (the tests render tables from fake runs)::
+The tests render tables from fake runs::
 
-    from table import collect, write_table
+    from torchrl_jepa.experiment.table import collect, write_table
     cells = collect("outputs", ["wb"], ["VF_quasi", "VF"], seeds=[0, 1, 2], scale_name="cpu")
 
 A run counts only when its ``metrics.json`` exists and parses (:func:`finished`); a cell without
@@ -20,13 +20,13 @@ import os
 import platform
 import statistics
 import sys
-import uuid
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from torchrl_jepa.io import atomic_write_bytes
 from torchrl_jepa.tasks import Task, get_task
 
 # Table 1 order (the same as torchrl_jepa.approaches.APPROACHES; a test checks it).
@@ -415,22 +415,6 @@ def render_png(
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     return buf.getvalue()
-
-
-# ------------------------------------------------------------------------------------ files
-def atomic_write_bytes(path: str | os.PathLike, payload: bytes) -> None:
-    """Write ``payload`` to ``path`` through a temporary file and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def write_table(

@@ -1,0 +1,59 @@
+"""The main recipe's building blocks (``recipes/offline_vf_jepa.py`` reads top to bottom on them):
+validated config groups, builders, the run directory's lifecycle and the report."""
+
+from torchrl_jepa.experiment.build import (
+    Models,
+    dataset_path,
+    make_dataset,
+    make_encode,
+    make_models,
+    make_planner,
+    make_sampler,
+    make_trainer,
+)
+from torchrl_jepa.experiment.config import (
+    DataConfig,
+    EvalConfig,
+    ModelConfig,
+    PlannerConfig,
+    RunConfig,
+    load_config,
+)
+from torchrl_jepa.experiment.report import (
+    curve_point,
+    latent_probe,
+    run_metrics,
+    run_mpc,
+    save_plots,
+    summary,
+    value_quality,
+)
+from torchrl_jepa.experiment.run import RunDir, Stopwatch, TrainingLoop, make_loggers
+
+__all__ = [
+    "DataConfig",
+    "EvalConfig",
+    "ModelConfig",
+    "Models",
+    "PlannerConfig",
+    "RunConfig",
+    "RunDir",
+    "Stopwatch",
+    "TrainingLoop",
+    "curve_point",
+    "dataset_path",
+    "latent_probe",
+    "load_config",
+    "make_dataset",
+    "make_encode",
+    "make_loggers",
+    "make_models",
+    "make_planner",
+    "make_sampler",
+    "make_trainer",
+    "run_metrics",
+    "run_mpc",
+    "save_plots",
+    "summary",
+    "value_quality",
+]

@@ -1,0 +1,130 @@
+"""Builders of a run, from its validated :class:`~torchrl_jepa.experiment.config.RunConfig`,
+through the library's own factories (``make_encoder``, ``make_distance``, the trainer, the
+planner)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from torchrl_jepa.data import OfflineDataset, load_dataset, save_dataset
+from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.experiment.config import RunConfig
+from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
+from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.training import WindowSampler, WorldModelTrainer
+
+
+def dataset_path(run: RunConfig) -> Path:
+    d = run.data
+    return Path(d.root) / run.task.dataset_name(d.num_trajectories, d.length, d.seed)
+
+
+def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
+    """Load the task's dataset, generating and caching it first if it is missing; a cache of
+    another task or layout mode is refused (:meth:`~torchrl_jepa.tasks.Task.check_meta`)."""
+    task, d, path = run.task, run.data, dataset_path(run)
+    if not path.exists():
+        data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
+        save_dataset(data, meta, path)
+    dataset = load_dataset(path)
+    task.check_meta(dataset.meta, path)
+    return dataset
+
+
+@dataclass
+class Models:
+    """The networks of a run. ``planning_encoder`` and ``latent_map`` exist for two-level
+    approaches only (their planning distance is ``d(h(z), h(z_g))``)."""
+
+    encoder: nn.Module
+    predictor: nn.Module
+    value_distance: nn.Module | None
+    planning_distance: nn.Module
+    planning_encoder: nn.Module | None = None
+    latent_map: nn.Module | None = None
+
+
+def make_models(run: RunConfig) -> Models:
+    """The encoder(s), predictor, value distance of L_VF and planning distance of the approach."""
+    m, task, approach = run.model, run.task, run.approach
+    d = m.latent_dim
+
+    def encoder() -> nn.Module:
+        return make_encoder(m.encoder, task.in_channels, task.proprio_dim, d)
+
+    value_distance = None
+    if approach.value_distance == "iqe":
+        value_distance = make_distance("iqe", d, dim_per_component=m.iqe_dim_per_component)
+    elif approach.value_distance is not None:
+        value_distance = make_distance(approach.value_distance, d)
+    if approach.planning_distance == "squared":
+        planning_distance = make_distance("squared", d)
+    else:
+        planning_distance = value_distance or make_distance("euclidean", d)
+    models = Models(
+        encoder=encoder(),
+        predictor=Predictor(d, task.action_dim, m.predictor_hidden, residual=m.predictor_residual),
+        value_distance=value_distance,
+        planning_distance=planning_distance,
+    )
+    if approach.two_level:
+        models.planning_encoder = encoder()
+        hidden = m.latent_map_hidden
+        models.latent_map = nn.Sequential(nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, d))
+        models.planning_distance = MappedDistance(models.latent_map, value_distance)
+    return models
+
+
+def make_trainer(run: RunConfig, models: Models) -> WorldModelTrainer:
+    return WorldModelTrainer(
+        run.approach,
+        models.encoder,
+        models.predictor,
+        models.value_distance,
+        run.train,
+        planning_encoder=models.planning_encoder,
+        latent_map=models.latent_map,
+    )
+
+
+def make_sampler(
+    run: RunConfig, trainer: WorldModelTrainer, dataset: OfflineDataset, generator: torch.Generator
+) -> WindowSampler:
+    """Windows of frames (latents in frozen-encoder phases), trajectory goals if configured."""
+    t = run.train
+    return WindowSampler(
+        trainer, dataset, t.batch_size, t.slice_len, generator=generator, bf16=t.bf16
+    )
+
+
+def make_encode(encoder: nn.Module, bf16: bool):
+    """``(pixels[, velocity]) -> z`` in eval mode, bf16 autocast on CPU when asked (latents come
+    out float32)."""
+    encoder.eval()
+
+    def encode(pixels: torch.Tensor, *proprio: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return encoder(pixels, *proprio)
+
+    return encode
+
+
+def make_planner(
+    run: RunConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int
+) -> MPPIPlanner:
+    """MPPI over the learned model wrapped as a :class:`LatentGoalEnv` (the task's action
+    bound; bf16 imagined states if ``planner.bf16``)."""
+    predictor.eval()
+    env = LatentGoalEnv(
+        predictor,
+        planning_distance,
+        latent_dim=run.model.latent_dim,
+        action_dim=run.task.action_dim,
+        action_bound=run.task.action_bound,
+        predictor_dtype=torch.bfloat16 if run.planner.bf16 else None,
+    )
+    return MPPIPlanner(env, run.planner.preset, seed=seed, **run.planner.overrides())

@@ -1,0 +1,175 @@
+"""The recipe's config groups as dataclasses, validated together before any work.
+
+Each yaml group of ``recipes/config/offline_vf_jepa.yaml`` maps 1:1 onto one dataclass here
+(``train`` onto :class:`~torchrl_jepa.training.TrainConfig`, ``task`` onto the
+:class:`~torchrl_jepa.tasks.Task` registry); :func:`load_config` builds them all and raises one
+``ValueError`` that names the full key (``planner.num_samples must be >= 1, got 0``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from torchrl_jepa.approaches import Approach, get_approach
+from torchrl_jepa.models.encoders import ENCODER_SIZES
+from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
+from torchrl_jepa.tasks import Task, task_from_config
+from torchrl_jepa.training import TrainConfig
+
+
+def _at_least(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be >= {low}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """``data``: the offline dataset (cached under ``root``, generated when missing)."""
+
+    root: str = "datasets"
+    seed: int = 0
+    num_trajectories: int = 1000
+    length: int = 64  # actions per trajectory
+    workers: int = 2  # Maze rendering processes
+
+    def __post_init__(self):
+        _at_least("num_trajectories", self.num_trajectories, 2)
+        _at_least("length", self.length, 1)
+        _at_least("workers", self.workers, 0)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """``model``: encoder size, latent size, predictor MLP, IQE shape, two-level map."""
+
+    encoder: str = "small"
+    latent_dim: int = 512
+    predictor_hidden: tuple[int, ...] = (1024, 512)
+    predictor_residual: bool = True
+    iqe_dim_per_component: int = 8
+    latent_map_hidden: int = 1024
+
+    def __post_init__(self):
+        if self.encoder not in ENCODER_SIZES:
+            raise ValueError(
+                f"encoder must be one of {sorted(ENCODER_SIZES)}, got {self.encoder!r}"
+            )
+        _at_least("latent_dim", self.latent_dim, 1)
+        _at_least("iqe_dim_per_component", self.iqe_dim_per_component, 1)
+        _at_least("latent_map_hidden", self.latent_map_hidden, 1)
+        object.__setattr__(self, "predictor_hidden", tuple(self.predictor_hidden))
+        for width in self.predictor_hidden:
+            _at_least("predictor_hidden (each width)", width, 1)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """``planner``: the MPPI preset and the fields that override it (None: the preset's)."""
+
+    preset: str = "wall_wb"
+    num_samples: int | None = None
+    horizon: int | None = None
+    iterations: int | None = None
+    bf16: bool = True
+
+    def __post_init__(self):
+        if self.preset not in PLANNER_PRESETS:
+            raise ValueError(
+                f"preset must be one of {sorted(PLANNER_PRESETS)}, got {self.preset!r}"
+            )
+        for name in ("num_samples", "horizon", "iterations"):
+            if getattr(self, name) is not None:
+                _at_least(name, getattr(self, name), 1)
+
+    def overrides(self) -> dict[str, int]:
+        """The :class:`~torchrl_jepa.planners.mppi.MPPIConfig` fields this config sets."""
+        fields = ("num_samples", "horizon", "iterations")
+        return {k: getattr(self, k) for k in fields if getattr(self, k) is not None}
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """``eval``: closed-loop MPC, value quality, probes, plots and the training-length curve."""
+
+    seed: int = 1_000_003
+    episodes: int = 50
+    replan_every: int = 1
+    chunk: int = 50
+    value_pairs: int = 2000
+    probe_frames: int = 3000
+    plots: bool = True
+    curve_steps: tuple[int, ...] = ()
+    curve_episodes: int = 50
+
+    def __post_init__(self):
+        for name in ("episodes", "replan_every", "chunk", "curve_episodes"):
+            _at_least(name, getattr(self, name), 1)
+        _at_least("value_pairs", self.value_pairs, 2)
+        _at_least("probe_frames", self.probe_frames, 0)
+        object.__setattr__(self, "curve_steps", tuple(self.curve_steps))
+        bad = [
+            s for s in self.curve_steps if isinstance(s, bool) or not isinstance(s, int) or s < 1
+        ]
+        if bad:
+            raise ValueError(f"curve_steps must be positive integers, got {bad}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every group of one run, validated."""
+
+    task: Task
+    approach: Approach
+    data: DataConfig
+    model: ModelConfig
+    train: TrainConfig
+    planner: PlannerConfig
+    eval: EvalConfig
+    seed: int = 0
+
+
+def _group(name: str, cls: type, values: dict[str, Any]):
+    """``cls(**values)``, with errors naming the full key ``name.field``."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{name} has no key(s) {unknown}; valid: {sorted(known)}")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}.{err}") from None
+
+
+def load_config(cfg: Any) -> RunConfig:
+    """Build and validate every group of a recipe config (a DictConfig or a plain dict)."""
+    from omegaconf import DictConfig, OmegaConf
+
+    raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    try:
+        task = task_from_config(raw["task"])
+    except ValueError as err:
+        raise ValueError(f"task: {err}") from None
+    try:
+        approach = get_approach(raw["approach"]["name"])
+    except (KeyError, ValueError) as err:
+        raise ValueError(f"approach: {err}") from None
+    data = _group("data", DataConfig, raw["data"])
+    train = _group("train", TrainConfig, raw["train"])
+    if not 2 <= train.slice_len <= data.length + 1:
+        raise ValueError(
+            f"train.slice_len must lie in [2, data.length + 1 = {data.length + 1}], got {train.slice_len}"
+        )
+    return RunConfig(
+        task=task,
+        approach=approach,
+        data=data,
+        model=_group("model", ModelConfig, raw["model"]),
+        train=train,
+        planner=_group("planner", PlannerConfig, raw["planner"]),
+        eval=_group("eval", EvalConfig, raw["eval"]),
+        seed=int(raw.get("seed", 0)),
+    )

@@ -1,0 +1,188 @@
+"""A run directory's lifecycle: finished-run check, resume, checkpoints, logging and the
+training-length curve points taken during training.
+
+Layout of a run directory::
+
+    RUN_DIR/
+      metrics.json          # written last: its presence marks a finished run
+      checkpoints/last.pt   # trainer + sampler RNG + training seconds + curve points
+      logs/                 # torchrl CSV logger (and wandb, offline by default)
+      plots/*.png
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_jepa.io import atomic_torch_save, atomic_write_json
+from torchrl_jepa.training import WorldModelTrainer
+
+
+class RunDir:
+    """One run's directory (see the module doc).
+
+    Args:
+        path: the run directory (created).
+        resume: continue from ``checkpoints/last.pt`` and report a finished run instead of
+            redoing it.
+        force: redo a finished run (its checkpoint still resumes training when ``resume``).
+    """
+
+    def __init__(self, path: str | Path, resume: bool = True, force: bool = False) -> None:
+        self.path = Path(path)
+        self.resume, self.force = bool(resume), bool(force)
+        (self.path / "checkpoints").mkdir(parents=True, exist_ok=True)
+        self.metrics_path = self.path / "metrics.json"
+        self.checkpoint_path = self.path / "checkpoints" / "last.pt"
+        self.curve: list[dict] = []  # training-length curve points, kept in the checkpoint
+        self.train_seconds_before = 0.0  # training time of earlier processes (resumed runs)
+
+    def finished_metrics(self) -> dict | None:
+        """The metrics of a finished run to report instead of redoing it (None: run it)."""
+        if not (self.metrics_path.exists() and self.resume and not self.force):
+            return None
+        try:
+            metrics = json.loads(self.metrics_path.read_text())
+            metrics["mpc"], metrics["budget"]  # noqa: B018 - the fields a report needs
+            return metrics
+        except (json.JSONDecodeError, KeyError, TypeError):  # not a finished run: redo its end
+            print(f"{self.metrics_path} is unreadable; finishing the run again from its checkpoint")
+            return None
+
+    def restore(self, trainer: WorldModelTrainer, sampler_rng: torch.Generator) -> None:
+        """Load the last checkpoint into ``trainer`` and ``sampler_rng`` (if resuming)."""
+        if not (self.resume and self.checkpoint_path.exists()):
+            return
+        state = torch.load(self.checkpoint_path, weights_only=False)
+        trainer.load_state_dict(state["trainer"])
+        sampler_rng.set_state(state["sampler_rng"])
+        self.train_seconds_before = state["train_seconds"]
+        self.curve = state.get("curve", [])
+        print(
+            f"resuming from {self.checkpoint_path} at step {trainer.global_step}/{trainer.total_steps}"
+        )
+
+    def save_checkpoint(
+        self, trainer: WorldModelTrainer, sampler_rng: torch.Generator, train_seconds: float
+    ) -> None:
+        state = {
+            "trainer": trainer.state_dict(),
+            "sampler_rng": sampler_rng.get_state(),
+            "train_seconds": train_seconds,
+            "curve": self.curve,
+        }
+        atomic_torch_save(state, self.checkpoint_path)
+
+    def write_metrics(self, metrics: dict[str, Any]) -> None:
+        atomic_write_json(self.metrics_path, metrics)
+
+
+class TrainingLoop:
+    """``trainer.fit``'s ``on_step``: logs every 10 steps, checkpoints every
+    ``checkpoint_every`` steps, takes curve points at ``curve_steps`` of each phase (with
+    ``snapshot(trainer, step_metrics) -> point``), and keeps the training clock without them.
+
+    Args:
+        run_dir: where checkpoints and curve points go.
+        sampler_rng: the window sampler's generator (checkpointed).
+        loggers: torchrl loggers.
+        checkpoint_every: steps between checkpoints.
+        curve_steps: steps of each phase at which to call ``snapshot``.
+        snapshot: the curve-point evaluation.
+    """
+
+    def __init__(
+        self,
+        run_dir: RunDir,
+        sampler_rng: torch.Generator,
+        loggers: list,
+        checkpoint_every: int,
+        curve_steps: tuple[int, ...] = (),
+        snapshot: Callable[[WorldModelTrainer, dict], dict] | None = None,
+    ) -> None:
+        self.run_dir, self.sampler_rng, self.loggers = run_dir, sampler_rng, loggers
+        self.checkpoint_every, self.curve_steps = checkpoint_every, set(curve_steps)
+        self.snapshot = snapshot
+        self._start = time.perf_counter()
+        self._curve_seconds = 0.0  # spent on curve points in this process: not training time
+
+    def train_seconds(self) -> float:
+        elapsed = time.perf_counter() - self._start - self._curve_seconds
+        return self.run_dir.train_seconds_before + elapsed
+
+    def checkpoint(self, trainer: WorldModelTrainer) -> float:
+        """Save a checkpoint; returns the training seconds so far."""
+        seconds = self.train_seconds()
+        self.run_dir.save_checkpoint(trainer, self.sampler_rng, seconds)
+        return seconds
+
+    def __call__(self, trainer: WorldModelTrainer, step_metrics: dict[str, float]) -> None:
+        step = trainer.global_step
+        if step % 10 == 0 or trainer.done:
+            for logger in self.loggers:
+                logger.log_metrics({f"train/{k}": v for k, v in step_metrics.items()}, step)
+        phase_start = sum(p.steps for p in trainer.phases[: int(step_metrics["phase"])])
+        if step - phase_start in self.curve_steps and not trainer.done and self.snapshot:
+            point = self.snapshot(trainer, step_metrics)
+            self.run_dir.curve.append(point)
+            self._curve_seconds += point["seconds"]
+            self.checkpoint(trainer)  # the point is never recomputed after a resume
+        elif step % self.checkpoint_every == 0 and not trainer.done:
+            self.checkpoint(trainer)
+
+
+def load_run_config(run_dir: str | Path, config_dir: str | Path | None = None):
+    """The :class:`~torchrl_jepa.experiment.config.RunConfig` of an existing run directory: the
+    recipe's config (``recipes/config`` beside the package, or ``config_dir``) composed with the
+    run's overrides (``hydra/overrides.yaml``)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from torchrl_jepa.experiment.config import load_config
+    from torchrl_jepa.tasks import register_config_resolvers
+
+    register_config_resolvers()
+    run_dir = Path(run_dir)
+    config_dir = Path(config_dir or Path(__file__).resolve().parents[2] / "recipes" / "config")
+    overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
+    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+        return load_config(compose("offline_vf_jepa", overrides=overrides))
+
+
+class Stopwatch(dict):
+    """``seconds = Stopwatch(); with seconds("data"): ...`` accumulates wall-clock per name."""
+
+    def __call__(self, name: str):
+        watch = self
+
+        class _Lap:
+            def __enter__(self):
+                self.tic = time.perf_counter()
+
+            def __exit__(self, *exc):
+                watch[name] = watch.get(name, 0.0) + time.perf_counter() - self.tic
+
+        return _Lap()
+
+
+def make_loggers(name: str, run_dir: Path, backend: str, hparams: dict, wandb: dict) -> list:
+    """torchrl.record loggers: CSV (``backend`` csv or wandb) and wandb (offline by default)."""
+    from torchrl.record.loggers import get_logger
+
+    loggers = []
+    if backend in ("wandb", "csv"):
+        loggers.append(get_logger("csv", logger_name=str(run_dir / "logs"), experiment_name=name))
+    if backend == "wandb":
+        kwargs = {**wandb, "dir": str(run_dir), "id": name.replace(".", "_"), "resume": "allow"}
+        loggers.append(
+            get_logger("wandb", logger_name=str(run_dir), experiment_name=name, wandb_kwargs=kwargs)
+        )
+    for logger in loggers:
+        logger.log_hparams(hparams)
+    return loggers
