@@ -352,7 +352,7 @@ class MazeTask(Task):
         )
 
 
-def _wall(name: str, episode_length: int, replan_every: int = 1) -> Callable[..., Task]:
+def _wall(name: str, replan_every: int = 1) -> Callable[..., Task]:
     def make(**options: Any) -> Task:
         preset = wall.get_preset(name)
         task = WallTask(
@@ -360,7 +360,7 @@ def _wall(name: str, episode_length: int, replan_every: int = 1) -> Callable[...
             in_channels=2,
             proprio_dim=0,
             action_bound=preset.max_norm,
-            episode_length=episode_length,
+            episode_length=preset.episode_length,
             data_length=64,
             planner_preset=f"wall_{name}",
             vcreg_over="batch",
@@ -374,14 +374,14 @@ def _wall(name: str, episode_length: int, replan_every: int = 1) -> Callable[...
 
 
 def _maze(**options: Any) -> Task:
-    from torchrl_jepa.envs.maze_env import MAX_SPEED
+    from torchrl_jepa.envs.maze_env import EPISODE_LENGTH, MAX_SPEED
 
     task = MazeTask(
         name="maze",
         in_channels=3,
         proprio_dim=2,
         action_bound=MAX_SPEED,
-        episode_length=200,
+        episode_length=EPISODE_LENGTH,
         data_length=100,
         planner_preset="maze",
         vcreg_over="batch_time",
@@ -393,8 +393,8 @@ def _maze(**options: Any) -> Task:
 
 
 TASKS: dict[str, Callable[..., Task]] = {
-    "ws": _wall("ws", episode_length=200),
-    "wb": _wall("wb", episode_length=64),
+    "ws": _wall("ws"),  # the action bound and episode length are the preset's (envs/wall.py)
+    "wb": _wall("wb"),
     "maze": _maze,
 }
 

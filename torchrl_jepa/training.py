@@ -33,12 +33,10 @@ from torchrl_jepa.objectives import (
     ValueDistanceLoss,
     VCRegLoss,
 )
+from torchrl_jepa.objectives.inverse_dynamics import InverseDynamicsLoss
+from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 
-# the paper's value-loss hyperparameters per distance (appendix "Experiment settings")
-VALUE_DEFAULTS = {
-    "euclidean": {"gamma": 0.98, "expectile": 0.80},
-    "iqe": {"gamma": 0.93, "expectile": 0.60},
-}
+VALUE_DEFAULTS = PAPER_HYPERPARAMETERS  # the paper's γ, τ per distance
 
 
 @dataclass
@@ -71,6 +69,10 @@ class TrainConfig:
     vcreg_std_coeff: float | None = None  # None: VCRegLoss's defaults (PLDM's Wall values)
     vcreg_cov_coeff: float | None = None
     vcreg_over: str = "batch"
+    vcreg_std_t_coeff: float = 0.0  # PLDM's std over time (Wall 0.24535); 0: off
+    vcreg_sim_t_coeff: float = 0.0  # PLDM's temporal smoothness (Wall 0.74242); 0: off
+    idm_coeff: float = 0.0  # PLDM's inverse-dynamics term (Wall 1.072), fixed random head; 0: off
+    idm_action_scale: float = 1.0  # actions are divided by it for the IDM target
     contrastive_temperature: float = 1.0
     teacher_forcing: bool = False
     checkpoint_every: int = 100  # the recipe's checkpoint period (steps)
@@ -259,7 +261,20 @@ class WorldModelTrainer:
         if "vcreg" in a.encoder_losses:
             coeffs = {"std_coeff": cfg.vcreg_std_coeff, "cov_coeff": cfg.vcreg_cov_coeff}
             coeffs = {k: v for k, v in coeffs.items() if v is not None}
-            losses["vcreg"] = VCRegLoss(encoder, over=cfg.vcreg_over, **coeffs)
+            losses["vcreg"] = VCRegLoss(
+                encoder,
+                over=cfg.vcreg_over,
+                std_t_coeff=cfg.vcreg_std_t_coeff,
+                sim_t_coeff=cfg.vcreg_sim_t_coeff,
+                **coeffs,
+            )
+        if cfg.idm_coeff > 0:
+            losses["idm"] = InverseDynamicsLoss(
+                encoder,
+                encoder.latent_dim,
+                coeff=cfg.idm_coeff,
+                action_scale=cfg.idm_action_scale,
+            )
         if "contrastive" in a.encoder_losses:
             losses["contrastive"] = ContrastiveLoss(
                 encoder, temperature=cfg.contrastive_temperature

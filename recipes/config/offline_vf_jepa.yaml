@@ -57,6 +57,12 @@ train:  # maps 1:1 onto torchrl_jepa.training.TrainConfig (tests/recipes check i
   vcreg_std_coeff: null  # null: VCRegLoss's defaults (PLDM's Wall values)
   vcreg_cov_coeff: null
   vcreg_over: ${task_attr:vcreg_over}  # batch (Wall) | batch_time (Maze)
+  # PLDM's extra terms (0: off; PLDM's Wall values 0.24535, 0.74242, 1.072): VCReg's std over
+  # time and temporal smoothness, and an inverse-dynamics head (fixed, random, as PLDM's)
+  vcreg_std_t_coeff: 0.0
+  vcreg_sim_t_coeff: 0.0
+  idm_coeff: 0.0
+  idm_action_scale: ${task_attr:action_bound}  # IDM targets are a_t / this
   contrastive_temperature: 1.0
   teacher_forcing: false
   checkpoint_every: 100

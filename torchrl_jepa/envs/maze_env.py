@@ -42,6 +42,7 @@ __all__ = ["MazeBatchEnv", "MazeEnv", "maze_info_reader", "to_pixel"]
 
 IMAGE_SIZE = 64
 MAX_SPEED = 5.0
+EPISODE_LENGTH = 200  # time limit of an evaluation episode (PLDM, the paper)
 
 #: Reads ``position``, ``goal_position`` and ``is_success`` from the info dict (as for Wall).
 maze_info_reader = wall_info_reader
@@ -89,7 +90,7 @@ class MazeEnv(gym.Env):
     def __init__(
         self,
         layout=None,
-        episode_length: int = 200,
+        episode_length: int = EPISODE_LENGTH,
         substeps: int = 4,
         max_speed: float = MAX_SPEED,
         success_threshold: float = 0.5,
@@ -283,7 +284,7 @@ class MazeBatchEnv(EnvBase):
     def __init__(
         self,
         layouts,
-        episode_length: int = 200,
+        episode_length: int = EPISODE_LENGTH,
         substeps: int = 4,
         success_threshold: float = 0.5,
         seed: int | None = None,

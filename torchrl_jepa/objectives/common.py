@@ -16,9 +16,12 @@ The encoder is held through ``convert_to_functional`` so ``encoder_params`` are 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictParams
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
@@ -48,12 +51,30 @@ def reduce(loss: torch.Tensor, reduction: str) -> torch.Tensor:
     return loss
 
 
+@dataclass
+class WindowKeys:
+    """The tensordict keys every window loss reads (``loss.set_keys(name=key)``); each loss's
+    ``_AcceptedKeys`` extends it with its own.
+
+    Attributes:
+        pixels (NestedKey): uint8 (or float in [0, 255]) frames ``[B, T+1, C, H, W]``, the
+            encoder input. Defaults to ``"pixels"``.
+        proprio (NestedKey): proprioceptive input ``[B, T+1, P]``, read only when the encoder has
+            ``proprio_dim > 0`` (the Maze velocity). Defaults to ``"velocity"``.
+        latent (NestedKey): optional precomputed online latents ``[B, T+1, D]`` (with gradient),
+            used instead of encoding ``pixels``. Defaults to ``"latent"``.
+    """
+
+    pixels: NestedKey = "pixels"
+    proprio: NestedKey = "velocity"
+    latent: NestedKey = "latent"
+
+
 class WindowLoss(LossModule):
     """Base of the losses that encode ``[B, T+1]`` windows with a (possibly shared) encoder.
 
     Subclasses call :meth:`_init_encoder` and read latents with :meth:`online_latents` /
-    :meth:`target_latents`. Their ``_AcceptedKeys`` must define ``pixels``, ``proprio`` and
-    ``latent``.
+    :meth:`target_latents`. Their ``_AcceptedKeys`` extend :class:`WindowKeys`.
     """
 
     encoder: nn.Module

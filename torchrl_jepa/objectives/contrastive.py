@@ -15,7 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_jepa.objectives.common import WindowLoss, check_reduction, reduce
+from torchrl_jepa.objectives.common import WindowKeys, WindowLoss, check_reduction, reduce
 
 __all__ = ["ContrastiveLoss"]
 
@@ -104,7 +104,7 @@ class ContrastiveLoss(WindowLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(WindowKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using
@@ -122,9 +122,6 @@ class ContrastiveLoss(WindowLoss):
                 Defaults to ``"step"``.
         """
 
-        pixels: NestedKey = "pixels"
-        proprio: NestedKey = "velocity"
-        latent: NestedKey = "latent"
         episode: NestedKey = "episode"
         step: NestedKey = "step"
 

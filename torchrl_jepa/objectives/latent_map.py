@@ -13,10 +13,9 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_jepa.objectives.common import WindowLoss, check_reduction, reduce
+from torchrl_jepa.objectives.common import WindowKeys, WindowLoss, check_reduction, reduce
 
 __all__ = ["LatentMapLoss"]
 
@@ -50,7 +49,7 @@ class LatentMapLoss(WindowLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(WindowKeys):
         """Configurable tensordict keys (``.set_keys(...)``).
 
         Attributes:
@@ -60,10 +59,6 @@ class LatentMapLoss(WindowLoss):
             latent (NestedKey): optional precomputed E_1 latents ``[B, T+1, D_1]``. Defaults
                 to ``"latent"``.
         """
-
-        pixels: NestedKey = "pixels"
-        proprio: NestedKey = "velocity"
-        latent: NestedKey = "latent"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys

@@ -24,7 +24,7 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_jepa.objectives.common import WindowLoss, check_reduction, reduce
+from torchrl_jepa.objectives.common import WindowKeys, WindowLoss, check_reduction, reduce
 
 __all__ = ["JEPAPredictionLoss"]
 
@@ -133,7 +133,7 @@ class JEPAPredictionLoss(WindowLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(WindowKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using '.set_keys(key_name=key_value)'
@@ -148,9 +148,6 @@ class JEPAPredictionLoss(WindowLoss):
             action (NestedKey): the actions ``[B, T+1, A]``. Defaults to ``"action"``.
         """
 
-        pixels: NestedKey = "pixels"
-        proprio: NestedKey = "velocity"
-        latent: NestedKey = "latent"
         action: NestedKey = "action"
 
     default_keys = _AcceptedKeys

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_jepa.objectives.common import WindowLoss, check_reduction, reduce
+from torchrl_jepa.objectives.common import WindowKeys, WindowLoss, check_reduction, reduce
 
 __all__ = ["RegressiveLoss", "safe_norm"]
 
@@ -81,7 +80,7 @@ class RegressiveLoss(WindowLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(WindowKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using
@@ -95,10 +94,6 @@ class RegressiveLoss(WindowLoss):
             latent (NestedKey): optional precomputed online latents ``[B, T+1, D]`` used instead
                 of encoding ``pixels``. Defaults to ``"latent"``.
         """
-
-        pixels: NestedKey = "pixels"
-        proprio: NestedKey = "velocity"
-        latent: NestedKey = "latent"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys

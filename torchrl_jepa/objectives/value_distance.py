@@ -17,9 +17,23 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
 from torchrl_jepa.models.distances import EuclideanDistance, make_distance
-from torchrl_jepa.objectives.common import WindowLoss, check_open_unit, check_reduction, reduce
+from torchrl_jepa.objectives.common import (
+    WindowKeys,
+    WindowLoss,
+    check_open_unit,
+    check_reduction,
+    reduce,
+)
 
-__all__ = ["ValueDistanceLoss"]
+__all__ = ["PAPER_HYPERPARAMETERS", "ValueDistanceLoss"]
+
+#: The paper's value-loss hyperparameters per distance (appendix "Experiment settings"): the
+#: defaults of :class:`ValueDistanceLoss` (Euclidean, VF) and :meth:`ValueDistanceLoss.quasi`
+#: (IQE, VF_quasi), and of the trainer when ``gamma``/``expectile`` are None.
+PAPER_HYPERPARAMETERS = {
+    "euclidean": {"gamma": 0.98, "expectile": 0.80},
+    "iqe": {"gamma": 0.93, "expectile": 0.60},
+}
 
 
 def _at_least_float32(z: Tensor) -> Tensor:
@@ -140,7 +154,7 @@ class ValueDistanceLoss(WindowLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(WindowKeys):
         """Configurable tensordict keys (``loss.set_keys(name=key)``).
 
         Attributes:
@@ -160,9 +174,6 @@ class ValueDistanceLoss(WindowLoss):
                 ``"goal"``.
         """
 
-        pixels: NestedKey = "pixels"
-        proprio: NestedKey = "velocity"
-        latent: NestedKey = "latent"
         episode: NestedKey = "episode"
         step: NestedKey = "step"
         goal: NestedKey = "goal"
@@ -185,8 +196,8 @@ class ValueDistanceLoss(WindowLoss):
         encoder: nn.Module,
         distance: nn.Module,
         *,
-        gamma: float = 0.98,
-        expectile: float = 0.8,
+        gamma: float = PAPER_HYPERPARAMETERS["euclidean"]["gamma"],
+        expectile: float = PAPER_HYPERPARAMETERS["euclidean"]["expectile"],
         num_random_goals: int = 16,
         use_last_state_goal: bool = True,
         target_encoder: bool = True,
@@ -226,8 +237,8 @@ class ValueDistanceLoss(WindowLoss):
         encoder: nn.Module,
         latent_dim: int | None = None,
         *,
-        gamma: float = 0.93,
-        expectile: float = 0.6,
+        gamma: float = PAPER_HYPERPARAMETERS["iqe"]["gamma"],
+        expectile: float = PAPER_HYPERPARAMETERS["iqe"]["expectile"],
         num_components: int | None = None,
         dim_per_component: int | None = None,
         alpha_init: float = -1.0,

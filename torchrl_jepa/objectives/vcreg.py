@@ -14,12 +14,11 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_jepa.objectives.common import WindowLoss, check_reduction, reduce
+from torchrl_jepa.objectives.common import WindowKeys, WindowLoss, check_reduction, reduce
 
-__all__ = ["VCRegLoss", "vcreg_terms"]
+__all__ = ["VCRegLoss", "temporal_terms", "vcreg_terms"]
 
 OVER = ("batch", "batch_time")
 COV_NORMALIZATIONS = ("dim", "dim_pairs")
@@ -27,6 +26,28 @@ COV_NORMALIZATIONS = ("dim", "dim_pairs")
 #: PLDM's Wall coefficients (config ``wall seqlen17_3M``): std 3.0, cov 6.9238.
 WALL_STD_COEFF = 3.0
 WALL_COV_COEFF = 6.9238
+#: PLDM's Wall coefficients of its terms over time (same config): std_t 0.24535, sim_t 0.74242.
+WALL_STD_T_COEFF = 0.24535
+WALL_SIM_T_COEFF = 0.74242
+
+
+def temporal_terms(z: torch.Tensor, eps: float = 1e-4) -> tuple[torch.Tensor, torch.Tensor]:
+    """PLDM's VCReg terms over time of latents ``z [B, T+1, D]`` (float32), as scalars:
+
+    * ``std_t``: per window, the std over frames ``1..T`` of each dim, ``mean relu(1 - std)``
+      over windows and dims (each window must move through latent space);
+    * ``sim_t``: temporal smoothness, the mean squared step ``(z_{t+1} - z_t)^2`` over windows,
+      steps and dims.
+    """
+    if z.ndim != 3 or z.shape[1] < 3:
+        raise ValueError(f"the terms over time need latents [B, T+1 >= 3, D], got {list(z.shape)}")
+    with torch.autocast(device_type=z.device.type, enabled=False):
+        z = z.float()
+        later = z[:, 1:]
+        var = later.var(dim=1)  # [B, D], unbiased over the T frames
+        std_t = torch.relu(1.0 - torch.sqrt(var + eps)).mean()
+        sim_t = (z[:, 1:] - z[:, :-1]).pow(2).mean()
+    return std_t, sim_t
 
 
 def vcreg_terms(
@@ -119,12 +140,17 @@ class VCRegLoss(WindowLoss):
         cov_normalization (str): ``"dim_pairs"`` (default): ``sum_{i != j} C_ij^2 / (D (D - 1))``
             as PLDM's ``adjust_cov``, which the default (PLDM) coefficients were tuned with;
             ``"dim"``: ``/ D`` as in VICReg (for ``D = 512``, 511x stronger).
+        std_t_coeff (float): weight of PLDM's std over time (:func:`temporal_terms`); 0
+            (default) leaves it out. PLDM's Wall value: ``WALL_STD_T_COEFF`` = 0.24535.
+        sim_t_coeff (float): weight of PLDM's temporal smoothness; 0 (default) leaves it out.
+            PLDM's Wall value: ``WALL_SIM_T_COEFF`` = 0.74242.
         reduction (str, optional): how the per-frame terms (``over="batch"``) are combined:
             ``"mean"`` (default) over frames, ``"sum"``, or ``"none"`` (shape ``[T+1]``). With
             ``over="batch_time"`` there is a single term and the three coincide.
 
     Returns a TensorDict with ``loss_vcreg_std`` and ``loss_vcreg_cov`` (each already multiplied
-    by its coefficient) and the detached diagnostic ``latent_std`` (per-dim std, without
+    by its coefficient; ``loss_vcreg_std_t`` and ``loss_vcreg_sim_t`` too when their
+    coefficients are > 0) and the detached diagnostic ``latent_std`` (per-dim std, without
     ``eps``, along the same axes as the regulariser, averaged over dims and frames).
 
     Examples:
@@ -144,7 +170,7 @@ class VCRegLoss(WindowLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(WindowKeys):
         """Maintains default values for all configurable tensordict keys.
 
         This class defines which tensordict keys can be set using '.set_keys(key_name=key_value)'
@@ -157,10 +183,6 @@ class VCRegLoss(WindowLoss):
             latent (NestedKey): precomputed online latents ``[B, T+1, D]``, used instead of
                 encoding when present. Defaults to ``"latent"``.
         """
-
-        pixels: NestedKey = "pixels"
-        proprio: NestedKey = "velocity"
-        latent: NestedKey = "latent"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -181,6 +203,8 @@ class VCRegLoss(WindowLoss):
         cov_coeff: float = WALL_COV_COEFF,
         over: str = "batch",
         cov_normalization: str = "dim_pairs",
+        std_t_coeff: float = 0.0,
+        sim_t_coeff: float = 0.0,
         reduction: str | None = None,
     ) -> None:
         if over not in OVER:
@@ -193,6 +217,8 @@ class VCRegLoss(WindowLoss):
         self._init_encoder(encoder, target=False)
         self.std_coeff = _check_coeff("std_coeff", std_coeff)
         self.cov_coeff = _check_coeff("cov_coeff", cov_coeff)
+        self.std_t_coeff = _check_coeff("std_t_coeff", std_t_coeff)
+        self.sim_t_coeff = _check_coeff("sim_t_coeff", sim_t_coeff)
         self.over = over
         self.cov_normalization = cov_normalization
         self.reduction = check_reduction(reduction)
@@ -214,5 +240,11 @@ class VCRegLoss(WindowLoss):
             },
             batch_size=[],
         )
+        if self.std_t_coeff > 0 or self.sim_t_coeff > 0:
+            std_t, sim_t = temporal_terms(z, self.eps)
+            if self.std_t_coeff > 0:
+                out["loss_vcreg_std_t"] = self.std_t_coeff * std_t
+            if self.sim_t_coeff > 0:
+                out["loss_vcreg_sim_t"] = self.sim_t_coeff * sim_t
         self._clear_weakrefs(tensordict, out, "encoder_params")
         return out
