@@ -87,13 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         + (f" ({m['layout_mode']} layout)" if m.get("layout_mode") else "")
         + f" written to {ds.path}\n"
         f"  trajectories      {m['num_trajectories']} x {m['frames_per_trajectory']} frames = {m['num_frames']} frames\n"
-        + (
-            f"  crossing the wall {m['crossing_count']} ({m['crossing_fraction']:.1%})\n"
-            f"  action norm       mean {m['action_norm_mean']:.3f}, std {m['action_norm_std']:.3f}, max {m['action_max_norm']}\n"
-            if m["task"] == "wall"
-            else f"  layouts           {len(m['layouts'])}; cells visited per trajectory {m['mean_cells_per_trajectory']:.2f}\n"
-            f"  action norm       mean {m['action_norm_mean']:.3f}, max {m['action_norm_max']:.3f}; mean speed {m['speed_mean']:.3f}\n"
-        )
+        + get_task(args.task, layout=args.layout).describe_dataset(m)
         + f"  size on disk      {_dir_size(ds.path) / 2**20:.1f} MiB\n"
         f"  time              {seconds:.1f} s ({m['num_frames'] / seconds:,.0f} frames/s end to end)"
     )

@@ -117,6 +117,23 @@ class Task:
         """Offline trajectories (a flat TensorDict) and their ``meta.json`` fields."""
         raise NotImplementedError
 
+    def _meta(self, data, stats: dict, seed: int, generator: str, **fields: Any) -> dict:
+        """The ``meta.json`` fields of a generated dataset."""
+        return {
+            **fields,
+            "preset": self.name,
+            "seed": seed,
+            **stats,
+            "action_max_norm": self.action_bound,
+            "action_dim": self.action_dim,
+            "pixel_shape": list(data["pixels"].shape[1:]),
+            "generator": generator,
+        }
+
+    def describe_dataset(self, meta: dict[str, Any]) -> str:
+        """Task-specific summary lines of a generated dataset's ``meta`` (the CLI prints them)."""
+        return ""
+
     def check_meta(self, meta: dict[str, Any], path: str | os.PathLike) -> None:
         """Raise ``ValueError`` if a dataset's ``meta`` was not generated for this task."""
         found = (meta.get("preset"), meta.get("layout_mode", ""))
@@ -203,18 +220,15 @@ class WallTask(Task):
             progress=progress,
             layouts=self.layouts("train"),
         )
-        meta = {
-            "task": "wall",
-            "preset": self.name,
-            "layout_mode": self.layout,
-            "seed": seed,
-            **stats,
-            "action_max_norm": self.action_bound,
-            "action_dim": self.action_dim,
-            "pixel_shape": list(data["pixels"].shape[1:]),
-            "generator": "heading random walk, von Mises kappa=5, door-anchored crossing half",
-        }
-        return data, meta
+        generator = "heading random walk, von Mises kappa=5, door-anchored crossing half"
+        return data, self._meta(data, stats, seed, generator, task="wall", layout_mode=self.layout)
+
+    def describe_dataset(self, meta):
+        return (
+            f"  crossing the wall {meta['crossing_count']} ({meta['crossing_fraction']:.1%})\n"
+            f"  action norm       mean {meta['action_norm_mean']:.3f}, std"
+            f" {meta['action_norm_std']:.3f}, max {meta['action_max_norm']}\n"
+        )
 
     def evaluation_problems(self, episodes: int, seed: int) -> Problems:
         """Starts and goals in opposite rooms of the evaluation layouts, from ``seed``."""
@@ -284,17 +298,16 @@ class MazeTask(Task):
             workers=workers,
             progress=progress,
         )
-        meta = {
-            "task": "maze",
-            "preset": self.name,
-            "seed": seed,
-            **stats,
-            "action_max_norm": self.action_bound,
-            "action_dim": self.action_dim,
-            "pixel_shape": list(data["pixels"].shape[1:]),
-            "generator": "i.i.d. target velocities, uniform angle, norm ~ U[0, 5), 5 train layouts",
-        }
-        return data, meta
+        generator = "i.i.d. target velocities, uniform angle, norm ~ U[0, 5), 5 train layouts"
+        return data, self._meta(data, stats, seed, generator, task="maze")
+
+    def describe_dataset(self, meta):
+        return (
+            f"  layouts           {len(meta['layouts'])}; cells visited per trajectory"
+            f" {meta['mean_cells_per_trajectory']:.2f}\n"
+            f"  action norm       mean {meta['action_norm_mean']:.3f}, max"
+            f" {meta['action_norm_max']:.3f}; mean speed {meta['speed_mean']:.3f}\n"
+        )
 
     def evaluation_problems(self, episodes: int, seed: int) -> Problems:
         """Episode ``i`` uses evaluation layout ``i mod num_eval_layouts`` (never a training

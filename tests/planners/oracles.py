@@ -3,6 +3,7 @@
 import torch
 from torch import nn
 
+from torchrl_jepa.diagnostics import segment_clear as visible  # the library's own test
 from torchrl_jepa.envs import wall
 
 WB = wall.PRESETS["wb"].max_norm
@@ -21,31 +22,6 @@ class FreeDynamics(nn.Module):
 
     def forward(self, z, a):
         return z + wall.clip_action_norm(a, self.max_norm)
-
-
-def visible(p, x, layouts, eps=1e-4):
-    """bool [...]: the segment p -> x avoids both wall pieces (float layouts [..., 2]).
-
-    Within the wall's x band ``[wall_x - 1.5, wall_x + 1.5]`` the segment's y must stay inside the
-    door opening ``(door_y - 4.5, door_y + 4.5)``; faces and corners may be grazed (``eps``).
-    """
-    wx, dy = layouts[..., 0], layouts[..., 1]
-    half_w, half_d = wall.WALL_THICKNESS / 2, wall.DOOR_HEIGHT / 2
-    lo = torch.maximum(torch.minimum(p[..., 0], x[..., 0]), wx - half_w + eps)
-    hi = torch.minimum(torch.maximum(p[..., 0], x[..., 0]), wx + half_w - eps)
-    dx, dyv = x[..., 0] - p[..., 0], x[..., 1] - p[..., 1]
-    vert = dx.abs() < 1e-9
-    sdx = torch.where(vert, torch.ones_like(dx), dx)
-    y1 = torch.where(
-        vert, torch.minimum(p[..., 1], x[..., 1]), p[..., 1] + (lo - p[..., 0]) / sdx * dyv
-    )
-    y2 = torch.where(
-        vert, torch.maximum(p[..., 1], x[..., 1]), p[..., 1] + (hi - p[..., 0]) / sdx * dyv
-    )
-    in_door = (torch.minimum(y1, y2) > dy - half_d - eps) & (
-        torch.maximum(y1, y2) < dy + half_d + eps
-    )
-    return (lo > hi) | in_door
 
 
 class WallDynamics(nn.Module):

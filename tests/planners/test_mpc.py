@@ -4,6 +4,7 @@ import pytest
 import torch
 from oracles import GeodesicDistance, PositionDistance, WallDynamics
 
+from torchrl_jepa.diagnostics import read_wall_state
 from torchrl_jepa.envs import wall
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.planners.mpc import evaluate
@@ -26,22 +27,7 @@ def _one_thread():
     torch.set_num_threads(threads)
 
 
-def oracle_encode(pixels: torch.Tensor) -> torch.Tensor:
-    """Pixels -> (x, y, wall_x, door_y, geodesic from each door corner to this position)."""
-    blob, walls = pixels[:, 0].float(), pixels[:, 1]
-    grid = torch.arange(64, dtype=torch.float32)
-    mass = blob.sum((1, 2))
-    pos = torch.stack([(blob.sum(1) * grid).sum(1) / mass, (blob.sum(2) * grid).sum(1) / mass], -1)
-    inner = walls[:, 1:-1, 1:-1] > 0
-    wall_x = inner.any(1).float().argmax(1) + 2  # first wall column (inner index + 1) + 1
-    door_y = (
-        (~inner[torch.arange(len(pixels)), :, wall_x - 1]).float().argmax(1)
-        + 1
-        + wall.DOOR_HEIGHT // 2
-    )
-    layouts = torch.stack([wall_x, door_y], -1)
-    c2p = wall.geodesic_distance(wall.door_corners(layouts), pos[:, None], layouts[:, None])
-    return torch.cat([pos, layouts.float(), c2p], -1)
+oracle_encode = read_wall_state  # pixels -> (x, y, wall_x, door_y, corner-to-position geodesics)
 
 
 def _planner(distance, seed=0):

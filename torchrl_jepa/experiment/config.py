@@ -148,11 +148,11 @@ def load_config(cfg: Any) -> RunConfig:
     """Build and validate every group of a recipe config (a DictConfig or a plain dict)."""
     from omegaconf import DictConfig, OmegaConf
 
-    raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-    try:
-        task = task_from_config(raw["task"])
+    try:  # first: the other groups' ${task_attr:...} interpolations read the task
+        task = task_from_config(cfg["task"])
     except ValueError as err:
         raise ValueError(f"task: {err}") from None
+    raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     try:
         approach = get_approach(raw["approach"]["name"])
     except (KeyError, ValueError) as err:

@@ -13,6 +13,7 @@ from torchrl_jepa.experiment.build import make_encode, make_planner
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.metrics import linear_probe_r2
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
+from torchrl_jepa.tasks import get_task
 from torchrl_jepa.training import WorldModelTrainer
 
 
@@ -148,7 +149,7 @@ def summary(metrics: dict, run_dir: Path) -> str:
     m, b = metrics["mpc"], metrics["budget"]
     vq = metrics.get("value_quality", {})
     layout = f", {metrics['layout']} layout" if metrics.get("layout") else ""
-    unit = "cells" if metrics["task"] == "maze" else "px"
+    unit = get_task(metrics["task"]).distance_unit
     steps = m["mean_steps_to_success"]
     probe = metrics.get("latent_probe", {})
     lines = [

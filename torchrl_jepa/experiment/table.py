@@ -225,7 +225,8 @@ def layout_of(metrics: dict) -> str:
     before layout modes existed — a random layout per trajectory, evaluated on random layouts."""
     if "layout" in metrics:
         return metrics["layout"] or "-"
-    return "-" if metrics.get("task") == "maze" else "random (all layouts, before modes)"
+    has_modes = "layout" in {f.name for f in dataclasses.fields(task_of(metrics.get("task", "wb")))}
+    return "random (all layouts, before modes)" if has_modes else "-"
 
 
 def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> list[list[str]]:

@@ -105,18 +105,10 @@ class ContrastiveLoss(WindowLoss):
 
     @dataclass
     class _AcceptedKeys(WindowKeys):
-        """Maintains default values for all configurable tensordict keys.
-
-        This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
+        """Configurable tensordict keys (``loss.set_keys(name=key)``): those of
+        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``), and
 
         Attributes:
-            pixels (NestedKey): uint8 (or float in [0, 255]) frames ``[B, T+1, C, H, W]``.
-                Defaults to ``"pixels"``.
-            proprio (NestedKey): proprioceptive input ``[B, T+1, P]``, read only when the encoder
-                has ``proprio_dim > 0``. Defaults to ``"velocity"``.
-            latent (NestedKey): optional precomputed online latents ``[B, T+1, D]`` used instead
-                of encoding ``pixels``. Defaults to ``"latent"``.
             episode (NestedKey): long trajectory index ``[B, T+1]``. Defaults to ``"episode"``.
             step (NestedKey): long time index within the trajectory ``[B, T+1]``.
                 Defaults to ``"step"``.

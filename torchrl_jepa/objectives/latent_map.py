@@ -50,14 +50,8 @@ class LatentMapLoss(WindowLoss):
 
     @dataclass
     class _AcceptedKeys(WindowKeys):
-        """Configurable tensordict keys (``.set_keys(...)``).
-
-        Attributes:
-            pixels (NestedKey): frames ``[B, T+1, C, H, W]``. Defaults to ``"pixels"``.
-            proprio (NestedKey): proprioception ``[B, T+1, P]`` when the encoders take it.
-                Defaults to ``"velocity"``.
-            latent (NestedKey): optional precomputed E_1 latents ``[B, T+1, D_1]``. Defaults
-                to ``"latent"``.
+        """Configurable tensordict keys (``loss.set_keys(name=key)``): those of
+        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``).
         """
 
     tensor_keys: _AcceptedKeys

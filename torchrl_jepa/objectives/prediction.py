@@ -134,17 +134,10 @@ class JEPAPredictionLoss(WindowLoss):
 
     @dataclass
     class _AcceptedKeys(WindowKeys):
-        """Maintains default values for all configurable tensordict keys.
-
-        This class defines which tensordict keys can be set using '.set_keys(key_name=key_value)'
-        and their default values.
+        """Configurable tensordict keys (``loss.set_keys(name=key)``): those of
+        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``), and
 
         Attributes:
-            pixels (NestedKey): the frames ``[B, T+1, ...]``. Defaults to ``"pixels"``.
-            proprio (NestedKey): the proprioceptive input, read only when the encoder has
-                ``proprio_dim > 0``. Defaults to ``"velocity"``.
-            latent (NestedKey): precomputed online latents ``[B, T+1, D]``, used instead of
-                encoding when present. Defaults to ``"latent"``.
             action (NestedKey): the actions ``[B, T+1, A]``. Defaults to ``"action"``.
         """
 

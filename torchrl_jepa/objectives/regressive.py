@@ -81,18 +81,8 @@ class RegressiveLoss(WindowLoss):
 
     @dataclass
     class _AcceptedKeys(WindowKeys):
-        """Maintains default values for all configurable tensordict keys.
-
-        This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
-
-        Attributes:
-            pixels (NestedKey): uint8 (or float in [0, 255]) frames ``[B, T+1, C, H, W]``.
-                Defaults to ``"pixels"``.
-            proprio (NestedKey): proprioceptive input ``[B, T+1, P]``, read only when the encoder
-                has ``proprio_dim > 0``. Defaults to ``"velocity"``.
-            latent (NestedKey): optional precomputed online latents ``[B, T+1, D]`` used instead
-                of encoding ``pixels``. Defaults to ``"latent"``.
+        """Configurable tensordict keys (``loss.set_keys(name=key)``): those of
+        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``).
         """
 
     tensor_keys: _AcceptedKeys

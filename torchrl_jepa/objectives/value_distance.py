@@ -155,16 +155,10 @@ class ValueDistanceLoss(WindowLoss):
 
     @dataclass
     class _AcceptedKeys(WindowKeys):
-        """Configurable tensordict keys (``loss.set_keys(name=key)``).
+        """Configurable tensordict keys (``loss.set_keys(name=key)``): those of
+        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``), and
 
         Attributes:
-            pixels (NestedKey): uint8 (or float in [0, 255]) frames ``[B, T+1, C, H, W]``, the
-                encoder input; also used for the target latents. Defaults to ``"pixels"``.
-            proprio (NestedKey): proprioceptive input ``[B, T+1, P]``, read only when the encoder
-                has ``proprio_dim > 0`` (the Maze velocity). Defaults to ``"velocity"``.
-            latent (NestedKey): optional precomputed online latents ``[B, T+1, D]`` (with
-                gradient), used instead of encoding ``pixels`` for ``V_θ``. Defaults to
-                ``"latent"``.
             episode (NestedKey): integer episode id ``[B, T+1]``, with ``step`` the identity of a
                 state for the ``s == g`` indicator. Defaults to ``"episode"``.
             step (NestedKey): integer time index within the episode ``[B, T+1]``. Defaults to
