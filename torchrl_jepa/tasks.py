@@ -150,7 +150,7 @@ class Task:
         raise NotImplementedError
 
     def make_env(self, problems: Problems, episode_length: int | None = None) -> EnvBase:
-        """A batched env with one episode per problem; ``reset_to_problems`` starts them."""
+        """A batched env with one episode per problem (:meth:`reset` starts them)."""
         raise NotImplementedError
 
     def reset(self, env: EnvBase, problems: Problems) -> TensorDict:

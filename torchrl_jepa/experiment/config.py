@@ -33,12 +33,13 @@ class DataConfig:
     root: str = "datasets"
     seed: int = 0
     num_trajectories: int = 1000
-    length: int = 64  # actions per trajectory
+    length: int | None = None  # actions per trajectory (None: the task's)
     workers: int = 2  # Maze rendering processes
 
     def __post_init__(self):
         _at_least("num_trajectories", self.num_trajectories, 2)
-        _at_least("length", self.length, 1)
+        if self.length is not None:
+            _at_least("length", self.length, 1)
         _at_least("workers", self.workers, 0)
 
 
@@ -70,14 +71,14 @@ class ModelConfig:
 class PlannerConfig:
     """``planner``: the MPPI preset and the fields that override it (None: the preset's)."""
 
-    preset: str = "wall_wb"
+    preset: str | None = None  # None: the task's
     num_samples: int | None = None
     horizon: int | None = None
     iterations: int | None = None
     bf16: bool = True
 
     def __post_init__(self):
-        if self.preset not in PLANNER_PRESETS:
+        if self.preset is not None and self.preset not in PLANNER_PRESETS:
             raise ValueError(
                 f"preset must be one of {sorted(PLANNER_PRESETS)}, got {self.preset!r}"
             )
@@ -158,6 +159,11 @@ def load_config(cfg: Any) -> RunConfig:
     except (KeyError, ValueError) as err:
         raise ValueError(f"approach: {err}") from None
     data = _group("data", DataConfig, raw["data"])
+    if data.length is None:
+        data = dataclasses.replace(data, length=task.data_length)
+    planner = _group("planner", PlannerConfig, raw["planner"])
+    if planner.preset is None:
+        planner = dataclasses.replace(planner, preset=task.planner_preset)
     train = _group("train", TrainConfig, raw["train"])
     if not 2 <= train.slice_len <= data.length + 1:
         raise ValueError(
@@ -169,7 +175,7 @@ def load_config(cfg: Any) -> RunConfig:
         data=data,
         model=_group("model", ModelConfig, raw["model"]),
         train=train,
-        planner=_group("planner", PlannerConfig, raw["planner"]),
+        planner=planner,
         eval=_group("eval", EvalConfig, raw["eval"]),
         seed=int(raw.get("seed", 0)),
     )
