@@ -145,7 +145,7 @@ def test_load_errors(tmp_path):
         load_dataset(ds.path)
     with pytest.raises(FileExistsError, match="already exists"):
         generate_dataset("ws", ds.path, num_trajectories=4, progress=False)
-    with pytest.raises(ValueError, match="unknown dataset preset 'maze2'"):
+    with pytest.raises(ValueError, match="unknown task 'maze2'"):
         generate_dataset("maze2", tmp_path / "m", progress=False)
 
 

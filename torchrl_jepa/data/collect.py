@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from torchrl_jepa.data.dataset import trajectory_fields
 from torchrl_jepa.envs import wall
 
 VON_MISES_KAPPA = 5.0
@@ -202,8 +203,6 @@ def _to_flat_tensordict(
 ) -> TensorDict:
     n, frames = positions.shape[:2]
     pad = torch.zeros(n, 1, actions.shape[-1], dtype=actions.dtype)
-    last = torch.zeros(n, frames, 1, dtype=torch.bool)
-    last[:, -1] = True
     flat_layouts = layouts[:, None].expand(n, frames, 2).reshape(-1, 2).contiguous()
     flat_positions = positions.reshape(-1, 2).contiguous()
     return TensorDict(
@@ -212,11 +211,7 @@ def _to_flat_tensordict(
             "action": torch.cat([actions, pad], dim=1).reshape(-1, actions.shape[-1]),
             "position": flat_positions,
             "layout": flat_layouts,
-            "episode": torch.arange(n)[:, None].expand(n, frames).reshape(-1).contiguous(),
-            "step": torch.arange(frames)[None].expand(n, frames).reshape(-1).contiguous(),
-            ("next", "done"): last.reshape(-1, 1),
-            ("next", "truncated"): last.reshape(-1, 1).clone(),
-            ("next", "terminated"): torch.zeros(n * frames, 1, dtype=torch.bool),
+            **trajectory_fields(n, frames),
         },
         batch_size=[n * frames],
     )

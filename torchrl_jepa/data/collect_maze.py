@@ -18,6 +18,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from torchrl_jepa.data.dataset import trajectory_fields
 from torchrl_jepa.envs import maze
 
 CHUNK = 10  # trajectories per worker task
@@ -140,8 +141,6 @@ def generate_maze_trajectories(
 
     t = {k: torch.from_numpy(v) for k, v in arrays.items()}
     n = num_trajectories
-    last = torch.zeros(n, frames, 1, dtype=torch.bool)
-    last[:, -1] = True
     action = torch.cat([t["action"], torch.zeros(n, 1, 2)], dim=1)
     data = TensorDict(
         {
@@ -150,11 +149,7 @@ def generate_maze_trajectories(
             "position": t["position"].reshape(-1, 2),
             "velocity": t["velocity"].reshape(-1, 2),
             "layout_id": t["layout_id"][:, None].expand(n, frames).reshape(-1).contiguous(),
-            "episode": torch.arange(n)[:, None].expand(n, frames).reshape(-1).contiguous(),
-            "step": torch.arange(frames)[None].expand(n, frames).reshape(-1).contiguous(),
-            ("next", "done"): last.reshape(-1, 1),
-            ("next", "truncated"): last.reshape(-1, 1).clone(),
-            ("next", "terminated"): torch.zeros(n * frames, 1, dtype=torch.bool),
+            **trajectory_fields(n, frames),
         },
         batch_size=[n * frames],
     )

@@ -33,6 +33,21 @@ DATA_DIR = "data"
 REQUIRED_KEYS = ("pixels", "action", "episode", "step", ("next", "done"))
 
 
+def trajectory_fields(n: int, frames: int) -> dict:
+    """The bookkeeping keys of ``n`` trajectories of ``frames`` frames stored flat, trajectory-
+    major: ``episode``, ``step`` and ``("next", "done" | "truncated")`` True on each last frame
+    (``"terminated"`` never: the data are time-limited walks)."""
+    last = torch.zeros(n, frames, 1, dtype=torch.bool)
+    last[:, -1] = True
+    return {
+        "episode": torch.arange(n)[:, None].expand(n, frames).reshape(-1).contiguous(),
+        "step": torch.arange(frames)[None].expand(n, frames).reshape(-1).contiguous(),
+        ("next", "done"): last.reshape(-1, 1),
+        ("next", "truncated"): last.reshape(-1, 1).clone(),
+        ("next", "terminated"): torch.zeros(n * frames, 1, dtype=torch.bool),
+    }
+
+
 class DatasetError(ValueError):
     """A dataset directory is missing, incomplete or of another format."""
 
