@@ -563,14 +563,14 @@ class WindowSampler:
         self.trainer, self.dataset = trainer, dataset
         self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
         self.bf16, self.progress = bf16, progress
-        self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
         config = trainer.config
+        if config.goals == "trajectory" and trainer.value_gamma is None:
+            raise ValueError(
+                f"train.goals='trajectory' relabels the goals of the value loss, but"
+                f" {trainer.approach.name} has none"
+            )
+        self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
         if config.goals == "trajectory":
-            if trainer.value_gamma is None:
-                raise ValueError(
-                    f"train.goals='trajectory' relabels the goals of the value loss, but"
-                    f" {trainer.approach.name} has none"
-                )
             self.frames.append_transform(
                 dataset.trajectory_goals(
                     trainer.value_gamma, config.p_trajgoal, config.p_futuregoal, generator
