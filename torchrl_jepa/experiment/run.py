@@ -49,11 +49,13 @@ class RunDir:
             return None
         try:
             metrics = json.loads(self.metrics_path.read_text())
-            metrics["mpc"], metrics["budget"]  # noqa: B018 - the fields a report needs
-            return metrics
-        except (json.JSONDecodeError, KeyError, TypeError):  # not a finished run: redo its end
-            print(f"{self.metrics_path} is unreadable; finishing the run again from its checkpoint")
-            return None
+            if isinstance(metrics, dict) and {"mpc", "budget", "seconds"} <= metrics.keys():
+                return metrics
+        except json.JSONDecodeError:
+            pass
+        # not a finished run: redo its end
+        print(f"{self.metrics_path} is unreadable; finishing the run again from its checkpoint")
+        return None
 
     def restore(self, trainer: WorldModelTrainer, sampler_rng: torch.Generator) -> None:
         """Load the last checkpoint into ``trainer`` and ``sampler_rng`` (if resuming)."""
