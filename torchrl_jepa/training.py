@@ -359,8 +359,8 @@ class WorldModelTrainer:
             self.params, lr=opt.peak_lr, weight_decay=opt.weight_decay
         )
         total = phase.steps
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda s: lr_factor(s, total, opt.warmup_steps, opt.min_lr_fraction)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(  # the factor of OptimizerSettings.lr
+            self.optimizer, lambda s: opt.lr(s, total) / opt.peak_lr
         )
         self.updaters = []
         for name, loss in phase.losses.items():

@@ -141,8 +141,15 @@ def _encoder():
 def test_value_loss_goal_column_matches_its_definition():
     enc = _encoder()
     dist = make_distance("euclidean", 32)
+    gen = torch.Generator()
     loss = ValueDistanceLoss(
-        enc, dist, num_random_goals=2, target_encoder=False, reduction="none", gamma=0.9
+        enc,
+        dist,
+        num_random_goals=2,
+        target_encoder=False,
+        reduction="none",
+        gamma=0.9,
+        generator=gen,
     )
     data = TensorDict(
         {
@@ -157,6 +164,7 @@ def test_value_loss_goal_column_matches_its_definition():
         data, 9, 0.9, p_trajgoal=1.0, generator=torch.Generator().manual_seed(1)
     )
     td = goals(window.clone())
+    gen.manual_seed(0)
     per_term = loss(td)["loss_value"]
     assert per_term.shape == (3, 4, 1 + 2 + 1)
     enc.train()
@@ -169,9 +177,11 @@ def test_value_loss_goal_column_matches_its_definition():
     x = -cost + 0.9 * v_next - v
     expected = torch.where(x < 0, 0.2, 0.8) * x**2
     assert torch.allclose(per_term[..., -1], expected, atol=1e-5)
-    # the other columns do not change when goals are added
+    # the other columns (last state, the same random goals) do not change when goals are added
+    gen.manual_seed(0)
     no_goal = loss(window.clone())["loss_value"]
     assert no_goal.shape == (3, 4, 3)
+    assert torch.allclose(per_term[..., :3], no_goal, atol=1e-6)
 
 
 def test_value_loss_rejects_misshaped_goals():
