@@ -29,6 +29,7 @@ from torchrl.envs import EnvBase
 from torchrl_jepa.envs import maze, wall
 from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import wall_value_quality
+from torchrl_jepa.validation import check_range, check_types
 
 Encode = Callable[..., torch.Tensor]
 Distance = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -80,6 +81,15 @@ class Task:
     cpu_replan_every: int
     action_dim: int = 2
     distance_unit: ClassVar[str] = ""
+
+    def __post_init__(self):
+        check_types(self)
+        for name in ("in_channels", "episode_length", "data_length", "action_dim"):
+            check_range(name, getattr(self, name), 1)
+        for name in ("paper_eval_episodes", "paper_replan_every", "cpu_replan_every"):
+            check_range(name, getattr(self, name), 1)
+        check_range("proprio_dim", self.proprio_dim, 0)
+        check_range("action_bound", self.action_bound, 0, low_open=True)
 
     # ---- identity
     @property
@@ -195,6 +205,7 @@ class WallTask(Task):
     distance_unit: ClassVar[str] = "px"
 
     def __post_init__(self):
+        super().__post_init__()
         wall.layout_pool(self.layout)  # validates the mode
 
     @property
@@ -287,6 +298,10 @@ class MazeTask(Task):
 
     num_eval_layouts: int = 40
     distance_unit: ClassVar[str] = "cells"
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_range("num_eval_layouts", self.num_eval_layouts, 1)
 
     def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
         from torchrl_jepa.data.collect_maze import generate_maze_trajectories

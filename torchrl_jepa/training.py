@@ -35,6 +35,7 @@ from torchrl_jepa.objectives import (
 )
 from torchrl_jepa.objectives.inverse_dynamics import InverseDynamicsLoss
 from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
+from torchrl_jepa.validation import check_range, check_types
 
 VALUE_DEFAULTS = PAPER_HYPERPARAMETERS  # the paper's γ, τ per distance
 
@@ -80,33 +81,42 @@ class TrainConfig:
     compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
 
     def __post_init__(self):
-        for name in ("steps", "warmup_steps", "num_random_goals"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if self.slice_len < 2:
-            raise ValueError(f"slice_len must be >= 2, got {self.slice_len}")
+        check_types(self)
+        for name in ("steps", "warmup_steps", "num_random_goals", "predictor_steps"):
+            check_range(name, getattr(self, name), 0)
+        for name in ("batch_size", "checkpoint_every", "threads"):
+            check_range(name, getattr(self, name), 1)
+        check_range("slice_len", self.slice_len, 2)
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {list(SCHEDULES)}, got {self.schedule!r}")
         if self.goals not in GOALS:
             raise ValueError(f"goals must be one of {list(GOALS)}, got {self.goals!r}")
-        for name in ("p_trajgoal", "p_futuregoal"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        if self.vcreg_over not in ("batch", "batch_time"):
+            raise ValueError(
+                f"vcreg_over must be one of ['batch', 'batch_time'], got {self.vcreg_over!r}"
+            )
+        for name in ("p_trajgoal", "p_futuregoal", "min_lr_fraction"):
+            check_range(name, getattr(self, name), 0, 1)
         if self.p_trajgoal + self.p_futuregoal > 1:
             raise ValueError(
                 f"p_trajgoal + p_futuregoal must be <= 1 (the rest are random goals), got"
                 f" {self.p_trajgoal} + {self.p_futuregoal}"
             )
-        if self.predictor_steps is not None and self.predictor_steps < 0:
-            raise ValueError(f"predictor_steps must be >= 0, got {self.predictor_steps}")
-        if self.lr <= 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+        for name in ("lr", "grad_clip", "idm_action_scale", "contrastive_temperature"):
+            check_range(name, getattr(self, name), 0, low_open=True)
         for name in ("gamma", "expectile"):
-            value = getattr(self, name)
-            if value is not None and not 0 < value < 1:
-                raise ValueError(f"{name} must lie in (0, 1), got {value}")
+            check_range(name, getattr(self, name), 0, 1, low_open=True, high_open=True)
+        for name in ("value_target_tau", "prediction_target_tau"):
+            check_range(name, getattr(self, name), 0, 1, low_open=True)
+        for name in (
+            "weight_decay",
+            "vcreg_std_coeff",
+            "vcreg_cov_coeff",
+            "vcreg_std_t_coeff",
+            "vcreg_sim_t_coeff",
+            "idm_coeff",
+        ):
+            check_range(name, getattr(self, name), 0)
 
     def optimizer_settings(self, phase_steps: int) -> OptimizerSettings:
         """The Adam + warm-up + cosine settings of one phase of ``phase_steps`` steps.

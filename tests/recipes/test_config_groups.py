@@ -2,6 +2,7 @@
 every scale composes into a valid run config."""
 
 import dataclasses
+import re
 from pathlib import Path
 
 import pytest
@@ -54,3 +55,78 @@ def test_every_scale_and_task_composes_into_a_valid_run(scale, task):
         assert run.eval.episodes == run.task.paper_eval_episodes
     if scale == "paper":
         assert run.eval.replan_every == run.task.paper_replan_every
+
+
+# ---- one validation pass: every numeric key refuses a bad value, naming the key
+
+
+def _numeric_keys() -> list[tuple[str, object]]:
+    """``(key, hint)`` of every numeric setting of the recipe: the dataclass fields of each
+    group (also those whose default is null), the task's options and the run's ``seed``."""
+    import typing
+
+    from torchrl_jepa.tasks import get_task
+
+    keys = [("seed", int)]
+    for group, cls in GROUPS.items():
+        for name, hint in typing.get_type_hints(cls).items():
+            keys.append((f"{group}.{name}", hint))
+    task_hints = typing.get_type_hints(type(get_task("wb")))
+    yaml_task = OmegaConf.load(CONFIG_DIR / "task" / "wb.yaml")
+    keys += [(f"task.{name}", task_hints[name]) for name in yaml_task if name != "name"]
+
+    def numeric(hint) -> bool:
+        args = typing.get_args(hint) or (hint,)
+        return any(a in (int, float) or numeric_list(a) for a in args)
+
+    def numeric_list(hint) -> bool:
+        return typing.get_origin(hint) is tuple and typing.get_args(hint)[0] in (int, float)
+
+    return [(key, numeric_list(h) or any(numeric_list(a) for a in typing.get_args(h)))
+            for key, h in keys if numeric(h)]  # fmt: skip
+
+
+# values above a key's upper bound (the lower bound of every numeric key is 0, 1 or 2)
+TOO_LARGE = {
+    "train.gamma": 1.0,
+    "train.expectile": 1.5,
+    "train.p_trajgoal": 1.5,
+    "train.p_futuregoal": 1.5,
+    "train.min_lr_fraction": 2.0,
+    "train.value_target_tau": 1.5,
+    "train.prediction_target_tau": 1.5,
+}
+NUMERIC_KEYS = _numeric_keys()
+
+
+def test_the_numeric_key_walk_sees_every_group():
+    groups = {key.split(".")[0] for key, _ in NUMERIC_KEYS}
+    assert groups == {"seed", "task", *GROUPS}
+    assert len(NUMERIC_KEYS) >= 45
+
+
+@pytest.mark.parametrize(("key", "is_list"), NUMERIC_KEYS, ids=[k for k, _ in NUMERIC_KEYS])
+def test_every_numeric_key_refuses_a_bad_value_and_names_the_key(key, is_list):
+    bad = ["-1", "abc"] + ([str(TOO_LARGE[key])] if key in TOO_LARGE else [])
+    for value in bad:
+        override = f"{key}=[{value}]" if is_list else f"{key}={value}"
+        with pytest.raises(ValueError, match=rf"^{re.escape(key)} must"):
+            load_config(_compose("scale=smoke", override))
+
+
+def test_the_recipe_validates_before_touching_data(monkeypatch, tmp_path):
+    """``main`` refuses a bad value before building the dataset (nothing is generated)."""
+    import sys
+
+    sys.path.insert(0, str(CONFIG_DIR.parent))
+    import offline_vf_jepa
+
+    def no_data(*args, **kwargs):
+        raise AssertionError("the dataset was built before the config was validated")
+
+    monkeypatch.setattr(offline_vf_jepa, "make_dataset", no_data)
+    for override in ("planner.num_samples=0", "eval.chunk=0", "train.threads=0", "eval.seed=x"):
+        cfg = _compose("scale=smoke", "logger=none", f"run_dir={tmp_path / 'run'}", override)
+        with pytest.raises(ValueError, match=override.split("=")[0]):
+            offline_vf_jepa.main(cfg)
+    assert not (tmp_path / "run").exists()

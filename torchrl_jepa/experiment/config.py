@@ -17,13 +17,7 @@ from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
-
-
-def _at_least(name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value!r}")
+from torchrl_jepa.validation import check_range, check_types
 
 
 @dataclass(frozen=True)
@@ -37,10 +31,11 @@ class DataConfig:
     workers: int = 2  # Maze rendering processes
 
     def __post_init__(self):
-        _at_least("num_trajectories", self.num_trajectories, 2)
-        if self.length is not None:
-            _at_least("length", self.length, 1)
-        _at_least("workers", self.workers, 0)
+        check_types(self)
+        check_range("seed", self.seed, 0)
+        check_range("num_trajectories", self.num_trajectories, 2)
+        check_range("length", self.length, 1)
+        check_range("workers", self.workers, 0)
 
 
 @dataclass(frozen=True)
@@ -55,16 +50,16 @@ class ModelConfig:
     latent_map_hidden: int = 1024
 
     def __post_init__(self):
+        object.__setattr__(self, "predictor_hidden", tuple(self.predictor_hidden))
+        check_types(self)
         if self.encoder not in ENCODER_SIZES:
             raise ValueError(
                 f"encoder must be one of {sorted(ENCODER_SIZES)}, got {self.encoder!r}"
             )
-        _at_least("latent_dim", self.latent_dim, 1)
-        _at_least("iqe_dim_per_component", self.iqe_dim_per_component, 1)
-        _at_least("latent_map_hidden", self.latent_map_hidden, 1)
-        object.__setattr__(self, "predictor_hidden", tuple(self.predictor_hidden))
+        for name in ("latent_dim", "iqe_dim_per_component", "latent_map_hidden"):
+            check_range(name, getattr(self, name), 1)
         for width in self.predictor_hidden:
-            _at_least("predictor_hidden (each width)", width, 1)
+            check_range("predictor_hidden", width, 1)  # each width
 
 
 @dataclass(frozen=True)
@@ -78,13 +73,13 @@ class PlannerConfig:
     bf16: bool = True
 
     def __post_init__(self):
+        check_types(self)
         if self.preset is not None and self.preset not in PLANNER_PRESETS:
             raise ValueError(
                 f"preset must be one of {sorted(PLANNER_PRESETS)}, got {self.preset!r}"
             )
         for name in ("num_samples", "horizon", "iterations"):
-            if getattr(self, name) is not None:
-                _at_least(name, getattr(self, name), 1)
+            check_range(name, getattr(self, name), 1)
 
     def overrides(self) -> dict[str, int]:
         """The :class:`~torchrl_jepa.planners.mppi.MPPIConfig` fields this config sets."""
@@ -107,14 +102,14 @@ class EvalConfig:
     curve_episodes: int = 50
 
     def __post_init__(self):
-        for name in ("episodes", "replan_every", "chunk", "curve_episodes"):
-            _at_least(name, getattr(self, name), 1)
-        _at_least("value_pairs", self.value_pairs, 2)
-        _at_least("probe_frames", self.probe_frames, 0)
         object.__setattr__(self, "curve_steps", tuple(self.curve_steps))
-        bad = [
-            s for s in self.curve_steps if isinstance(s, bool) or not isinstance(s, int) or s < 1
-        ]
+        check_types(self)
+        check_range("seed", self.seed, 0)
+        for name in ("episodes", "replan_every", "chunk", "curve_episodes"):
+            check_range(name, getattr(self, name), 1)
+        check_range("value_pairs", self.value_pairs, 2)
+        check_range("probe_frames", self.probe_frames, 0)
+        bad = [s for s in self.curve_steps if s < 1]
         if bad:
             raise ValueError(f"curve_steps must be positive integers, got {bad}")
 
@@ -152,7 +147,8 @@ def load_config(cfg: Any) -> RunConfig:
     try:  # first: the other groups' ${task_attr:...} interpolations read the task
         task = task_from_config(cfg["task"])
     except ValueError as err:
-        raise ValueError(f"task: {err}") from None
+        field = str(err).split(" ", 1)[0]
+        raise ValueError(f"task.{err}" if field in cfg["task"] else f"task: {err}") from None
     raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     try:
         approach = get_approach(raw["approach"]["name"])
@@ -177,5 +173,12 @@ def load_config(cfg: Any) -> RunConfig:
         train=train,
         planner=planner,
         eval=_group("eval", EvalConfig, raw["eval"]),
-        seed=int(raw.get("seed", 0)),
+        seed=_seed(raw.get("seed", 0)),
     )
+
+
+def _seed(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"seed must be an integer, got {value!r}")
+    check_range("seed", value, 0)
+    return value
