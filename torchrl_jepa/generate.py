@@ -1,13 +1,22 @@
-"""Generate a task's offline dataset and write it to disk (the ``python -m torchrl_jepa.data`` CLI)."""
+"""Generate a task's offline dataset and write it to disk, or verify one (the
+``python -m torchrl_jepa.data`` CLI: ``generate`` and ``verify``)."""
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
-from torchrl_jepa.data.dataset import OfflineDataset, load_dataset, save_dataset
+from torchrl_jepa.data.dataset import (
+    DatasetError,
+    OfflineDataset,
+    check_writable,
+    load_dataset,
+    remove_stale_writes,
+    save_dataset,
+)
 from torchrl_jepa.envs.wall import LAYOUT_MODES
 from torchrl_jepa.tasks import TASKS, Task, get_task
 
@@ -35,11 +44,14 @@ def generate_dataset(
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
+    check_writable(out)  # before minutes of generation
+    removed = remove_stale_writes(out)
     start = time.perf_counter()
     data, meta = task.generate(num_trajectories, seed, length, progress=progress, workers=workers)
     save_dataset(data, meta, out, overwrite=overwrite)
     dataset = load_dataset(out)
     dataset.generation_seconds = time.perf_counter() - start
+    dataset.removed_leftovers = removed
     return dataset
 
 
@@ -64,7 +76,12 @@ def main(argv: list[str] | None = None) -> None:
     gen.add_argument("--out", required=True, type=Path)
     gen.add_argument("--overwrite", action="store_true")
     gen.add_argument("--no-progress", action="store_true")
+    ver = sub.add_parser("verify", help="check every byte of a dataset against its meta.json")
+    ver.add_argument("path", type=Path)
     args = parser.parse_args(argv)
+    if args.command == "verify":
+        _verify(args.path)
+        return
 
     try:
         ds = generate_dataset(
@@ -78,7 +95,7 @@ def main(argv: list[str] | None = None) -> None:
             workers=args.workers,
             layout=args.layout,
         )
-    except (ValueError, FileExistsError) as err:
+    except (ValueError, OSError) as err:
         parser.error(str(err))
     m = ds.meta
     seconds = ds.generation_seconds
@@ -90,6 +107,21 @@ def main(argv: list[str] | None = None) -> None:
         + get_task(args.task, layout=args.layout).describe_dataset(m)
         + f"  size on disk      {_dir_size(ds.path) / 2**20:.1f} MiB\n"
         f"  time              {seconds:.1f} s ({m['num_frames'] / seconds:,.0f} frames/s end to end)"
+        + "".join(f"\n  removed leftover  {p} (an interrupted write)" for p in ds.removed_leftovers)
+    )
+
+
+def _verify(path: Path) -> None:
+    start = time.perf_counter()
+    try:
+        ds = load_dataset(path, verify="full")
+    except DatasetError as err:
+        print(f"FAILED: {err}", file=sys.stderr)
+        raise SystemExit(1) from None
+    arrays = ds.meta["arrays"]
+    print(
+        f"OK: {path}: {len(arrays)} arrays, {sum(a['bytes'] for a in arrays.values()) / 2**20:.1f}"
+        f" MiB, every byte matches meta.json ({time.perf_counter() - start:.1f} s)"
     )
 
 

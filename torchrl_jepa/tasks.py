@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
+from torchrl_jepa.data.dataset import DatasetError
 from torchrl_jepa.envs import maze, wall
 from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import wall_value_quality
@@ -145,11 +146,12 @@ class Task:
         return ""
 
     def check_meta(self, meta: dict[str, Any], path: str | os.PathLike) -> None:
-        """Raise ``ValueError`` if a dataset's ``meta`` was not generated for this task."""
+        """Raise :class:`~torchrl_jepa.data.DatasetError` if a dataset's ``meta`` was not
+        generated for this task."""
         found = (meta.get("preset"), meta.get("layout_mode", ""))
         want = (self.name, self.mode)
         if found != want:
-            raise ValueError(
+            raise DatasetError(
                 f"dataset {path} is of task {found[0]!r} with layout mode {found[1] or None!r},"
                 f" but the run asks for {want[0]!r} with {want[1] or None!r}; delete it or point"
                 " data.root elsewhere to regenerate"

@@ -3,19 +3,27 @@
 from torchrl_jepa.data.collect import generate_wall_trajectories
 from torchrl_jepa.data.dataset import (
     FORMAT_VERSION,
+    VERIFY_MODES,
     DatasetError,
     OfflineDataset,
+    check_writable,
     load_dataset,
+    regenerate_command,
+    remove_stale_writes,
     save_dataset,
 )
 from torchrl_jepa.data.goals import TrajectoryGoals
 
 __all__ = [
     "FORMAT_VERSION",
+    "VERIFY_MODES",
     "DatasetError",
     "OfflineDataset",
     "TrajectoryGoals",
+    "check_writable",
     "generate_wall_trajectories",
     "load_dataset",
+    "regenerate_command",
+    "remove_stale_writes",
     "save_dataset",
 ]

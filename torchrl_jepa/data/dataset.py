@@ -3,19 +3,26 @@
 Layout of a dataset directory (TorchRL's offline-dataset style, e.g. ``MinariExperienceReplay``)::
 
     DIR/
-      meta.json   # format version, task, preset, seed, counts, realised statistics
+      meta.json   # format version, task, preset, seed, counts, statistics, and per array its
+                  # file, dtype, shape, size and SHA-256 digests (whole file and sampled blocks)
       data/       # TensorDict.memmap of the flat [num_frames] frames (uint8 pixels)
 
-Writing goes to a hidden temporary directory that is renamed into place only once complete, so an
-interrupted write never leaves a loadable dataset behind.
+Writing goes to a hidden temporary directory (``.DIR.tmp-HOST-PID-*``) that is renamed into place
+only once complete, so an interrupted write never leaves a loadable dataset behind; leftovers of
+writers that are gone are removed by the next write. Loading never writes: every array is mapped
+read-only (copy-on-write) after its size, and by default a sample of its content, is checked
+against ``meta.json``; ``verify="full"`` hashes every byte.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+import socket
 import uuid
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -27,10 +34,13 @@ from tqdm.auto import tqdm
 
 from torchrl_jepa.data.goals import TrajectoryGoals
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: per-array integrity records in meta.json
 META_FILE = "meta.json"
 DATA_DIR = "data"
 REQUIRED_KEYS = ("pixels", "action", "episode", "step", ("next", "done"))
+VERIFY_MODES = ("size", "fast", "full")
+_BLOCK = 1 << 16  # bytes per sampled block of the fast digest
+_BLOCKS = 32  # sampled blocks per array (arrays up to _BLOCK * _BLOCKS bytes are hashed whole)
 
 
 def trajectory_fields(n: int, frames: int) -> dict:
@@ -49,77 +59,292 @@ def trajectory_fields(n: int, frames: int) -> dict:
 
 
 class DatasetError(ValueError):
-    """A dataset directory is missing, incomplete or of another format."""
+    """A dataset directory is missing, incomplete, corrupt or of another format or task."""
+
+
+def regenerate_command(path: str | os.PathLike, meta: dict[str, Any] | None = None) -> str:
+    """The CLI command that writes the dataset ``meta`` describes to ``path`` again."""
+    meta = meta or {}
+    args = ["python -m torchrl_jepa.data generate"]
+    if "preset" in meta:
+        args.append(f"--task {meta['preset']}")
+    else:
+        args.append("--task TASK")
+    if meta.get("layout_mode"):
+        args.append(f"--layout {meta['layout_mode']}")
+    if "num_trajectories" in meta:
+        args.append(f"--num-trajectories {meta['num_trajectories']}")
+    if "frames_per_trajectory" in meta:
+        args.append(f"--length {int(meta['frames_per_trajectory']) - 1}")
+    if "seed" in meta:
+        args.append(f"--seed {meta['seed']}")
+    return " ".join(args + [f"--out {path}", "--overwrite"])
+
+
+def _error(path: Path, problem: str, meta: dict[str, Any] | None = None) -> DatasetError:
+    return DatasetError(
+        f"dataset {path}: {problem}; regenerate it with `{regenerate_command(path, meta)}`"
+    )
+
+
+# ---- integrity records
+
+
+def _file_of(key: str | tuple[str, ...]) -> str:
+    """``data/``-relative file of a TensorDict.memmap leaf (``("next", "done")`` ->
+    ``next/done.memmap``)."""
+    key = (key,) if isinstance(key, str) else key
+    return "/".join(key) + ".memmap"
+
+
+def _digest(file: Path, size: int, sampled: bool) -> str:
+    """SHA-256 of the whole file, or of ``_BLOCKS`` evenly spaced blocks when ``sampled`` (small
+    files are hashed whole either way)."""
+    h = hashlib.sha256()
+    with open(file, "rb") as f:
+        if sampled and size > _BLOCK * _BLOCKS:
+            stride = (size - _BLOCK) // (_BLOCKS - 1)
+            for i in range(_BLOCKS):
+                f.seek(i * stride)
+                h.update(f.read(_BLOCK))
+        else:
+            while chunk := f.read(1 << 22):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def _array_records(root: Path, data: TensorDict) -> dict[str, dict[str, Any]]:
+    """Per leaf of ``data`` (written under ``root``): file, dtype, shape, bytes and digests."""
+    records = {}
+    for key in data.keys(include_nested=True, leaves_only=True):
+        name = _file_of(key)
+        file, tensor = root / name, data.get(key)
+        size = file.stat().st_size
+        if size != tensor.numel() * tensor.element_size():
+            raise RuntimeError(f"{file} holds {size} bytes, expected {tensor.numel()} elements")
+        records[name.removesuffix(".memmap")] = {
+            "file": f"{DATA_DIR}/{name}",
+            "dtype": str(tensor.dtype).removeprefix("torch."),
+            "shape": list(tensor.shape),
+            "bytes": size,
+            "sha256": _digest(file, size, sampled=False),
+            "sha256_sampled": _digest(file, size, sampled=True),
+        }
+    return records
+
+
+# ---- writing, and the leftovers of interrupted writers
+
+
+def _writer_tag() -> str:
+    return f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def _writer_gone(tag: str) -> bool:
+    """Whether the writer of a ``HOST-PID-HEX`` tag is gone (pre-tag names count as gone; other
+    hosts' writers are assumed alive)."""
+    host, _, rest = tag.rpartition("-")[0].rpartition("-")
+    pid = rest if host else ""
+    if not pid.isdigit():
+        return True
+    if host != socket.gethostname():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
+
+
+def remove_stale_writes(path: str | os.PathLike) -> list[Path]:
+    """Remove the ``.NAME.tmp-*`` / ``.NAME.old-*`` leftovers of ``path`` whose writer is gone
+    (killed mid-write); returns what was removed."""
+    path = Path(path)
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    for kind in ("tmp", "old"):
+        for leftover in path.parent.glob(f".{path.name}.{kind}-*"):
+            if _writer_gone(leftover.name.split(f".{kind}-", 1)[1]):
+                _remove(leftover)
+                removed.append(leftover)
+    return removed
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def check_writable(path: str | os.PathLike) -> None:
+    """Raise ``PermissionError`` naming ``path`` if a dataset cannot be written there (checked
+    before generating, which can take minutes)."""
+    path = Path(path)
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        probe = parent / f".{path.name}.probe-{_writer_tag()}"
+        probe.mkdir()
+        probe.rmdir()
+    except OSError as err:
+        raise PermissionError(
+            f"cannot write a dataset to {path}: {parent} is not writable ({err.strerror or err})"
+        ) from None
 
 
 def save_dataset(
     data: TensorDict, meta: dict[str, Any], path: str | os.PathLike, overwrite: bool = False
 ) -> Path:
-    """Write ``data`` (flat ``[num_frames]``) and ``meta`` to ``path`` atomically.
+    """Write ``data`` (flat ``[num_frames]``) and ``meta`` to ``path`` atomically, with the
+    integrity record of every array; removes leftovers of earlier interrupted writes (warns).
 
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is False.
+        PermissionError: ``path``'s folder is not writable.
     """
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(
             f"dataset directory {path} already exists (pass overwrite=True to replace it)"
         )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    check_writable(path)
+    removed = remove_stale_writes(path)
+    if removed:
+        names = ", ".join(p.name for p in removed)
+        warnings.warn(f"removed leftovers of interrupted writes of {path}: {names}", stacklevel=2)
+    tmp = path.parent / f".{path.name}.tmp-{_writer_tag()}"
     try:
         data.memmap(tmp / DATA_DIR)
-        meta = {"format_version": FORMAT_VERSION, **meta}
+        meta = {
+            "format_version": FORMAT_VERSION,
+            **meta,
+            "arrays": _array_records(tmp / DATA_DIR, data),
+        }
         with open(tmp / META_FILE, "w") as f:
             json.dump(meta, f, indent=2, sort_keys=True)
             f.flush()
             os.fsync(f.fileno())
-        if path.exists():
-            old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
+        if path.exists() or path.is_symlink():
+            old = path.parent / f".{path.name}.old-{_writer_tag()}"
             os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                os.replace(old, path)  # put the previous dataset back
+                raise
+            _remove(old)
         else:
             os.replace(tmp, path)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
     return path
 
 
-def load_dataset(path: str | os.PathLike) -> OfflineDataset:
-    """Load a dataset written by :func:`save_dataset` (memory-mapped, read lazily).
+# ---- loading
 
-    Raises:
-        DatasetError: the directory is missing, incomplete or of another format version.
-    """
-    path = Path(path)
+
+def _read_meta(path: Path) -> dict[str, Any]:
     if not path.is_dir():
         raise DatasetError(
             f"dataset directory {path} does not exist; generate it with "
-            f"`python -m torchrl_jepa.data generate --out {path} ...`"
+            f"`python -m torchrl_jepa.data generate --task TASK --out {path}`"
         )
     meta_path = path / META_FILE
     if not meta_path.is_file() or not (path / DATA_DIR).is_dir():
-        raise DatasetError(
-            f"dataset directory {path} is incomplete (no {META_FILE} or {DATA_DIR}/)"
-        )
+        raise _error(path, f"the directory is incomplete (no {META_FILE} or {DATA_DIR}/)")
     try:
         meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as err:
-        raise DatasetError(f"{meta_path} is not valid JSON: {err}") from err
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _error(path, f"{meta_path} is not readable JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise _error(path, f"{meta_path} does not hold a JSON object")
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
-        raise DatasetError(
-            f"dataset {path} has format version {version!r}; this library reads version {FORMAT_VERSION}"
+        raise _error(
+            path,
+            f"format version {version!r}; this library reads version {FORMAT_VERSION}",
+            meta,
         )
-    data = TensorDict.load_memmap(path / DATA_DIR)
-    missing = [k for k in REQUIRED_KEYS if k not in data.keys(include_nested=True)]
+    for field in ("num_frames", "num_trajectories", "frames_per_trajectory", "arrays"):
+        if field not in meta:
+            raise _error(path, f"{meta_path} lacks {field!r}", meta)
+    return meta
+
+
+def _open_array(
+    path: Path, name: str, record: dict[str, Any], verify: str, meta: dict
+) -> torch.Tensor:
+    """Map one array read-only after checking it against its ``record``."""
+    file = path / record["file"]
+    if not file.is_file():
+        raise _error(path, f"{file} is missing", meta)
+    size = file.stat().st_size
+    if size != record["bytes"]:
+        raise _error(
+            path,
+            f"{file} holds {size} bytes, {META_FILE} recorded {record['bytes']} (truncated or"
+            " replaced)",
+            meta,
+        )
+    if verify != "size":
+        key = "sha256" if verify == "full" else "sha256_sampled"
+        if _digest(file, size, sampled=verify == "fast") != record[key]:
+            raise _error(
+                path,
+                f"the content of {file} differs from what was written ({key} mismatch: the file"
+                " was modified or corrupted)",
+                meta,
+            )
+    try:
+        dtype = getattr(torch, record["dtype"])
+        numel = size // torch.empty((), dtype=dtype).element_size()
+        # shared=False: a private, copy-on-write mapping of a file opened read-only
+        tensor = torch.from_file(str(file), shared=False, size=numel, dtype=dtype)
+        return tensor.view(record["shape"])
+    except (AttributeError, RuntimeError, TypeError) as err:
+        raise _error(
+            path, f"{file} cannot be mapped as {record['dtype']} {record['shape']} ({err})", meta
+        ) from None
+
+
+def load_dataset(path: str | os.PathLike, verify: str = "fast") -> OfflineDataset:
+    """Load a dataset written by :func:`save_dataset`, memory-mapped read-only (read lazily).
+
+    Args:
+        path: the dataset directory.
+        verify: ``"size"`` checks every array's size, ``"fast"`` (default) also its SHA-256 over
+            32 sampled blocks (whole arrays up to 2 MiB), ``"full"`` the SHA-256 of every byte.
+
+    Raises:
+        DatasetError: the directory is missing, incomplete, of another format version, or an
+            array does not match ``meta.json``; the message names the file and the command that
+            regenerates the dataset.
+    """
+    if verify not in VERIFY_MODES:
+        raise ValueError(f"verify must be one of {VERIFY_MODES}, got {verify!r}")
+    path = Path(path)
+    meta = _read_meta(path)
+    arrays = {}
+    for name, record in meta["arrays"].items():
+        arrays[tuple(name.split("/"))] = _open_array(path, name, record, verify, meta)
+    missing = [k for k in REQUIRED_KEYS if (k if isinstance(k, tuple) else (k,)) not in arrays]
     if missing:
-        raise DatasetError(f"dataset {path} lacks the keys {missing}")
-    if data.batch_size[0] != meta.get("num_frames"):
-        raise DatasetError(
-            f"dataset {path} holds {data.batch_size[0]} frames, its metadata says {meta.get('num_frames')}"
+        raise _error(path, f"it lacks the arrays {missing}", meta)
+    frames = meta["num_frames"]
+    wrong = [("/".join(k), list(t.shape)) for k, t in arrays.items() if t.shape[:1] != (frames,)]
+    if wrong or frames != meta["num_trajectories"] * meta["frames_per_trajectory"]:
+        raise _error(
+            path,
+            f"{META_FILE} says {frames} frames, the arrays hold {wrong or 'another count'}",
+            meta,
         )
+    data = TensorDict(batch_size=[frames])
+    for key, tensor in arrays.items():
+        data.set(key, tensor)
     return OfflineDataset(data, meta, path)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from torchrl_jepa.data import OfflineDataset, load_dataset, save_dataset
+from torchrl_jepa.data import OfflineDataset, check_writable, load_dataset, save_dataset
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
@@ -28,6 +28,7 @@ def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
     another task or layout mode is refused (:meth:`~torchrl_jepa.tasks.Task.check_meta`)."""
     task, d, path = run.task, run.data, dataset_path(run)
     if not path.exists():
+        check_writable(path)  # before minutes of generation
         data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
         save_dataset(data, meta, path)
     dataset = load_dataset(path)
