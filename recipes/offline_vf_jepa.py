@@ -49,7 +49,8 @@ def main(cfg: DictConfig) -> dict:
     run = load_config(cfg)
     task, seconds = run.task, Stopwatch()
     torch.set_num_threads(run.train.threads)
-    run_dir = RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    run_dir = RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config)
     if (finished := run_dir.finished_metrics()) is not None:
         print(f"finished run found (force=true to redo it)\n{summary(finished, run_dir.path)}")
         return finished
@@ -66,7 +67,7 @@ def main(cfg: DictConfig) -> dict:
     run_dir.restore(trainer, sampler_rng)
     sampler = make_sampler(run, trainer, dataset, sampler_rng)
     name = f"{task.label}-{run.approach.name}-{cfg.scale_name}-seed{run.seed}"
-    hparams = OmegaConf.to_container(cfg, resolve=True)
+    hparams = config
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}
     loggers = make_loggers(name, run_dir.path, cfg.logger.backend, hparams, wandb)
     loop = TrainingLoop(

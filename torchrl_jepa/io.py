@@ -14,10 +14,15 @@ import torch
 __all__ = ["atomic_torch_save", "atomic_write", "atomic_write_bytes", "atomic_write_json"]
 
 
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
+def atomic_write(
+    path: str | os.PathLike,
+    write: Callable[[IO[bytes]], None],
+    keep_previous: str | os.PathLike | None = None,
+) -> Path:
     """Call ``write(f)`` on a temporary file beside ``path``, fsync it, then rename it onto
     ``path`` (atomic on POSIX; the folder is created if missing); on any error the temporary
-    file is removed."""
+    file is removed. With ``keep_previous``, the file ``path`` held before is renamed there
+    first (a reader finds ``path`` or, for a moment, only ``keep_previous``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
@@ -26,6 +31,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        if keep_previous is not None and path.exists():
+            os.replace(path, keep_previous)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -41,5 +48,7 @@ def atomic_write_json(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
-def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
-    return atomic_write(path, lambda f: torch.save(obj, f))
+def atomic_torch_save(
+    obj: Any, path: str | os.PathLike, keep_previous: str | os.PathLike | None = None
+) -> Path:
+    return atomic_write(path, lambda f: torch.save(obj, f), keep_previous)

@@ -144,6 +144,26 @@ def test_finished_run_is_reported_not_redone(data_root, tmp_path, capsys):
     assert "finished run found" in capsys.readouterr().out
 
 
+def test_a_run_directory_of_another_configuration_is_refused(data_root, tmp_path, capsys):
+    """After a finished run, changed settings (train.steps) are refused with the differing keys
+    before any work; settings that cannot change results (logger, threads) are not;
+    resume=false starts over with the new settings."""
+    from torchrl_jepa.experiment import RunDirConflict
+
+    base = ["scale=smoke", f"run_dir={tmp_path / 'run'}", f"data.root={data_root}"]
+    first = _run_in_process([*base, "logger=none"])
+    with pytest.raises(RunDirConflict, match=r"train\.steps: 4 -> 6(.|\n)*resume=false"):
+        _run_in_process([*base, "logger=none", "train.steps=6"])
+    with pytest.raises(RunDirConflict, match=r"planner\.num_samples: 16 -> 32"):
+        _run_in_process([*base, "logger=none", "planner.num_samples=32"])
+    same = _run_in_process([*base, "logger=csv", "train.threads=1", "eval.plots=false"])
+    assert same["mpc"] == first["mpc"] and "finished run found" in capsys.readouterr().out
+    redone = _run_in_process([*base, "logger=none", "train.steps=6", "resume=false"])
+    assert redone["budget"]["train_steps"] == 12 and first["budget"]["train_steps"] == 8
+    assert "discarding the earlier run" in capsys.readouterr().out
+    assert _run_in_process([*base, "logger=none", "train.steps=6"])["mpc"] == redone["mpc"]
+
+
 def test_wandb_offline_logger(data_root, tmp_path):
     run_dir = tmp_path / "run"
     _run_in_process(

@@ -28,7 +28,14 @@ from torchrl_jepa.experiment.report import (
     summary,
     value_quality,
 )
-from torchrl_jepa.experiment.run import RunDir, Stopwatch, TrainingLoop, make_loggers
+from torchrl_jepa.experiment.run import (
+    CheckpointError,
+    RunDir,
+    RunDirConflict,
+    Stopwatch,
+    TrainingLoop,
+    make_loggers,
+)
 
 __all__ = [
     "DataConfig",
@@ -37,7 +44,9 @@ __all__ = [
     "Models",
     "PlannerConfig",
     "RunConfig",
+    "CheckpointError",
     "RunDir",
+    "RunDirConflict",
     "Stopwatch",
     "TrainingLoop",
     "curve_point",

@@ -1,19 +1,25 @@
-"""A run directory's lifecycle: finished-run check, resume, checkpoints, logging and the
-training-length curve points taken during training.
+"""A run directory's lifecycle: its configuration, finished-run check, resume, checkpoints,
+logging and the training-length curve points taken during training.
 
 Layout of a run directory::
 
     RUN_DIR/
+      config.json           # the resolved config of the run that owns the directory
       metrics.json          # written last: its presence marks a finished run
       checkpoints/last.pt   # trainer + sampler RNG + training seconds + curve points
+      checkpoints/prev.pt   # the checkpoint before it (the fallback of a corrupt last.pt)
       logs/                 # torchrl CSV logger (and wandb, offline by default)
       plots/*.png
+
+A run directory belongs to one configuration: re-entering it with settings that change results
+is refused, listing the differing keys (:data:`IGNORED_KEYS` cannot change results).
 """
 
 from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,6 +29,62 @@ import torch
 from torchrl_jepa.io import atomic_torch_save, atomic_write_json
 from torchrl_jepa.training import WorldModelTrainer
 
+# settings that cannot change a run's numbers (where it logs, how fast it runs, progress)
+IGNORED_KEYS = (
+    "resume",
+    "force",
+    "run_dir",
+    "hydra",
+    "logger",
+    "data.root",
+    "data.workers",
+    "train.threads",
+    "train.checkpoint_every",
+    "train.compile",
+    "eval.plots",
+)
+
+
+class RunDirConflict(ValueError):
+    """A run directory holds a run of another configuration."""
+
+
+class CheckpointError(RuntimeError):
+    """No checkpoint of a run directory can be loaded."""
+
+
+def _ignored(key: str) -> bool:
+    return any(key == k or key.startswith(f"{k}.") for k in IGNORED_KEYS)
+
+
+def result_config(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` (a resolved recipe config) flattened to dotted keys, without
+    :data:`IGNORED_KEYS`."""
+    flat: dict[str, Any] = {}
+
+    def walk(prefix: str, value: Any) -> None:
+        if isinstance(value, dict):
+            for key, sub in value.items():
+                walk(f"{prefix}.{key}" if prefix else str(key), sub)
+        elif not _ignored(prefix):
+            flat[prefix] = list(value) if isinstance(value, tuple) else value
+
+    walk("", config)
+    return flat
+
+
+def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """``"key: old -> new"`` for every key of two :func:`result_config` dicts that differs.
+
+    Keys only one side has are skipped: a key added by a later version of the library defaults
+    to the behaviour before it, so a directory written before it still matches.
+    """
+    return [
+        f"{key}: {old[key]!r} -> {new[key]!r}"
+        for key in sorted(old.keys() & new.keys())
+        if old[key] != new[key]
+    ]
+
 
 class RunDir:
     """One run's directory (see the module doc).
@@ -30,19 +92,76 @@ class RunDir:
     Args:
         path: the run directory (created).
         resume: continue from ``checkpoints/last.pt`` and report a finished run instead of
-            redoing it.
+            redoing it; False discards an earlier run in ``path`` and starts over.
         force: redo a finished run (its checkpoint still resumes training when ``resume``).
+        config: the run's resolved config; when given, it is compared with the stored one
+            (:class:`RunDirConflict` on a difference that changes results) and stored.
+
+    Raises:
+        RunDirConflict: ``path`` holds a run of another configuration (and ``resume``).
     """
 
-    def __init__(self, path: str | Path, resume: bool = True, force: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        resume: bool = True,
+        force: bool = False,
+        config: dict[str, Any] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.resume, self.force = bool(resume), bool(force)
-        (self.path / "checkpoints").mkdir(parents=True, exist_ok=True)
         self.metrics_path = self.path / "metrics.json"
+        self.config_path = self.path / "config.json"
         self.checkpoint_path = self.path / "checkpoints" / "last.pt"
+        self.previous_checkpoint_path = self.path / "checkpoints" / "prev.pt"
         self.curve: list[dict] = []  # training-length curve points, kept in the checkpoint
         self.train_seconds_before = 0.0  # training time of earlier processes (resumed runs)
+        if config is not None:
+            self._claim(result_config(config))
+        (self.path / "checkpoints").mkdir(parents=True, exist_ok=True)
 
+    # ---- which configuration owns the directory
+    def _has_run(self) -> bool:
+        return self.metrics_path.exists() or any(
+            p.exists() for p in (self.checkpoint_path, self.previous_checkpoint_path)
+        )
+
+    def stored_config(self) -> dict[str, Any] | None:
+        """The owner's :func:`result_config`: ``config.json``, else (directories written before
+        it existed) the ``config`` a finished run's ``metrics.json`` holds; None if neither."""
+        for file, field in ((self.config_path, None), (self.metrics_path, "config")):
+            try:
+                stored = json.loads(file.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            stored = stored.get(field) if field else stored
+            if isinstance(stored, dict):
+                return stored if field is None else result_config(stored)
+        return None
+
+    def _claim(self, config: dict[str, Any]) -> None:
+        if not self.resume:
+            if self._has_run():
+                print(f"resume=false: discarding the earlier run in {self.path}")
+            for file in (self.metrics_path, self.checkpoint_path, self.previous_checkpoint_path):
+                file.unlink(missing_ok=True)
+        elif (stored := self.stored_config()) is not None:
+            if diffs := config_differences(stored, config):
+                raise RunDirConflict(
+                    f"run directory {self.path} holds a run of another configuration:\n  "
+                    + "\n  ".join(diffs)
+                    + f"\nits numbers are not this run's: pass run_dir=<another directory>, or"
+                    f" resume=false to discard that run and start over (or delete {self.path})"
+                )
+        elif self._has_run():
+            warnings.warn(
+                f"{self.path} was written without its config (an older version): it cannot be"
+                " checked against this run's settings and is adopted as it is",
+                stacklevel=3,
+            )
+        atomic_write_json(self.config_path, config)
+
+    # ---- finished runs
     def finished_metrics(self) -> dict | None:
         """The metrics of a finished run to report instead of redoing it (None: run it)."""
         if not (self.metrics_path.exists() and self.resume and not self.force):
@@ -57,11 +176,45 @@ class RunDir:
         print(f"{self.metrics_path} is unreadable; finishing the run again from its checkpoint")
         return None
 
+    # ---- checkpoints
+    def _load_checkpoint(self) -> dict | None:
+        """The newest loadable checkpoint (``last.pt``, else ``prev.pt`` with a warning)."""
+        errors = []
+        for path in (self.checkpoint_path, self.previous_checkpoint_path):
+            if not path.exists():
+                continue
+            try:
+                state = torch.load(path, weights_only=False, map_location="cpu")
+                if not isinstance(state, dict) or not {"trainer", "sampler_rng"} <= state.keys():
+                    raise ValueError("not a checkpoint of this recipe")
+            except Exception as err:  # noqa: BLE001 - any unreadable file: try the previous one
+                errors.append(f"{path}: {type(err).__name__}: {err}")
+                continue
+            if errors:
+                warnings.warn(
+                    f"{self.checkpoint_path} cannot be loaded ({errors[0]}); resuming from the"
+                    f" previous checkpoint {path}",
+                    stacklevel=3,
+                )
+            return state
+        if errors:
+            raise CheckpointError(
+                "no checkpoint of "
+                + str(self.path)
+                + " can be loaded:\n  "
+                + "\n  ".join(errors)
+                + f"\npass resume=false to start the run over, or delete {self.path}"
+            )
+        return None
+
     def restore(self, trainer: WorldModelTrainer, sampler_rng: torch.Generator) -> None:
-        """Load the last checkpoint into ``trainer`` and ``sampler_rng`` (if resuming)."""
-        if not (self.resume and self.checkpoint_path.exists()):
+        """Load the last checkpoint into ``trainer`` and ``sampler_rng`` (if resuming).
+
+        Raises:
+            CheckpointError: checkpoints exist but none loads (names the files and the remedy).
+        """
+        if not self.resume or (state := self._load_checkpoint()) is None:
             return
-        state = torch.load(self.checkpoint_path, weights_only=False)
         trainer.load_state_dict(state["trainer"])
         sampler_rng.set_state(state["sampler_rng"])
         self.train_seconds_before = state["train_seconds"]
@@ -73,13 +226,14 @@ class RunDir:
     def save_checkpoint(
         self, trainer: WorldModelTrainer, sampler_rng: torch.Generator, train_seconds: float
     ) -> None:
+        """Write ``last.pt`` atomically, keeping the one before as ``prev.pt``."""
         state = {
             "trainer": trainer.state_dict(),
             "sampler_rng": sampler_rng.get_state(),
             "train_seconds": train_seconds,
             "curve": self.curve,
         }
-        atomic_torch_save(state, self.checkpoint_path)
+        atomic_torch_save(state, self.checkpoint_path, keep_previous=self.previous_checkpoint_path)
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         atomic_write_json(self.metrics_path, metrics)
