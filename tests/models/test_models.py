@@ -126,8 +126,10 @@ def test_pixel_normalisation_buffers():
     pix = _pixels(3).float()
     mean = torch.tensor([0.5, 0.25]).view(2, 1, 1)
     std = torch.tensor([0.25, 0.5]).view(2, 1, 1)
-    # ref sees pixels already normalised (and rescaled by 255): same result expected
+    # ref sees pixels already normalised (and rescaled by 255): same result expected; they are
+    # outside [0, 255], so ref's pixel check is switched off
     pre = (pix / 255 - mean) / std * 255
+    ref._check_pixels = lambda pixels: None
     with torch.no_grad():
         torch.testing.assert_close(enc(pix), ref(pre), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="pixel_mean must have 2 values"):
@@ -210,6 +212,62 @@ def test_encoder_nan_pixels(small):
     pix[1, 0, 5, 5] = float("nan")
     with pytest.raises(ValueError, match="NaN"):
         small(pix)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda p: p.float() / 255, r"look like float frames in \[0, 1\].*multiply by 255"),
+        (lambda p: p.float() - 10, r"got float values in \[-10, 245\].*\[0, 255\]"),
+        (lambda p: p.float() * 2, r"got float values in \[0, 510\]"),
+        (lambda p: p.float().fill_(-0.0).sub_(1e-3), r"got float values in \[-0.001, -0.001\]"),
+    ],
+    ids=["unit-floats", "negative", "above-255", "all-negative"],
+)
+def test_encoder_rejects_float_pixels_outside_0_255(small, make, match):
+    pix = _pixels(2)
+    pix[0, 0, 0, 0], pix[0, 0, 0, 1] = 0, 255  # known min / max
+    with pytest.raises(ValueError, match=match):
+        small(make(pix))
+
+
+@pytest.mark.parametrize("dtype", [torch.int64, torch.int32, torch.int16, torch.int8])
+def test_encoder_rejects_non_uint8_integer_pixels(small, dtype):
+    pix = torch.randint(0, 100, (2, 2, 64, 64), dtype=dtype)
+    if dtype == torch.int64:
+        pix[0, 0, 0, 0] = 1000
+    match = rf"pixels must be uint8 or float in \[0, 255\], got {dtype}; convert with \.to\("
+    with pytest.raises(TypeError, match=match):
+        small(pix)
+    with pytest.raises(TypeError, match="got torch.bool"):
+        small(torch.zeros(2, 2, 64, 64, dtype=torch.bool))
+
+
+def test_encoder_accepts_uint8_float_0_255_and_all_zero_floats(small):
+    pix = _pixels(2)
+    with torch.no_grad():
+        z8, zf = small(pix), small(pix.float())
+        zh = small(pix.to(torch.bfloat16))  # low-precision floats in [0, 255]
+        z0 = small(torch.zeros(2, 2, 64, 64))  # blank frames are valid [0, 255] floats
+        zmax1 = small(torch.ones(2, 2, 64, 64) * 255)
+    torch.testing.assert_close(z8, zf, rtol=0, atol=0)
+    for z in (zh, z0, zmax1):
+        assert z.shape == (2, 512) and torch.isfinite(z).all()
+    assert small(pix[:0]).shape == (0, 512)  # an empty batch has no range to check
+
+
+def test_check_pixels_uint8_is_free(monkeypatch):
+    """uint8 frames (the training path) cost no pass over the data."""
+    from torchrl_jepa import checks
+
+    def fail(*args, **kwargs):
+        raise AssertionError("uint8 pixels must not be scanned")
+
+    monkeypatch.setattr(checks.torch, "aminmax", fail)
+    monkeypatch.setattr(checks.torch, "isfinite", fail)
+    checks.check_pixels(_pixels(2))
+    with pytest.raises(AssertionError):
+        checks.check_pixels(_pixels(2).float())
 
 
 def test_encoder_proprio_errors(small, small_proprio):

@@ -44,6 +44,7 @@ from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
+from torchrl_jepa.checks import check_finite
 from torchrl_jepa.models.distances import EuclideanDistance, SquaredDistance
 
 __all__ = ["ACTION_NORMS", "LatentGoalEnv", "project_actions"]
@@ -81,6 +82,23 @@ _FAST_DISTANCES = {EuclideanDistance: _euclidean_into, SquaredDistance: _squared
 
 def _shape(t: torch.Tensor) -> list[int]:
     return list(t.shape)
+
+
+#: ``check_finite`` names and hints of the env's inputs (shared with the planner).
+GOAL_NAME = 'goal latent "goal_latent"'
+LATENT_NAME = 'current latent "latent"'
+PROPRIO_NAME = 'proprioception "proprio"'
+NONFINITE_HINT = (
+    "check the encoder's input frames and weights (or, in a rollout, the predictor's outputs); "
+    "a NaN latent gives meaningless plans and NaN rewards"
+)
+
+
+def state_name(proprio_dim: int, what: str = "current") -> str:
+    """Name of a predictor state ``[..., S]`` in error messages, with its tensordict key(s)."""
+    if proprio_dim:
+        return f'{what} state "latent" + "proprio"'
+    return f'{what} latent "latent"'
 
 
 class LatentGoalEnv(ModelBasedEnvBase):
@@ -237,6 +255,11 @@ class LatentGoalEnv(ModelBasedEnvBase):
             raise ValueError(f"{name} must have shape [..., {size}], got {_shape(t)}")
 
     def state_from_td(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Read and validate ``(state [*B, S], goal [*B, D])`` from the td's keys.
+
+        Raises ``KeyError`` for a missing key and ``ValueError`` for a wrong last dim or a NaN /
+        inf entry (naming the key and the batch rows).
+        """
         latent = td.get("latent", None)
         goal = td.get("goal_latent", None)
         if latent is None or goal is None:
@@ -246,11 +269,14 @@ class LatentGoalEnv(ModelBasedEnvBase):
             )
         self._check_last("latent", latent, self.latent_dim)
         self._check_last("goal_latent", goal, self.latent_dim)
+        check_finite(latent, LATENT_NAME, NONFINITE_HINT)
+        check_finite(goal, GOAL_NAME, NONFINITE_HINT)
         if self.proprio_dim:
             proprio = td.get("proprio", None)
             if proprio is None:
                 raise KeyError(f"proprio_dim={self.proprio_dim}: 'proprio' is missing")
             self._check_last("proprio", proprio, self.proprio_dim)
+            check_finite(proprio, PROPRIO_NAME, NONFINITE_HINT)
             latent = torch.cat([latent, proprio.to(latent.dtype)], dim=-1)
         return latent, goal
 
@@ -311,6 +337,8 @@ class LatentGoalEnv(ModelBasedEnvBase):
         actions: torch.Tensor,
         goal: torch.Tensor,
         chunk_size: int | None = None,
+        *,
+        check_inputs: bool = True,
     ) -> torch.Tensor:
         """Per-step goal distances of open-loop predictor rollouts (no TensorDict, no autograd).
 
@@ -321,6 +349,8 @@ class LatentGoalEnv(ModelBasedEnvBase):
             goal: float [N, D] goal latents (or [1, D] / [D], broadcast to all rows).
             chunk_size: rows per chunk (default: ``self.chunk_size``); chunks of 2000-4000 rows
                 are fastest with a bf16 predictor on CPU.
+            check_inputs: raise a ``ValueError`` for a NaN / inf in ``z0`` or ``goal`` (one
+                ``isfinite`` pass each); the planner, which checked its inputs once, skips it.
 
         Returns:
             float32 [N, H]: ``costs[n, t] = d(z_{t+1}[n], goal[n])``, equal to ``-reward`` of
@@ -341,6 +371,9 @@ class LatentGoalEnv(ModelBasedEnvBase):
                 f"goal must have shape [{n}, {self.latent_dim}] (or [1, {self.latent_dim}]), "
                 f"got {_shape(goal)}"
             )
+        if check_inputs:
+            check_finite(z0, state_name(self.proprio_dim, "start") + " (z0)", NONFINITE_HINT)
+            check_finite(goal, GOAL_NAME, NONFINITE_HINT)
         chunk = self.chunk_size if chunk_size is None else int(chunk_size)
         if chunk < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")

@@ -10,8 +10,9 @@ The paper uses "a simple architecture combining convolutions and residual connec
   ``Linear(512, 512)``: 365,120 parameters for 2 channels.
 
 Images arrive as uint8 (or float already in [0, 255]) and are converted inside the model
-(``/255``, then per-channel ``(x - mean) / std``). Nothing follows the final Linear: value
-distances ``-||E(s) - E(g)||`` need the latent scale to be free.
+(``/255``, then per-channel ``(x - mean) / std``); other inputs raise (see
+:func:`torchrl_jepa.checks.check_pixels`). Nothing follows the final Linear: value distances
+``-||E(s) - E(g)||`` need the latent scale to be free.
 
 For CPU training, ``torch.autocast("cpu", dtype=torch.bfloat16)`` together with channels_last
 memory format is about 3x faster than fp32 (see the CPU budget notes); the encoder converts its
@@ -25,6 +26,8 @@ from collections.abc import Sequence
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
+
+from torchrl_jepa.checks import check_pixels
 
 __all__ = [
     "ENCODER_SIZES",
@@ -96,6 +99,12 @@ class StateEncoder(nn.Module):
     Shapes:
         ``pixels: uint8 or float in [0, 255], [..., C, H, W]``, ``proprio: float [..., P]``
         -> ``z: float32 [..., D]``; any number of leading batch dims.
+
+    Pixel contract (:func:`torchrl_jepa.checks.check_pixels`): uint8 frames are taken as they
+    are (no check pass); float frames must be finite and in [0, 255], and not look like [0, 1]
+    floats (max <= 1 while not all zero: multiply them by 255); other integer dtypes raise a
+    ``TypeError`` (convert with ``.to(torch.uint8)`` after checking the range). Violations raise
+    ``ValueError`` / ``TypeError`` naming the problem.
 
     Example:
         >>> enc = StateEncoder(in_channels=2, proprio_dim=2)
@@ -186,10 +195,7 @@ class StateEncoder(nn.Module):
                 f"pixels must have shape [..., {', '.join(map(str, expected))}] ([..., C, H, W]), "
                 f"got {list(pixels.shape)}"
             )
-        if pixels.dtype == torch.bool or pixels.is_complex():
-            raise TypeError(f"pixels must be uint8 or floating point, got {pixels.dtype}")
-        if pixels.is_floating_point() and not torch.isfinite(pixels).all():
-            raise ValueError("pixels contain NaN or inf values")
+        check_pixels(pixels)
 
     def _check_proprio(self, proprio: torch.Tensor | None, batch_shape: torch.Size) -> None:
         if self.proprio_dim == 0:

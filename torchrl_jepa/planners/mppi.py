@@ -46,7 +46,8 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.checks import check_finite
+from torchrl_jepa.envs.latent import GOAL_NAME, NONFINITE_HINT, LatentGoalEnv, state_name
 
 __all__ = [
     "COST_MODES",
@@ -355,6 +356,11 @@ class MPPIPlanner(MPCPlannerBase):
             generator: sampling generator for this call (default: the planner's).
             return_info: also return diagnostics.
 
+        Raises:
+            ValueError: for wrong shapes, or a NaN / inf in ``z`` or ``goal`` (naming the key
+                and the batch rows; one ``isfinite`` pass each, the imagined steps are not
+                checked).
+
         Returns:
             float32 [E, H, A] mean plans inside the action set (``[H, A]`` for unbatched ``z``);
             execute ``plan[:, :shift]`` and call again with ``prev_plan=plan``. With
@@ -378,12 +384,14 @@ class MPPIPlanner(MPCPlannerBase):
                 f"z must have shape [E, {env.state_dim}] (latent_dim {env.latent_dim} + "
                 f"proprio_dim {env.proprio_dim}), got {list(z.shape)}"
             )
+        check_finite(z, state_name(env.proprio_dim), NONFINITE_HINT)
         e, a_dim = z.shape[0], env.action_dim
         if goal.ndim not in (1, 2) or goal.shape[-1] != env.latent_dim:
             raise ValueError(
                 f"goal latent must have shape [E, {env.latent_dim}] or [{env.latent_dim}], "
                 f"got {list(goal.shape)}"
             )
+        check_finite(goal, GOAL_NAME, NONFINITE_HINT)
         if goal.ndim == 1 or goal.shape[0] == 1:
             goal = goal.reshape(1, -1).expand(e, -1)
         if goal.shape[0] != e:
@@ -434,7 +442,11 @@ class MPPIPlanner(MPCPlannerBase):
             eps = std[:, None] * noise[:, i]
             actions = env.project_action(mean[:, None] + eps)  # [e, K, H, A]
             step_costs = env.imagine(
-                z_rows, actions.reshape(e * k, horizon, a_dim), g_rows, chunk_size=cfg.chunk_size
+                z_rows,
+                actions.reshape(e * k, horizon, a_dim),
+                g_rows,
+                chunk_size=cfg.chunk_size,
+                check_inputs=False,  # plan() checked z and goal once
             ).view(e, k, horizon)
             if cfg.cost == "sum":
                 costs = step_costs.sum(-1)
