@@ -29,7 +29,7 @@ def test_registry_and_options():
         get_task("wc")
     with pytest.raises(ValueError, match=r"task 'maze' has no option\(s\) \['layout'\]"):
         get_task("maze", layout="fixed")
-    with pytest.raises(ValueError, match="layout mode must be one of"):
+    with pytest.raises(ValueError, match="layout must be one of"):
         get_task("wb", layout="sometimes")
     cfg = {"name": "wb", "layout": "random", "episode_length": None}
     assert task_from_config(cfg) == get_task("wb", layout="random")

@@ -208,7 +208,10 @@ class WallTask(Task):
 
     def __post_init__(self):
         super().__post_init__()
-        wall.layout_pool(self.layout)  # validates the mode
+        if self.layout not in wall.LAYOUT_MODES:
+            raise ValueError(
+                f"layout must be one of {list(wall.LAYOUT_MODES)}, got {self.layout!r}"
+            )
 
     @property
     def mode(self) -> str:

@@ -276,7 +276,7 @@ def test_training_length_curve(approach, data_root, tmp_path):
         ("planner.num_samples=0", "planner.num_samples must be >= 1, got 0"),
         ("eval.chunk=0", "eval.chunk must be >= 1, got 0"),
         ("train.schedule=linear", "train.schedule must be one of"),
-        ("task.layout=sometimes", "task: layout mode must be one of"),
+        ("task.layout=sometimes", "task.layout must be one of"),
         ("eval.episodes=0", "eval.episodes must be >= 1, got 0"),
         ("eval.curve_steps=[2,0]", r"eval.curve_steps must be positive integers, got \[0\]"),
     ],
