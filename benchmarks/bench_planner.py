@@ -32,6 +32,7 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.modules import MPPIPlanner as StockMPPIPlanner
 
+from torchrl_jepa.device import configure_device, describe_device, resolve_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.models.distances import make_distance
 from torchrl_jepa.models.predictor import Predictor
@@ -77,9 +78,15 @@ def settings_from_args(specs: list[str]) -> list[tuple[str, int, int, int]]:
     return out
 
 
-def timed_round_robin(jobs: dict, reps: int, warmup: int) -> dict:
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed_round_robin(jobs: dict, reps: int, warmup: int, device: torch.device) -> dict:
     """Median seconds per call of each ``(setup, fn)`` job; jobs are interleaved (one call of each
-    per round, ``setup`` untimed) so that load drifts on a shared machine hit all of them alike."""
+    per round, ``setup`` untimed) so that load drifts on a shared machine hit all of them alike
+    (CUDA work is synchronised before the clock stops)."""
     for setup, fn in jobs.values():
         for _ in range(warmup):
             setup()
@@ -88,15 +95,17 @@ def timed_round_robin(jobs: dict, reps: int, warmup: int) -> dict:
     for _ in range(reps):
         for name, (setup, fn) in jobs.items():
             setup()
+            _sync(device)
             t0 = time.perf_counter()
             fn()
+            _sync(device)
             times[name].append(time.perf_counter() - t0)
     return {name: statistics.median(t) for name, t in times.items()}
 
 
 def make_methods(env: LatentGoalEnv, e: int, k: int, h: int, args) -> dict:
     """The four callables of one setting, each planning (or imagining) E x K x H transitions."""
-    z, goal = torch.randn(e, 512), torch.randn(e, 512)
+    z, goal = torch.randn(e, 512, device=env.device), torch.randn(e, 512, device=env.device)
     ours = MPPIPlanner(
         env, "wall_wb", num_samples=k, horizon=h, seed=args.seed, chunk_size=args.chunk_size
     )
@@ -109,10 +118,10 @@ def make_methods(env: LatentGoalEnv, e: int, k: int, h: int, args) -> dict:
         num_candidates=k,
         top_k=k,
     )
-    td = TensorDict({"latent": z, "goal_latent": goal}, [e])
+    td = TensorDict({"latent": z, "goal_latent": goal}, [e], device=env.device)
     rows = e * k
     z_rows = z[:, None].expand(e, k, 512).reshape(rows, 512)
-    actions = torch.rand(rows, h, 2) * 2 - 1
+    actions = torch.rand(rows, h, 2, device=env.device) * 2 - 1
 
     def raw_loop():
         with torch.no_grad():
@@ -150,14 +159,19 @@ def main() -> None:
     parser.add_argument(
         "--distance", choices=("euclidean", "iqe"), default="euclidean", help="planning cost"
     )
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
+    device = resolve_device(args.device)
+    configure_device(device)
 
-    predictor = Predictor(latent_dim=512, action_dim=2).eval()
+    predictor = Predictor(latent_dim=512, action_dim=2).eval().to(device)
     n_params = sum(p.numel() for p in predictor.parameters())
-    env = LatentGoalEnv(predictor, make_distance(args.distance, 512), 512, action_bound=WB_BOUND)
+    distance = make_distance(args.distance, 512).to(device)
+    env = LatentGoalEnv(predictor, distance, 512, action_bound=WB_BOUND, device=device)
     print(
+        f"device {describe_device(device)}; "
         f"predictor {n_params:,} params, latent 512, {args.distance} cost, threads {torch.get_num_threads()}, "
         f"torch {torch.__version__}, reps {args.reps} (median; methods and precisions interleaved), warmup {args.warmup}, "
         f"chunk {args.chunk_size}"
@@ -178,7 +192,7 @@ def main() -> None:
             for prec in args.precisions
             for m in args.methods
         }
-        secs = timed_round_robin(jobs, args.reps, args.warmup)
+        secs = timed_round_robin(jobs, args.reps, args.warmup, device)
         for prec in args.precisions:
             for m in args.methods:
                 results[label, prec, m] = n_transitions / secs[prec, m]

@@ -10,7 +10,8 @@
    against sampling windows of latents encoded once (``WindowSampler``); the one-off encoding
    is reported and amortised over ``--phase-steps`` (1000 at scale=cpu).
 
-Median seconds per step; ratios are measured in the same process.
+Median seconds per step (each step ends in ``.item()``, which waits for CUDA work); ratios are
+measured in the same process; ``--device cuda`` runs it on a GPU.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_jepa.device import configure_device, describe_device, resolve_device
 from torchrl_jepa.generate import generate_dataset
 from torchrl_jepa.models import Predictor, make_distance
 from torchrl_jepa.models.encoders import make_encoder
@@ -29,12 +31,12 @@ from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer
 
 
 def make_trainer(
-    encoder_size: str, value_target_tau: float, compile_: bool = False
+    encoder_size: str, value_target_tau: float, device: torch.device, compile_: bool = False
 ) -> WorldModelTrainer:
     torch.manual_seed(0)
-    encoder = make_encoder(encoder_size, in_channels=2)
-    predictor = Predictor(latent_dim=encoder.latent_dim, action_dim=2)
-    distance = make_distance("iqe", encoder.latent_dim)
+    encoder = make_encoder(encoder_size, in_channels=2).to(device)
+    predictor = Predictor(latent_dim=encoder.latent_dim, action_dim=2).to(device)
+    distance = make_distance("iqe", encoder.latent_dim).to(device)
     cfg = TrainConfig(
         steps=10_000,
         bf16=True,
@@ -64,8 +66,11 @@ def main() -> None:
     ap.add_argument("--trajectories", type=int, default=300)
     ap.add_argument("--phase-steps", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
+    configure_device(device)
     with tempfile.TemporaryDirectory() as tmp:
         data = generate_dataset(
             "wb", Path(tmp) / "wb", num_trajectories=args.trajectories, progress=False
@@ -73,15 +78,15 @@ def main() -> None:
         gen = torch.Generator().manual_seed(0)
         frames = data.replay_buffer(64, 17, generator=gen).sample
 
-        ema = step_time(make_trainer(args.encoder, 0.5), frames, args.steps)
-        stop = step_time(make_trainer(args.encoder, 1.0), frames, args.steps)
-        compiled = make_trainer(args.encoder, 1.0, compile_=True)
+        ema = step_time(make_trainer(args.encoder, 0.5, device), frames, args.steps)
+        stop = step_time(make_trainer(args.encoder, 1.0, device), frames, args.steps)
+        compiled = make_trainer(args.encoder, 1.0, device, compile_=True)
         t = time.perf_counter()
         compiled.train_step(frames())  # compiles
         compile_seconds = time.perf_counter() - t
         compiled_step = step_time(compiled, frames, args.steps)
 
-        trainer = make_trainer(args.encoder, 1.0)
+        trainer = make_trainer(args.encoder, 1.0, device)
         trainer.phase_index, trainer.step_in_phase = 1, 0  # straight to the predictor phase
         trainer._start_phase()
         on_frames = step_time(trainer, frames, args.steps)
@@ -91,7 +96,7 @@ def main() -> None:
         encode = time.perf_counter() - t
         on_latents = step_time(trainer, sampler, args.steps)
     num_frames = data.data.batch_size[0]
-    print(f"VF_quasi, {args.encoder} encoder, 64 x 17 frames, bf16, {args.threads} threads")
+    print(f"VF_quasi, {args.encoder} encoder, 64 x 17 frames, bf16, on {describe_device(device)}")
     print(
         f"encoder phase   EMA target encoder {ema:.3f} s/step   stop-gradient {stop:.3f} s/step"
         f"   {ema / stop:.2f}x"

@@ -60,7 +60,7 @@ def load_run(run_dir: Path):
     models = make_models(run)
     trainer = make_trainer(run, models)
     ckpt = run_dir / "checkpoints" / "last.pt"
-    trainer.load_state_dict(torch.load(ckpt, weights_only=False)["trainer"])
+    trainer.load_state_dict(torch.load(ckpt, weights_only=False, map_location="cpu")["trainer"])
     if not trainer.done:
         raise SystemExit(f"{ckpt} is not a finished training ({trainer.global_step} steps)")
     return run, models, trainer

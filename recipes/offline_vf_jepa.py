@@ -18,6 +18,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_jepa.device import configure_device
 from torchrl_jepa.experiment import (
     RunDir,
     Stopwatch,
@@ -49,6 +50,7 @@ def main(cfg: DictConfig) -> dict:
     run = load_config(cfg)
     task, seconds = run.task, Stopwatch()
     torch.set_num_threads(run.train.threads)
+    configure_device(run.device)
     config = OmegaConf.to_container(cfg, resolve=True)
     run_dir = RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config)
     if (finished := run_dir.finished_metrics()) is not None:

@@ -23,7 +23,7 @@ from torchrl_jepa.experiment.run import load_run_config
 def probe_run(run_dir: Path) -> dict:
     run = load_run_config(run_dir)
     models = make_models(run)
-    state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
+    state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False, map_location="cpu")
     models.encoder.load_state_dict(state["trainer"]["encoder"])
     encode = make_encode(models.encoder, run.train.bf16)
     return latent_probe(run, encode, make_dataset(run, progress=False))

@@ -79,7 +79,7 @@ def wall_value_quality(
         sl = slice(i, i + batch_size)
         zs = encode(wall.render(s[sl], layouts[sl]))
         zg = encode(wall.render(goal[sl], layouts[sl]))
-        learned.append(distance(zs, zg).float())
+        learned.append(distance(zs, zg).float().cpu())
     learned = torch.cat(learned)
     cross = wall.side_of_wall(s, layouts) != wall.side_of_wall(goal, layouts)
     return {

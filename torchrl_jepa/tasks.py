@@ -32,6 +32,8 @@ from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import wall_value_quality
 from torchrl_jepa.validation import check_range, check_types
 
+DeviceLike = torch.device | str
+
 Encode = Callable[..., torch.Tensor]
 Distance = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -161,8 +163,11 @@ class Task:
     def evaluation_problems(self, episodes: int, seed: int) -> Problems:
         raise NotImplementedError
 
-    def make_env(self, problems: Problems, episode_length: int | None = None) -> EnvBase:
-        """A batched env with one episode per problem (:meth:`reset` starts them)."""
+    def make_env(
+        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+    ) -> EnvBase:
+        """A batched env with one episode per problem (:meth:`reset` starts them), simulated on
+        ``device`` where the simulator is torch (Wall); MuJoCo (Maze) stays on the CPU."""
         raise NotImplementedError
 
     def reset(self, env: EnvBase, problems: Problems) -> TensorDict:
@@ -251,10 +256,11 @@ class WallTask(Task):
         gen = torch.Generator().manual_seed(seed)
         return Problems(*sample_tasks(episodes, gen, self.layouts("eval")))
 
-    def make_env(self, problems: Problems, episode_length: int | None = None) -> WallBatchEnv:
-        return WallBatchEnv(
-            len(problems), preset=self.name, episode_length=episode_length or self.episode_length
-        )
+    def make_env(
+        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+    ) -> WallBatchEnv:
+        steps = episode_length or self.episode_length
+        return WallBatchEnv(len(problems), preset=self.name, episode_length=steps, device=device)
 
     def reset(self, env: WallBatchEnv, problems: Problems) -> TensorDict:
         return env.reset_to(problems.layouts, problems.start, problems.goal)
@@ -342,8 +348,10 @@ class MazeTask(Task):
             goal.append(torch.from_numpy(g).float())
         return Problems(torch.stack(cells), torch.stack(start), torch.stack(goal))
 
-    def make_env(self, problems: Problems, episode_length: int | None = None) -> EnvBase:
-        from torchrl_jepa.envs.maze_env import MazeBatchEnv
+    def make_env(
+        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+    ) -> EnvBase:
+        from torchrl_jepa.envs.maze_env import MazeBatchEnv  # MuJoCo: on the CPU
 
         return MazeBatchEnv(
             list(problems.layouts.numpy()), episode_length=episode_length or self.episode_length

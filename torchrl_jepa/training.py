@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.data import OfflineDataset
+from torchrl_jepa.device import autocast, to_device
 from torchrl_jepa.objectives import (
     ContrastiveLoss,
     JEPAPredictionLoss,
@@ -197,6 +198,11 @@ def _without_unused_targets(state: dict[str, Any], losses: nn.Module) -> dict[st
     return {k: v for k, v in state.items() if k in own or ".target_encoder_params." not in f".{k}"}
 
 
+def _device_of(module: nn.Module) -> torch.device:
+    param = next(module.parameters(), None)
+    return param.device if param is not None else torch.device("cpu")
+
+
 def lr_factor(step: int, total: int, warmup: int, min_fraction: float = 0.0) -> float:
     """Linear warm-up over ``warmup`` steps, then cosine decay to ``min_fraction``."""
     if warmup > 0 and step < warmup:
@@ -221,6 +227,9 @@ class WorldModelTrainer:
     Example:
         >>> trainer = WorldModelTrainer("VF_quasi", encoder, predictor, IQE(), TrainConfig(steps=10))
         >>> trainer.fit(lambda: replay_buffer.sample())
+
+    The trainer computes where the encoder's parameters live (:attr:`device`): move the modules
+    there first; batches (sampled on the CPU) are moved to it at each step.
     """
 
     def __init__(
@@ -243,6 +252,17 @@ class WorldModelTrainer:
             )
         self.encoder, self.predictor, self.distance = encoder, predictor, distance
         self.planning_encoder, self.latent_map = planning_encoder, latent_map
+        self.device = _device_of(encoder)
+        elsewhere = [
+            name
+            for name, module in self._named_modules()
+            if any(p.device != self.device for p in module.parameters())
+        ]
+        if elsewhere:
+            raise ValueError(
+                f"the {', '.join(elsewhere)} must be on the encoder's device {self.device}: move"
+                " every module with .to(device) before building the trainer"
+            )
         self.phases = self._build_phases()
         self._compiled: dict[int, nn.Module] = {}
         self.phase_index = 0
@@ -423,7 +443,8 @@ class WorldModelTrainer:
         phase = self.phase
         for module in self._modules():
             module.train(all(module is not m for m in phase.frozen))
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
+        batch = to_device(batch, self.device)
+        with autocast(self.device, self.config.bf16):
             td = batch.copy()
             if "latent" in batch.keys():
                 if not phase.latent_inputs:
@@ -498,6 +519,10 @@ class WorldModelTrainer:
         extra = [m for m in (self.planning_encoder, self.latent_map) if m is not None]
         return [self.encoder, self.predictor, *extra]
 
+    def _named_modules(self) -> list[tuple[str, nn.Module]]:
+        names = ("predictor", "distance", "planning_encoder", "latent_map")
+        return [(n, getattr(self, n)) for n in names if getattr(self, n) is not None]
+
     # ---------------------------------------------------------------- checkpointing
     def state_dict(self) -> dict[str, Any]:
         """Everything to resume: models, every phase's losses (target params), optimizer,
@@ -517,6 +542,9 @@ class WorldModelTrainer:
             "scheduler": None if self.done else self.scheduler.state_dict(),
             "history": list(self.history),
             "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state(self.device)
+            if self.device.type == "cuda"
+            else None,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -540,7 +568,9 @@ class WorldModelTrainer:
         if not self.done:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["torch_rng"])
+        torch.set_rng_state(state["torch_rng"].cpu())
+        if self.device.type == "cuda" and state.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state(state["cuda_rng"].cpu(), self.device)
 
 
 class WindowSampler:

@@ -147,7 +147,7 @@ def plot_value_landscape(
     extent = (lo, hi, hi, lo)
     for row, goal in enumerate(goals):
         zg = encode(wall.render(goal.reshape(1, 2), layout))
-        learned = distance(z, zg.expand_as(z)).float()
+        learned = distance(z, zg.expand_as(z)).float().cpu()
         true = wall.geodesic_distance(grid, goal.expand_as(grid), lay)
         for col, (values, name) in enumerate(
             ((learned, "learned −V(s, g)"), (true, "true shortest path"))

@@ -8,6 +8,7 @@ defaults:
   - logger: wandb
 
 seed: 0
+device: auto  # auto (CUDA when available, else CPU) | cpu | cuda | cuda:N; data and MuJoCo stay on the CPU
 # Re-running the same command resumes in the same run directory (or reports the finished run).
 resume: true
 force: false  # re-run even if metrics.json says the run is finished

@@ -33,6 +33,7 @@ from torchrl.data import ImmutableDatasetWriter, SliceSampler, TensorDictReplayB
 from tqdm.auto import tqdm
 
 from torchrl_jepa.data.goals import TrajectoryGoals
+from torchrl_jepa.device import autocast, to_device
 
 FORMAT_VERSION = 2  # 2: per-array integrity records in meta.json
 META_FILE = "meta.json"
@@ -475,13 +476,16 @@ class OfflineDataset:
 
         Returns:
             an in-memory :class:`OfflineDataset` with ``latent`` [num_frames, D] (the encoder's
-            output dtype) and every key but ``pixels``.
+            output dtype, on the CPU; frames are encoded on the encoder's device) and every key
+            but ``pixels``.
         """
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         proprio = getattr(encoder, "proprio_dim", 0) > 0
         if proprio and proprio_key not in self.data.keys():
             raise KeyError(f"the encoder takes proprioception but the data has no {proprio_key!r}")
+        param = next(encoder.parameters(), None)
+        device = param.device if param is not None else torch.device("cpu")
         modes = [(m, m.training) for m in encoder.modules()]
         encoder.eval()
         chunks = []
@@ -490,10 +494,10 @@ class OfflineDataset:
             for start in tqdm(
                 range(0, num, batch_size), desc="encode frames", disable=not progress
             ):
-                frames = self.data[start : start + batch_size]
+                frames = to_device(self.data[start : start + batch_size], device)
                 args = (frames["pixels"],) + ((frames[proprio_key],) if proprio else ())
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                    chunks.append(encoder(*args))
+                with autocast(device, bf16):
+                    chunks.append(encoder(*args).cpu())
         finally:
             for module, mode in modes:
                 module.training = mode

@@ -283,7 +283,7 @@ def geodesic_distance(p: torch.Tensor, q: torch.Tensor, layouts: torch.Tensor) -
     b = nodes[:, None, :].expand(n, k, k, 2).reshape(-1, 2)
     boxes = obstacle_boxes(layouts)[:, 4:]  # the two wall pieces; the arena itself is convex
     eps = 1e-4  # segments may graze a face or a corner
-    boxes = boxes + torch.tensor([eps, eps, -eps, -eps])
+    boxes = boxes + torch.tensor([eps, eps, -eps, -eps], device=boxes.device)
     boxes = boxes[:, None].expand(n, k * k, 2, 4).reshape(-1, 2, 4)
     t_hit, _ = _first_contact(a, b - a, boxes)
     dist = torch.linalg.vector_norm(b - a, dim=-1)
@@ -300,7 +300,7 @@ _PATCH = (
     11  # pixels farther than 4.6 px from the agent round to 0 (255 exp(-d^2 / 2 sigma^2) < 0.5)
 )
 _PATCH_OFFSETS = torch.arange(_PATCH)
-_WALL_TABLE: torch.Tensor | None = None
+_WALL_TABLES: dict[torch.device, torch.Tensor] = {}
 
 
 def render_walls(layouts: torch.Tensor) -> torch.Tensor:
@@ -316,12 +316,12 @@ def render_walls(layouts: torch.Tensor) -> torch.Tensor:
     return wall.to(torch.uint8) * 255
 
 
-def _wall_table() -> torch.Tensor:
-    """All ``24 * 44`` possible wall channels, ``uint8 [L, 64, 64]`` (4 MiB, built once)."""
-    global _WALL_TABLE
-    if _WALL_TABLE is None:
-        _WALL_TABLE = render_walls(all_layouts())
-    return _WALL_TABLE
+def _wall_table(device: torch.device) -> torch.Tensor:
+    """All ``24 * 44`` possible wall channels, ``uint8 [L, 64, 64]`` (4 MiB, built once per
+    device)."""
+    if device not in _WALL_TABLES:
+        _WALL_TABLES[device] = render_walls(all_layouts().to(device))
+    return _WALL_TABLES[device]
 
 
 def _layout_index(layouts: torch.Tensor) -> torch.Tensor:
@@ -344,7 +344,7 @@ def render(
         chunk_size: frames rendered per vectorised chunk (bounds temporary memory).
 
     Returns:
-        uint8 [B, 2, 64, 64]: channel 0 the agent as a Gaussian blob
+        uint8 [B, 2, 64, 64] on ``positions``' device: channel 0 the agent as a Gaussian blob
         ``round(255 exp(-||pixel - p||^2 / (2 sigma^2)))`` with sigma ``BLOB_SIGMA``, indexed
         ``img[y, x]``; channel 1 the walls. Only the 11 x 11 window around the agent can be
         non-zero, so only that window is computed.
@@ -354,21 +354,23 @@ def render(
     n = positions.shape[0]
     if layouts.shape != (n, 2):
         raise ValueError(f"layouts must have shape [{n}, 2], got {list(layouts.shape)}")
-    layouts = check_layouts(layouts)
+    layouts = check_layouts(layouts).to(positions.device)
     if out is None:
-        out = torch.empty(n, 2, SIZE, SIZE, dtype=torch.uint8)
-    table = _wall_table()
+        out = torch.empty(n, 2, SIZE, SIZE, dtype=torch.uint8, device=positions.device)
+    table = _wall_table(positions.device)
+    offsets = _PATCH_OFFSETS.to(positions.device)
+    half = torch.tensor(0.5, device=positions.device)
     scale = -0.5 / BLOB_SIGMA**2
     for s in range(0, n, chunk_size):
         p = positions[s : s + chunk_size].float()
         o = out[s : s + chunk_size]
         # top-left corner of the window, shifted inside the image
         corner = (p.floor().long() - _PATCH // 2).clamp(0, SIZE - _PATCH)  # [b, 2] (x, y)
-        cols = corner[:, 0:1] + _PATCH_OFFSETS  # [b, P]
-        rows = corner[:, 1:2] + _PATCH_OFFSETS
+        cols = corner[:, 0:1] + offsets  # [b, P]
+        rows = corner[:, 1:2] + offsets
         gx = torch.exp(scale * (cols - p[:, 0:1]) ** 2)
         gy = torch.exp(scale * (rows - p[:, 1:2]) ** 2).mul_(255.0)
-        patch = torch.baddbmm(torch.tensor(0.5), gy[:, :, None], gx[:, None, :])  # rounds on cast
+        patch = torch.baddbmm(half, gy[:, :, None], gx[:, None, :])  # rounds on cast
         flat = (rows[:, :, None] * SIZE + cols[:, None, :]).reshape(len(p), -1)
         blob = o[:, 0].view(len(p), -1)
         blob.zero_()

@@ -154,7 +154,8 @@ class WallBatchEnv(EnvBase):
         preset: ``"ws"`` or ``"wb"``.
         episode_length: time limit (default: the preset's).
         success_threshold: success radius in pixels.
-        seed: seed of the problem generator.
+        seed: seed of the problem generator (problems are drawn on the CPU).
+        device: where the simulator and the renderer run (torch throughout: a GPU works).
     """
 
     def __init__(
@@ -164,10 +165,11 @@ class WallBatchEnv(EnvBase):
         episode_length: int | None = None,
         success_threshold: float = 1.41,
         seed: int | None = None,
+        device: torch.device | str = "cpu",
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        super().__init__(batch_size=torch.Size([num_envs]))
+        super().__init__(batch_size=torch.Size([num_envs]), device=device)
         self.preset = wall.get_preset(preset)
         self.episode_length = episode_length or self.preset.episode_length
         self.success_threshold = success_threshold
@@ -191,11 +193,12 @@ class WallBatchEnv(EnvBase):
         )
         self._generator = torch.Generator()
         self._set_seed(seed)
-        self._layout = torch.zeros(num_envs, 2, dtype=torch.long)
-        self._pos = torch.zeros(num_envs, 2)
-        self._goal = torch.zeros(num_envs, 2)
-        self._goal_pixels = torch.zeros((num_envs,) + OBS_SHAPE, dtype=torch.uint8)
-        self._t = torch.zeros(num_envs, dtype=torch.long)
+        dev = self.device
+        self._layout = torch.zeros(num_envs, 2, dtype=torch.long, device=dev)
+        self._pos = torch.zeros(num_envs, 2, device=dev)
+        self._goal = torch.zeros(num_envs, 2, device=dev)
+        self._goal_pixels = torch.zeros((num_envs,) + OBS_SHAPE, dtype=torch.uint8, device=dev)
+        self._t = torch.zeros(num_envs, dtype=torch.long, device=dev)
 
     def _set_seed(self, seed: int | None) -> None:
         self._generator.manual_seed(seed if seed is not None else torch.seed() % 2**62)
@@ -203,15 +206,18 @@ class WallBatchEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         idx = (
-            torch.arange(self.batch_size[0])
+            torch.arange(self.batch_size[0], device=self.device)
             if mask is None
             else mask.reshape(-1).nonzero().squeeze(-1)
         )
-        layouts, start, goal = sample_tasks(len(idx), self._generator)
+        layouts, start, goal = (x.to(self.device) for x in sample_tasks(len(idx), self._generator))
         self._layout[idx], self._pos[idx], self._goal[idx] = layouts, start, goal
         self._goal_pixels[idx] = wall.render(goal, layouts)
         self._t[idx] = 0
-        return self._observation(torch.zeros(self.batch_size[0], dtype=torch.bool))
+        return self._observation(self._no_success())
+
+    def _no_success(self) -> torch.Tensor:
+        return torch.zeros(self.batch_size[0], dtype=torch.bool, device=self.device)
 
     def reset_to(
         self, layouts: torch.Tensor, start: torch.Tensor, goal: torch.Tensor
@@ -222,6 +228,7 @@ class WallBatchEnv(EnvBase):
             layouts: long [B, 2]; start, goal: float [B, 2], free positions.
         """
         n = self.batch_size[0]
+        layouts, start, goal = (x.to(self.device, copy=True) for x in (layouts, start, goal))
         layouts = wall.check_layouts(layouts)
         for name, x in (("layouts", layouts), ("start", start), ("goal", goal)):
             if x.shape != (n, 2):
@@ -229,17 +236,13 @@ class WallBatchEnv(EnvBase):
         for name, x in (("start", start), ("goal", goal)):
             if not wall.is_free(x, layouts).all():
                 raise ValueError(f"every {name} position must be free (outside the walls)")
-        self._layout, self._pos, self._goal = (
-            layouts.clone(),
-            start.float().clone(),
-            goal.float().clone(),
-        )
+        self._layout, self._pos, self._goal = layouts, start.float(), goal.float()
         self._goal_pixels = wall.render(self._goal, self._layout)
         self._t.zero_()
-        return self._observation(torch.zeros(n, dtype=torch.bool))
+        return self._observation(self._no_success())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action")
+        action = tensordict.get("action").to(self.device)
         self._pos = wall.step_positions(self._pos, action, self._layout, self.preset.max_norm)
         self._t += 1
         success = wall.is_success(self._pos, self._goal, self.success_threshold)
@@ -263,6 +266,7 @@ class WallBatchEnv(EnvBase):
                 "truncated": truncated[:, None],
             },
             batch_size=self.batch_size,
+            device=self.device,
         )
 
 

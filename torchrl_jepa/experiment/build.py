@@ -4,6 +4,7 @@ planner)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import torch
 from torch import nn
 
 from torchrl_jepa.data import OfflineDataset, check_writable, load_dataset, save_dataset
+from torchrl_jepa.device import autocast
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
@@ -48,6 +50,14 @@ class Models:
     planning_encoder: nn.Module | None = None
     latent_map: nn.Module | None = None
 
+    def to(self, device: torch.device) -> Models:
+        """Every network on ``device`` (in place; returns self)."""
+        for field in dataclasses.fields(self):
+            module = getattr(self, field.name)
+            if module is not None:
+                module.to(device)
+        return self
+
 
 def make_models(run: RunConfig) -> Models:
     """The encoder(s), predictor, value distance of L_VF and planning distance of the approach."""
@@ -77,7 +87,7 @@ def make_models(run: RunConfig) -> Models:
         hidden = m.latent_map_hidden
         models.latent_map = nn.Sequential(nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, d))
         models.planning_distance = MappedDistance(models.latent_map, value_distance)
-    return models
+    return models.to(run.device)
 
 
 def make_trainer(run: RunConfig, models: Models) -> WorldModelTrainer:
@@ -103,13 +113,16 @@ def make_sampler(
 
 
 def make_encode(encoder: nn.Module, bf16: bool):
-    """``(pixels[, velocity]) -> z`` in eval mode, bf16 autocast on CPU when asked (latents come
-    out float32)."""
+    """``(pixels[, velocity]) -> z`` in eval mode on the encoder's device (inputs are moved
+    there; latents come out float32, on that device), bf16 autocast when asked."""
     encoder.eval()
+    param = next(encoder.parameters(), None)
+    device = param.device if param is not None else torch.device("cpu")
 
     def encode(pixels: torch.Tensor, *proprio: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return encoder(pixels, *proprio)
+        inputs = [x.to(device, non_blocking=True) for x in (pixels, *proprio)]
+        with torch.no_grad(), autocast(device, bf16):
+            return encoder(*inputs)
 
     return encode
 
@@ -126,6 +139,7 @@ def make_planner(
         latent_dim=run.model.latent_dim,
         action_dim=run.task.action_dim,
         action_bound=run.task.action_bound,
+        device=run.device,
         predictor_dtype=torch.bfloat16 if run.planner.bf16 else None,
     )
     return MPPIPlanner(env, run.planner.preset, seed=seed, **run.planner.overrides())

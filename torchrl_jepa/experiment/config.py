@@ -12,7 +12,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+import torch
+
 from torchrl_jepa.approaches import Approach, get_approach
+from torchrl_jepa.device import resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.tasks import Task, task_from_config
@@ -126,6 +129,7 @@ class RunConfig:
     planner: PlannerConfig
     eval: EvalConfig
     seed: int = 0
+    device: torch.device = dataclasses.field(default_factory=lambda: torch.device("cpu"))
 
 
 def _group(name: str, cls: type, values: dict[str, Any]):
@@ -174,6 +178,7 @@ def load_config(cfg: Any) -> RunConfig:
         planner=planner,
         eval=_group("eval", EvalConfig, raw["eval"]),
         seed=_seed(raw.get("seed", 0)),
+        device=resolve_device(raw.get("device", "auto")),
     )
 
 

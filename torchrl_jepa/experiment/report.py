@@ -29,6 +29,7 @@ def run_mpc(run: RunConfig, encode, planner, episodes: int, progress: bool = Tru
         replan_every=e.replan_every,
         chunk=e.chunk,
         progress=progress,
+        device=run.device,
     )
 
 
@@ -50,7 +51,7 @@ def latent_probe(run: RunConfig, encode, dataset) -> dict:
     frames = dataset.data[torch.randperm(total, generator=g)[:n]]
     inputs = run.task.encoder_inputs()
     z = torch.cat(
-        [encode(*(frames[k][i : i + 500] for k in inputs)).float() for i in range(0, n, 500)]
+        [encode(*(frames[k][i : i + 500] for k in inputs)).float().cpu() for i in range(0, n, 500)]
     )
     probe: dict[str, Any] = {"num_frames": n}
     for key in run.task.probe_targets():
@@ -72,7 +73,8 @@ def curve_point(run: RunConfig, trainer: WorldModelTrainer, distance, step_metri
     phase_start = sum(p.steps for p in trainer.phases[: int(step_metrics["phase"])])
     point = {"phase": phase.name, "step": trainer.global_step - phase_start}
     tic = time.perf_counter()
-    with torch.random.fork_rng(devices=[]):
+    cuda = [run.device.index or 0] if run.device.type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda):
         encode = make_encode(trainer.encoder, run.train.bf16)
         last_phase = phase is trainer.phases[-1]
         two_level = trainer.approach.two_level

@@ -34,6 +34,7 @@ IGNORED_KEYS = (
     "resume",
     "force",
     "run_dir",
+    "device",  # where it computes (a GPU-trained run may be evaluated on a CPU)
     "hydra",
     "logger",
     "data.root",

@@ -80,8 +80,8 @@ def _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar) -> d
     """The closed loop over one chunk of episodes of a batched env, from its reset ``td``."""
     e = td.batch_size[0]
     z_goal = _encode(encode, td, "goal_pixels")
-    done = torch.zeros(e, dtype=torch.bool)
-    first = torch.full((e,), -1, dtype=torch.long)
+    done = torch.zeros(e, dtype=torch.bool, device=td["position"].device)
+    first = torch.full((e,), -1, dtype=torch.long, device=done.device)
     positions = [td["position"].clone()]
     plan, plan_seconds, calls = None, 0.0, 0
     for t in range(steps):
@@ -95,10 +95,11 @@ def _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar) -> d
                 prev_plan=plan,
                 shift=replan_every,
             )
+            env_plan = plan.to(done.device)  # the planner's device -> the simulator's (syncs)
             plan_seconds += time.perf_counter() - tic
             calls += 1
         k = t % replan_every
-        action = plan[:, k] if k < plan.shape[1] else torch.zeros_like(plan[:, 0])
+        action = env_plan[:, k] if k < plan.shape[1] else torch.zeros_like(env_plan[:, 0])
         action = torch.where(done[:, None], torch.zeros_like(action), action)  # finished: stay
         td = env.step(td.set("action", action))["next"]
         hit = td["is_success"].reshape(-1) & ~done
@@ -131,6 +132,7 @@ def evaluate(
     episode_length: int | None = None,
     chunk: int = 50,
     progress: bool = True,
+    device: torch.device | str = "cpu",
 ) -> MPCResult:
     """Run MPC on ``episodes`` of ``task``'s evaluation problems, ``chunk`` of them at a time.
 
@@ -144,6 +146,9 @@ def evaluate(
         replan_every: actions executed per plan (None: the paper's, 1 Wall / 4 Maze).
         episode_length: time limit (None: the task's, WS 200, WB 64, Maze 200).
         chunk: episodes simulated and planned together.
+        device: where the task's simulator runs (Wall: torch, any device; Maze: the CPU).
+            Encoding and planning run where ``encode`` and ``planner`` live; the results are
+            returned on the CPU.
     """
     episodes = task.paper_eval_episodes if episodes is None else episodes
     replan_every = task.paper_replan_every if replan_every is None else replan_every
@@ -157,12 +162,13 @@ def evaluate(
     bar = tqdm(total=episodes * steps, desc=f"MPC {task.label}", unit="step", disable=not progress)
     for s in range(0, episodes, chunk):
         part_problems = problems[s : s + chunk]
-        env = task.make_env(part_problems, steps)
+        env = task.make_env(part_problems, steps, device=device)
         td = task.reset(env, part_problems)
-        part = _run_episodes(env, td, part_problems.goal, encode, planner, steps, replan_every, bar)
+        goal = part_problems.goal.to(td["position"].device)
+        part = _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar)
         env.close()
         for key in out:
-            out[key].append(part.pop(key))
+            out[key].append(part.pop(key).cpu())
         plan_seconds += part["plan_seconds"]
         calls += part["calls"]
     bar.close()

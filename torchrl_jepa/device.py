@@ -1,0 +1,105 @@
+"""Where a run computes: the ``device`` setting, autocast per device, batch transfers.
+
+``resolve_device("auto")`` is CUDA when available, else the CPU. bf16 autocast follows the
+device's type (``torch.autocast("cuda" | "cpu", torch.bfloat16)``); on CUDA, float32 matmuls and
+convolutions use TF32 (:func:`configure_device`). Data stay on the CPU (memory-mapped datasets,
+MuJoCo) and move with :func:`to_device` (pinned memory and a non-blocking copy to CUDA).
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from tensordict import TensorDictBase
+
+__all__ = [
+    "DEVICE_HELP",
+    "autocast",
+    "configure_device",
+    "describe_device",
+    "resolve_device",
+    "to_device",
+]
+
+DEVICE_HELP = "auto (CUDA when available, else CPU), cpu, cuda or cuda:N"
+
+
+def resolve_device(spec: str | torch.device = "auto") -> torch.device:
+    """The device a ``device`` setting names.
+
+    Raises:
+        ValueError: an unknown name, or CUDA asked for where none is available (the message says
+            why and what to pass instead).
+    """
+    if isinstance(spec, torch.device):
+        device = spec
+    elif not isinstance(spec, str):
+        raise ValueError(f"device must be {DEVICE_HELP}, got {spec!r}")
+    elif spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    else:
+        try:
+            device = torch.device(spec)
+        except RuntimeError:
+            raise ValueError(f"device must be {DEVICE_HELP}, got {spec!r}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be {DEVICE_HELP}, got {spec!r}")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            why = (
+                "torch was built without CUDA"
+                if torch.version.cuda is None
+                else "no GPU is visible"
+            )
+            raise ValueError(
+                f"device {spec!r} was asked for, but CUDA is not available ({why}); pass"
+                " device=cpu or device=auto"
+            )
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(
+                f"device {spec!r} was asked for, but only {torch.cuda.device_count()} GPU(s) are"
+                " visible"
+            )
+    return device
+
+
+def describe_device(device: torch.device) -> str:
+    """``"cuda:0 (NVIDIA H100 80GB HBM3)"`` or ``"cpu (AMD EPYC, 2 threads)"`` (for benchmarks)."""
+    if device.type == "cuda":
+        index = device.index if device.index is not None else torch.cuda.current_device()
+        return f"cuda:{index} ({torch.cuda.get_device_name(index)})"
+    model = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(
+                (line.split(":", 1)[1].strip() for line in f if line.startswith("model name")),
+                model,
+            )
+    except OSError:
+        pass
+    return f"cpu ({model}, {torch.get_num_threads()} threads)"
+
+
+def configure_device(device: torch.device) -> None:
+    """Per-device precision settings: TF32 matmuls and convolutions on CUDA (no-op on CPU)."""
+    if device.type == "cuda":
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+        torch.backends.cudnn.benchmark = True  # fixed window shapes: pick the fastest kernels
+
+
+def autocast(device: torch.device | str, bf16: bool) -> contextlib.AbstractContextManager:
+    """bf16 autocast on ``device``'s type when ``bf16`` (else a no-op context)."""
+    device_type = torch.device(device).type
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16)
+
+
+def to_device(td: TensorDictBase, device: torch.device) -> TensorDictBase:
+    """``td`` on ``device``: unchanged when it is there, else copied (from pinned memory,
+    non-blocking, when the target is CUDA and ``td`` is on the CPU)."""
+    if td.device == device:
+        return td
+    if device.type == "cuda" and (td.device is None or td.device.type == "cpu"):
+        return td.pin_memory().to(device, non_blocking=True)
+    return td.to(device)
