@@ -117,6 +117,13 @@ def test_missing_files_and_bad_metadata_are_dataset_errors(copy):
     (copy / "meta.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "arrays"}))
     with pytest.raises(DatasetError, match=rf"lacks 'arrays'.*{REGENERATE}"):
         load_dataset(copy)
+    broken = {**meta, "arrays": {**meta["arrays"], "pixels": {"file": "data/pixels.memmap"}}}
+    (copy / "meta.json").write_text(json.dumps(broken))
+    with pytest.raises(DatasetError, match="malformed integrity record 'pixels'"):
+        load_dataset(copy)
+    (copy / "meta.json").write_text(json.dumps({**meta, "arrays": []}))
+    with pytest.raises(DatasetError, match="malformed integrity record"):
+        load_dataset(copy)
     (copy / "meta.json").write_text("{not json")
     with pytest.raises(DatasetError, match="is not readable JSON"):
         load_dataset(copy)

@@ -330,7 +330,13 @@ def load_dataset(path: str | os.PathLike, verify: str = "fast") -> OfflineDatase
     path = Path(path)
     meta = _read_meta(path)
     arrays = {}
-    for name, record in meta["arrays"].items():
+    records = meta["arrays"]
+    if not isinstance(records, dict):
+        raise _error(path, f"{META_FILE} has a malformed integrity record: 'arrays' is no mapping")
+    fields = {"file", "dtype", "shape", "bytes", "sha256", "sha256_sampled"}
+    for name, record in records.items():
+        if not isinstance(record, dict) or not fields <= record.keys():
+            raise _error(path, f"{META_FILE} has a malformed integrity record {name!r}", meta)
         arrays[tuple(name.split("/"))] = _open_array(path, name, record, verify, meta)
     missing = [k for k in REQUIRED_KEYS if (k if isinstance(k, tuple) else (k,)) not in arrays]
     if missing:
