@@ -56,7 +56,7 @@ from torchrl_jepa.tasks import WallTask
 
 def load_run(run_dir: Path):
     """The run's validated config and its trained models and trainer."""
-    run = load_run_config(run_dir)
+    run = load_run_config(run_dir, device="cpu")  # the oracle models of the ladder are CPU tensors
     models = make_models(run)
     trainer = make_trainer(run, models)
     ckpt = run_dir / "checkpoints" / "last.pt"

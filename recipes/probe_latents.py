@@ -21,7 +21,9 @@ from torchrl_jepa.experiment.run import load_run_config
 
 
 def probe_run(run_dir: Path) -> dict:
-    run = load_run_config(run_dir)
+    run = load_run_config(
+        run_dir, device="cpu"
+    )  # the probes are small: the CPU, wherever the run trained
     models = make_models(run)
     state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False, map_location="cpu")
     models.encoder.load_state_dict(state["trainer"]["encoder"])

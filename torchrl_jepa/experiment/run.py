@@ -294,10 +294,12 @@ class TrainingLoop:
             self.checkpoint(trainer)
 
 
-def load_run_config(run_dir: str | Path, config_dir: str | Path | None = None):
+def load_run_config(
+    run_dir: str | Path, config_dir: str | Path | None = None, device: str | None = None
+):
     """The :class:`~torchrl_jepa.experiment.config.RunConfig` of an existing run directory: the
     recipe's config (``recipes/config`` beside the package, or ``config_dir``) composed with the
-    run's overrides (``hydra/overrides.yaml``)."""
+    run's overrides (``hydra/overrides.yaml``), computing on ``device`` if given."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -308,6 +310,8 @@ def load_run_config(run_dir: str | Path, config_dir: str | Path | None = None):
     run_dir = Path(run_dir)
     config_dir = Path(config_dir or Path(__file__).resolve().parents[2] / "recipes" / "config")
     overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
+    if device is not None:
+        overrides = [o for o in overrides if not o.startswith("device=")] + [f"device={device}"]
     with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
         return load_config(compose("offline_vf_jepa", overrides=overrides))
 
