@@ -114,9 +114,12 @@ def _two_checkpoints(path):
 def test_the_previous_checkpoint_is_kept_and_the_last_resumes(tmp_path):
     run = _two_checkpoints(tmp_path / "run")
     assert run.previous_checkpoint_path.exists()
+    killed = run.checkpoint_path.with_name(".last.pt.0badc0de.tmp")  # a write killed midway
+    killed.write_bytes(b"half a checkpoint")
     trainer = _Trainer()
     RunDir(tmp_path / "run").restore(trainer, torch.Generator())
-    assert trainer.global_step == 20
+    assert trainer.global_step == 20 and not killed.exists()
+    assert sorted(p.name for p in run.checkpoint_path.parent.iterdir()) == ["last.pt", "prev.pt"]
 
 
 @pytest.mark.parametrize("force", [False, True])

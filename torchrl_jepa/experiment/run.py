@@ -120,6 +120,8 @@ class RunDir:
         if config is not None:
             self._claim(result_config(config))
         (self.path / "checkpoints").mkdir(parents=True, exist_ok=True)
+        for leftover in (self.path / "checkpoints").glob(".*.tmp"):  # a write killed midway
+            leftover.unlink(missing_ok=True)
 
     # ---- which configuration owns the directory
     def _has_run(self) -> bool:
