@@ -8,6 +8,7 @@ import shutil
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -220,3 +221,32 @@ def test_loaded_arrays_equal_the_generated_ones(tmp_path):
     for key in data.keys(include_nested=True, leaves_only=True):
         assert torch.equal(ds.data[key], data[key]), key
     assert ds.meta["arrays"]["pixels"]["dtype"] == "uint8"
+
+
+def test_the_recipe_regenerates_an_older_format_cache_and_refuses_a_corrupt_one(tmp_path, capsys):
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_jepa.data import DatasetFormatError
+    from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
+    from torchrl_jepa.tasks import register_config_resolvers
+
+    register_config_resolvers()
+    config_dir = str(Path(__file__).resolve().parents[2] / "recipes" / "config")
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+        cfg = compose("offline_vf_jepa", ["scale=smoke", f"data.root={tmp_path}"])
+    run = load_config(cfg)
+    path = dataset_path(run)
+    make_dataset(run, progress=False)
+    meta_file = path / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    meta_file.write_text(json.dumps({**meta, "format_version": 1}))  # an older release's cache
+    assert make_dataset(run, progress=False).meta["format_version"] == 2
+    assert f"regenerating {path}: written in format 1" in capsys.readouterr().out
+    meta_file.write_text(json.dumps({**meta, "format_version": 7}))  # a newer release's
+    with pytest.raises(DatasetFormatError, match="format version 7"):
+        make_dataset(run, progress=False)
+    meta_file.write_text(json.dumps(meta))
+    pixels = path / "data" / "pixels.memmap"
+    pixels.write_bytes(bytes(pixels.stat().st_size))
+    with pytest.raises(DatasetError, match="differs from what was written"):
+        make_dataset(run, progress=False)

@@ -123,7 +123,7 @@ def test_the_previous_checkpoint_is_kept_and_the_last_resumes(tmp_path):
 
 
 @pytest.mark.parametrize("force", [False, True])
-def test_a_corrupt_last_checkpoint_falls_back_to_the_previous(tmp_path, force):
+def test_a_corrupt_last_checkpoint_falls_back_to_the_previous(tmp_path, force, capsys):
     run = _two_checkpoints(tmp_path / "run")
     data = run.checkpoint_path.read_bytes()
     run.checkpoint_path.write_bytes(data[: len(data) // 2])  # truncated
@@ -131,6 +131,7 @@ def test_a_corrupt_last_checkpoint_falls_back_to_the_previous(tmp_path, force):
     with pytest.warns(UserWarning, match=r"last\.pt cannot be loaded.*resuming from .*prev\.pt"):
         RunDir(tmp_path / "run", force=force).restore(trainer, torch.Generator())
     assert trainer.global_step == 10
+    assert f"resuming from {run.previous_checkpoint_path} at step 10" in capsys.readouterr().out
 
 
 def test_no_loadable_checkpoint_names_the_paths_and_the_remedy(tmp_path):

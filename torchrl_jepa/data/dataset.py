@@ -63,6 +63,14 @@ class DatasetError(ValueError):
     """A dataset directory is missing, incomplete, corrupt or of another format or task."""
 
 
+class DatasetFormatError(DatasetError):
+    """A dataset written in another format version (``version``: the one it was written in)."""
+
+    def __init__(self, message: str, version: Any):
+        super().__init__(message)
+        self.version = version
+
+
 def regenerate_command(path: str | os.PathLike, meta: dict[str, Any] | None = None) -> str:
     """The CLI command that writes the dataset ``meta`` describes to ``path`` again."""
     meta = meta or {}
@@ -265,11 +273,8 @@ def _read_meta(path: Path) -> dict[str, Any]:
         raise _error(path, f"{meta_path} does not hold a JSON object")
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
-        raise _error(
-            path,
-            f"format version {version!r}; this library reads version {FORMAT_VERSION}",
-            meta,
-        )
+        problem = f"format version {version!r}; this library reads version {FORMAT_VERSION}"
+        raise DatasetFormatError(str(_error(path, problem, meta)), version)
     for field in ("num_frames", "num_trajectories", "frames_per_trajectory", "arrays"):
         if field not in meta:
             raise _error(path, f"{meta_path} lacks {field!r}", meta)

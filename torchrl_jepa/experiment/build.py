@@ -11,7 +11,14 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from torchrl_jepa.data import OfflineDataset, check_writable, load_dataset, save_dataset
+from torchrl_jepa.data import (
+    FORMAT_VERSION,
+    DatasetFormatError,
+    OfflineDataset,
+    check_writable,
+    load_dataset,
+    save_dataset,
+)
 from torchrl_jepa.device import autocast
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
@@ -26,13 +33,23 @@ def dataset_path(run: RunConfig) -> Path:
 
 
 def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
-    """Load the task's dataset, generating and caching it first if it is missing; a cache of
-    another task or layout mode is refused (:meth:`~torchrl_jepa.tasks.Task.check_meta`)."""
+    """Load the task's dataset, generating and caching it first if it is missing or written by
+    an older version of the library (an older format); a corrupt cache, or one of another task
+    or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`)."""
     task, d, path = run.task, run.data, dataset_path(run)
-    if not path.exists():
+    stale = False
+    if path.exists():
+        try:
+            load_dataset(path, verify="size")
+        except DatasetFormatError as err:
+            if not (isinstance(err.version, int) and err.version < FORMAT_VERSION):
+                raise
+            print(f"regenerating {path}: written in format {err.version}, read {FORMAT_VERSION}")
+            stale = True
+    if stale or not path.exists():
         check_writable(path)  # before minutes of generation
         data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
-        save_dataset(data, meta, path)
+        save_dataset(data, meta, path, overwrite=stale)
     dataset = load_dataset(path)
     task.check_meta(dataset.meta, path)
     return dataset

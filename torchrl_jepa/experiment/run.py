@@ -180,8 +180,9 @@ class RunDir:
         return None
 
     # ---- checkpoints
-    def _load_checkpoint(self) -> dict | None:
-        """The newest loadable checkpoint (``last.pt``, else ``prev.pt`` with a warning)."""
+    def _load_checkpoint(self) -> tuple[Path, dict] | None:
+        """The newest loadable checkpoint and its path (``last.pt``, else ``prev.pt`` with a
+        warning)."""
         errors = []
         for path in (self.checkpoint_path, self.previous_checkpoint_path):
             if not path.exists():
@@ -199,7 +200,7 @@ class RunDir:
                     f" previous checkpoint {path}",
                     stacklevel=3,
                 )
-            return state
+            return path, state
         if errors:
             raise CheckpointError(
                 "no checkpoint of "
@@ -216,15 +217,14 @@ class RunDir:
         Raises:
             CheckpointError: checkpoints exist but none loads (names the files and the remedy).
         """
-        if not self.resume or (state := self._load_checkpoint()) is None:
+        if not self.resume or (loaded := self._load_checkpoint()) is None:
             return
+        path, state = loaded
         trainer.load_state_dict(state["trainer"])
         sampler_rng.set_state(state["sampler_rng"])
         self.train_seconds_before = state["train_seconds"]
         self.curve = state.get("curve", [])
-        print(
-            f"resuming from {self.checkpoint_path} at step {trainer.global_step}/{trainer.total_steps}"
-        )
+        print(f"resuming from {path} at step {trainer.global_step}/{trainer.total_steps}")
 
     def save_checkpoint(
         self, trainer: WorldModelTrainer, sampler_rng: torch.Generator, train_seconds: float
