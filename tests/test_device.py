@@ -214,3 +214,34 @@ def test_the_recipe_runs_on_cuda_and_its_run_evaluates_on_the_cpu(tmp_path, tiny
     assert on_gpu["mpc"]["episodes"] == 2
     again = _run_in_process([*base, "device=cpu", "force=true"])  # resumes the GPU checkpoint
     assert again["budget"]["train_steps"] == on_gpu["budget"]["train_steps"]
+
+
+def test_bf16_auto_follows_what_is_fast_on_the_device(monkeypatch):
+    import torchrl_jepa.device as device_module
+    from torchrl_jepa.device import resolve_bf16
+
+    cpu = torch.device("cpu")
+    assert resolve_bf16(True, cpu) is True and resolve_bf16(False, cpu) is False
+    monkeypatch.setattr(device_module, "_cpu_flags", lambda: {"avx2", "fma"})
+    assert resolve_bf16("auto", cpu) is False  # emulated: 6-8x slower than fp32
+    monkeypatch.setattr(device_module, "_cpu_flags", lambda: {"avx2", "amx_bf16"})
+    assert resolve_bf16("auto", cpu) is True
+    monkeypatch.setattr(device_module, "_cpu_flags", lambda: {"avx512f", "avx512_bf16"})
+    assert resolve_bf16("auto", cpu) is True
+    with pytest.raises(ValueError, match="bf16 must be true, false or auto, got 'fast'"):
+        resolve_bf16("fast", cpu)
+
+
+def test_the_recipe_resolves_bf16_auto_and_names_a_bad_value():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "recipes"))
+    from test_config_groups import _compose
+
+    from torchrl_jepa.device import bf16_is_fast
+    from torchrl_jepa.experiment import load_config
+
+    run = load_config(_compose("scale=smoke"))
+    assert run.train.bf16 is run.planner.bf16 is bf16_is_fast(run.device)
+    assert load_config(_compose("scale=smoke", "train.bf16=true")).train.bf16 is True
+    for key in ("train.bf16", "planner.bf16"):
+        with pytest.raises(ValueError, match=rf"^{key} must be true, false or auto"):
+            load_config(_compose("scale=smoke", f"{key}=fast"))

@@ -17,7 +17,9 @@ __all__ = [
     "DEVICE_HELP",
     "autocast",
     "configure_device",
+    "bf16_is_fast",
     "describe_device",
+    "resolve_bf16",
     "resolve_device",
     "to_device",
 ]
@@ -79,6 +81,35 @@ def describe_device(device: torch.device) -> str:
     except OSError:
         pass
     return f"cpu ({model}, {torch.get_num_threads()} threads)"
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(
+                (set(line.split(":", 1)[1].split()) for line in f if line.startswith("flags")),
+                set(),
+            )
+    except OSError:
+        return set()
+
+
+def bf16_is_fast(device: torch.device) -> bool:
+    """Whether bf16 autocast beats float32 on ``device``: CUDA GPUs with bf16 support, CPUs with
+    bf16 matrix units (AMX or AVX-512 BF16). On AVX2-only CPUs it is emulated, 6-8x slower than
+    float32 (``benchmarks/bench_precision.py`` on an AMD EPYC with AVX2 only)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return bool(_cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def resolve_bf16(value: bool | str, device: torch.device) -> bool:
+    """A ``bf16`` setting: ``True``/``False`` as given, ``"auto"``: :func:`bf16_is_fast`."""
+    if isinstance(value, bool):
+        return value
+    if value == "auto":
+        return bf16_is_fast(device)
+    raise ValueError(f"bf16 must be true, false or auto, got {value!r}")
 
 
 def configure_device(device: torch.device) -> None:

@@ -43,7 +43,7 @@ train:  # maps 1:1 onto torchrl_jepa.training.TrainConfig (tests/recipes check i
   min_lr_fraction: 0.0
   weight_decay: 0.0
   grad_clip: 1.0
-  bf16: true
+  bf16: auto  # true | false | auto: where it beats fp32 (AMX / AVX-512 BF16 CPUs, bf16 GPUs; not AVX2-only CPUs)
   gamma: null  # null: the paper's (0.98 Euclidean, 0.93 IQE)
   expectile: null  # null: the paper's (0.80 Euclidean, 0.60 IQE)
   num_random_goals: 16
@@ -75,7 +75,7 @@ planner:
   num_samples: null  # null: the preset's value
   horizon: null
   iterations: null
-  bf16: true
+  bf16: auto  # true | false | auto: where it beats fp32 (AMX / AVX-512 BF16 CPUs, bf16 GPUs; not AVX2-only CPUs)
 
 eval:
   seed: 1000003  # evaluation problems; disjoint from data.seed by construction

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 
 from torchrl_jepa.approaches import Approach, get_approach
-from torchrl_jepa.device import resolve_device
+from torchrl_jepa.device import resolve_bf16, resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.tasks import Task, task_from_config
@@ -154,6 +154,13 @@ def load_config(cfg: Any) -> RunConfig:
         field = str(err).split(" ", 1)[0]
         raise ValueError(f"task.{err}" if field in cfg["task"] else f"task: {err}") from None
     raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    device = resolve_device(raw.get("device", "auto"))
+    for group in ("train", "planner"):  # bf16: auto -> what is fast on the device
+        if "bf16" in raw[group]:
+            try:
+                raw[group] = {**raw[group], "bf16": resolve_bf16(raw[group]["bf16"], device)}
+            except ValueError as err:
+                raise ValueError(f"{group}.{err}") from None
     try:
         approach = get_approach(raw["approach"]["name"])
     except (KeyError, ValueError) as err:
@@ -178,7 +185,7 @@ def load_config(cfg: Any) -> RunConfig:
         planner=planner,
         eval=_group("eval", EvalConfig, raw["eval"]),
         seed=_seed(raw.get("seed", 0)),
-        device=resolve_device(raw.get("device", "auto")),
+        device=device,
     )
 
 
