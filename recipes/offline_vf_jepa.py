@@ -52,6 +52,8 @@ def main(cfg: DictConfig) -> dict:
     torch.set_num_threads(run.train.threads)
     configure_device(run.device)
     config = OmegaConf.to_container(cfg, resolve=True)
+    for group in ("train", "planner"):  # the precision a run computes in, not "auto"
+        config[group]["bf16"] = getattr(run, group).bf16
     run_dir = RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config)
     if (finished := run_dir.finished_metrics()) is not None:
         print(f"finished run found (force=true to redo it)\n{summary(finished, run_dir.path)}")

@@ -152,6 +152,9 @@ def test_a_run_directory_of_another_configuration_is_refused(data_root, tmp_path
 
     base = ["scale=smoke", f"run_dir={tmp_path / 'run'}", f"data.root={data_root}"]
     first = _run_in_process([*base, "logger=none"])
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert isinstance(stored["train.bf16"], bool), "bf16=auto is stored as what it resolved to"
+    assert "logger.backend" not in stored and "train.threads" not in stored
     with pytest.raises(RunDirConflict, match=r"train\.steps: 4 -> 6(.|\n)*resume=false"):
         _run_in_process([*base, "logger=none", "train.steps=6"])
     with pytest.raises(RunDirConflict, match=r"planner\.num_samples: 16 -> 32"):
