@@ -12,10 +12,11 @@ from tensordict import TensorDict
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 
+from torchrl_jepa.approaches import APPROACHES, get_approach
 from torchrl_jepa.device import autocast, resolve_device, to_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.build import make_encode
-from torchrl_jepa.models import IQE, Predictor, StateEncoder
+from torchrl_jepa.models import IQE, EuclideanDistance, Predictor, StateEncoder
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer
 
@@ -117,11 +118,21 @@ def test_the_trainer_refuses_modules_on_other_devices():
 # ---- the audit: every tensor a step touches is on the configured device
 
 
+PLDM_TERMS = {"vcreg_std_t_coeff": 0.25, "vcreg_sim_t_coeff": 0.75, "idm_coeff": 1.0}
+
+
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg", "VF_quasi_pred"])
-def test_a_training_step_computes_only_on_the_device(device, approach, tiny_ws):
+@pytest.mark.parametrize(
+    ("approach", "extra"),
+    [(name, {}) for name in APPROACHES]
+    + [("pred_VCReg", PLDM_TERMS), ("VF_quasi", {"goals": "trajectory", "value_target_tau": 0.5})],
+    ids=[*APPROACHES, "pred_VCReg+pldm_terms", "VF_quasi+trajectory_goals+ema"],
+)
+def test_a_training_step_computes_only_on_the_device(device, approach, extra, tiny_ws):
     encoder, predictor, distance = _models(device)
-    config = TrainConfig(steps=2, predictor_steps=2, batch_size=4, num_random_goals=2)
+    if get_approach(approach).value_distance == "euclidean":
+        distance = EuclideanDistance()
+    config = TrainConfig(steps=2, predictor_steps=2, batch_size=4, num_random_goals=2, **extra)
     trainer = WorldModelTrainer(approach, encoder, predictor, distance, config)
     sampler = WindowSampler(trainer, tiny_ws, 4, generator=torch.Generator().manual_seed(0))
     while not trainer.done:  # both phases of Sep approaches (the second on cached latents)
