@@ -146,8 +146,8 @@ def test_finished_run_is_reported_not_redone(data_root, tmp_path, capsys):
 
 def test_a_run_directory_of_another_configuration_is_refused(data_root, tmp_path, capsys):
     """After a finished run, changed settings (train.steps) are refused with the differing keys
-    before any work; settings that cannot change results (logger, threads) are not;
-    resume=false starts over with the new settings."""
+    before any work; settings that cannot change results (logger, threads) are not; changed
+    evaluation settings re-evaluate; resume=false starts over with the new settings."""
     from torchrl_jepa.experiment import RunDirConflict
 
     base = ["scale=smoke", f"run_dir={tmp_path / 'run'}", f"data.root={data_root}"]
@@ -157,10 +157,16 @@ def test_a_run_directory_of_another_configuration_is_refused(data_root, tmp_path
     assert "logger.backend" not in stored and "train.threads" not in stored
     with pytest.raises(RunDirConflict, match=r"train\.steps: 4 -> 6(.|\n)*resume=false"):
         _run_in_process([*base, "logger=none", "train.steps=6"])
-    with pytest.raises(RunDirConflict, match=r"planner\.num_samples: 16 -> 32"):
-        _run_in_process([*base, "logger=none", "planner.num_samples=32"])
     same = _run_in_process([*base, "logger=csv", "train.threads=1", "eval.plots=false"])
     assert same["mpc"] == first["mpc"] and "finished run found" in capsys.readouterr().out
+    # evaluation settings only: the trained model is evaluated again, not retrained
+    wider = _run_in_process([*base, "logger=none", "planner.num_samples=32"])
+    out = capsys.readouterr().out
+    assert "re-evaluating" in out and "planner.num_samples: 16 -> 32" in out
+    assert "resuming from" in out and "at step 8/8" in out
+    assert wider["budget"]["planner"].startswith("K=32") and wider["budget"]["train_steps"] == 8
+    assert wider["seconds"]["train"] == pytest.approx(first["seconds"]["train"], abs=1.0)
+    assert (tmp_path / "run" / "metrics.previous.json").exists()
     redone = _run_in_process([*base, "logger=none", "train.steps=6", "resume=false"])
     assert redone["budget"]["train_steps"] == 12 and first["budget"]["train_steps"] == 8
     assert "discarding the earlier run" in capsys.readouterr().out

@@ -57,6 +57,17 @@ def test_re_entering_with_a_changed_setting_lists_the_keys(tmp_path):
     assert run.finished_metrics() is not None
 
 
+def test_changed_evaluation_settings_re_evaluate_and_keep_the_earlier_numbers(tmp_path, capsys):
+    run = RunDir(tmp_path / "run", config=CONFIG)
+    run.write_metrics({"mpc": {"success_rate": 0.5}, "budget": {}, "seconds": {}})
+    again = RunDir(tmp_path / "run", config=_changed(planner__num_samples=50))
+    assert again.finished_metrics() is None, "the run is evaluated again"
+    assert "re-evaluating" in capsys.readouterr().out
+    earlier = json.loads(again.previous_metrics_path.read_text())
+    assert earlier["mpc"]["success_rate"] == 0.5
+    assert json.loads(again.config_path.read_text())["planner.num_samples"] == 50
+
+
 def test_resume_false_discards_the_earlier_run(tmp_path, capsys):
     run = RunDir(tmp_path / "run", config=CONFIG)
     run.write_metrics({"mpc": {}, "budget": {}, "seconds": {}})

@@ -6,18 +6,22 @@ Layout of a run directory::
     RUN_DIR/
       config.json           # the resolved config of the run that owns the directory
       metrics.json          # written last: its presence marks a finished run
+      metrics.previous.json # the numbers before a re-evaluation (other evaluation settings)
       checkpoints/last.pt   # trainer + sampler RNG + training seconds + curve points
       checkpoints/prev.pt   # the checkpoint before it (the fallback of a corrupt last.pt)
       logs/                 # torchrl CSV logger (and wandb, offline by default)
       plots/*.png
 
 A run directory belongs to one configuration: re-entering it with settings that change results
-is refused, listing the differing keys (:data:`IGNORED_KEYS` cannot change results).
+is refused, listing the differing keys (:data:`IGNORED_KEYS` cannot change results), except
+that a change of evaluation settings only (:data:`EVALUATION_KEYS`) re-evaluates the trained
+model from its checkpoint (the earlier ``metrics.json`` becomes ``metrics.previous.json``).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 import warnings
 from collections.abc import Callable
@@ -46,6 +50,19 @@ IGNORED_KEYS = (
 )
 
 
+# settings that change only the evaluation of a trained model: a finished run whose directory is
+# re-entered with other values of these is re-evaluated from its final checkpoint, not retrained
+EVALUATION_KEYS = (
+    "planner",
+    "eval.seed",
+    "eval.episodes",
+    "eval.replan_every",
+    "eval.chunk",
+    "eval.value_pairs",
+    "eval.probe_frames",
+)
+
+
 class RunDirConflict(ValueError):
     """A run directory holds a run of another configuration."""
 
@@ -54,8 +71,12 @@ class CheckpointError(RuntimeError):
     """No checkpoint of a run directory can be loaded."""
 
 
+def _under(key: str, prefixes: tuple[str, ...]) -> bool:
+    return any(key == k or key.startswith(f"{k}.") for k in prefixes)
+
+
 def _ignored(key: str) -> bool:
-    return any(key == k or key.startswith(f"{k}.") for k in IGNORED_KEYS)
+    return _under(key, IGNORED_KEYS)
 
 
 def result_config(config: dict[str, Any]) -> dict[str, Any]:
@@ -74,17 +95,18 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
     return flat
 
 
-def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """``"key: old -> new"`` for every key of two :func:`result_config` dicts that differs.
+def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The keys of two :func:`result_config` dicts whose values differ.
 
     Keys only one side has are skipped: a key added by a later version of the library defaults
     to the behaviour before it, so a directory written before it still matches.
     """
-    return [
-        f"{key}: {old[key]!r} -> {new[key]!r}"
-        for key in sorted(old.keys() & new.keys())
-        if old[key] != new[key]
-    ]
+    return [key for key in sorted(old.keys() & new.keys()) if old[key] != new[key]]
+
+
+def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """``"key: old -> new"`` for every :func:`differing_keys` key."""
+    return [f"{key}: {old[key]!r} -> {new[key]!r}" for key in differing_keys(old, new)]
 
 
 class RunDir:
@@ -112,6 +134,7 @@ class RunDir:
         self.path = Path(path)
         self.resume, self.force = bool(resume), bool(force)
         self.metrics_path = self.path / "metrics.json"
+        self.previous_metrics_path = self.path / "metrics.previous.json"
         self.config_path = self.path / "config.json"
         self.checkpoint_path = self.path / "checkpoints" / "last.pt"
         self.previous_checkpoint_path = self.path / "checkpoints" / "prev.pt"
@@ -149,7 +172,16 @@ class RunDir:
             for file in (self.metrics_path, self.checkpoint_path, self.previous_checkpoint_path):
                 file.unlink(missing_ok=True)
         elif (stored := self.stored_config()) is not None:
-            if diffs := config_differences(stored, config):
+            diffs = config_differences(stored, config)
+            if diffs and all(_under(k, EVALUATION_KEYS) for k in differing_keys(stored, config)):
+                print(
+                    f"re-evaluating {self.path} (training is kept): {'; '.join(diffs)}"
+                    + (f"; the earlier numbers move to {self.previous_metrics_path.name}"
+                       if self.metrics_path.exists() else "")
+                )  # fmt: skip
+                if self.metrics_path.exists():
+                    os.replace(self.metrics_path, self.previous_metrics_path)
+            elif diffs:
                 raise RunDirConflict(
                     f"run directory {self.path} holds a run of another configuration:\n  "
                     + "\n  ".join(diffs)
