@@ -98,10 +98,11 @@ def test_a_modified_byte_between_sampled_blocks_needs_the_full_check(copy):
     assert "--overwrite" in result.stderr
 
 
-def test_the_verify_command_passes_a_pristine_dataset(pristine):
-    cli = [sys.executable, "-m", "torchrl_jepa.data", "verify", str(pristine)]
-    result = subprocess.run(cli, capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0 and "every byte matches meta.json" in result.stdout
+def test_the_verify_command_passes_a_pristine_dataset(pristine, capsys):
+    from torchrl_jepa.generate import main
+
+    main(["verify", str(pristine)])  # in process (the failing case above runs the real CLI)
+    assert "every byte matches meta.json" in capsys.readouterr().out
 
 
 def test_missing_files_and_bad_metadata_are_dataset_errors(copy):
@@ -160,13 +161,12 @@ def test_leftovers_of_gone_writers_are_removed_and_reported(tmp_path):
     assert remove_stale_writes(tmp_path / "e") == [other]
 
 
-def test_the_cli_summary_names_removed_leftovers(tmp_path):
+def test_the_cli_summary_names_removed_leftovers(tmp_path, capsys):
+    from torchrl_jepa.generate import main
+
     stale = _leftover(tmp_path, "d", "tmp", _dead_pid())
-    cli = [sys.executable, "-m", "torchrl_jepa.data", "generate", "--task", "ws"]
-    cli += ["--num-trajectories", "2", "--out", str(tmp_path / "d"), "--no-progress"]
-    result = subprocess.run(cli, capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert f"removed leftover  {stale}" in result.stdout and not stale.exists()
+    main(["generate", "--task", "ws", "--num-trajectories", "2", "--out", str(tmp_path / "d")])
+    assert f"removed leftover  {stale}" in capsys.readouterr().out and not stale.exists()
 
 
 def test_an_unwritable_destination_fails_before_generating(tmp_path, monkeypatch):
