@@ -10,23 +10,17 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import torch
 
+from torchrl_jepa.device import bf16_is_fast, cpu_flags
 from torchrl_jepa.models import make_encoder
 
 
-def cpu_flags() -> str:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return "unknown"
-    flags = next(
-        (line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")),
-        [],
-    )
+def flags_line() -> str:
+    """The CPU flags that decide bf16's speed (and ``bf16=auto``'s choice)."""
     wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
+    flags = cpu_flags()
     return ", ".join(f for f in wanted if f in flags) or "none of " + ", ".join(wanted)
 
 
@@ -56,10 +50,11 @@ def main() -> None:
     fp32 = frames_per_second(encoder, x, False, args.repeats)
     bf16 = frames_per_second(encoder, x, True, args.repeats)
     print(
-        f"CPU flags: {cpu_flags()}; {args.threads} threads; {args.encoder} encoder, {args.frames} frames"
+        f"CPU flags: {flags_line()}; {args.threads} threads; {args.encoder} encoder, {args.frames} frames"
     )
     print(
         f"fp32 {fp32:,.0f} frames/s, bf16 autocast {bf16:,.0f} frames/s: bf16/fp32 = {bf16 / fp32:.2f}x"
+        f"; bf16=auto picks {'bf16' if bf16_is_fast(torch.device('cpu')) else 'fp32'} here"
     )
 
 

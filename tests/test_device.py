@@ -233,11 +233,11 @@ def test_bf16_auto_follows_what_is_fast_on_the_device(monkeypatch):
 
     cpu = torch.device("cpu")
     assert resolve_bf16(True, cpu) is True and resolve_bf16(False, cpu) is False
-    monkeypatch.setattr(device_module, "_cpu_flags", lambda: {"avx2", "fma"})
+    monkeypatch.setattr(device_module, "cpu_flags", lambda: {"avx2", "fma"})
     assert resolve_bf16("auto", cpu) is False  # emulated: 6-8x slower than fp32
-    monkeypatch.setattr(device_module, "_cpu_flags", lambda: {"avx2", "amx_bf16"})
+    monkeypatch.setattr(device_module, "cpu_flags", lambda: {"avx2", "amx_bf16"})
     assert resolve_bf16("auto", cpu) is True
-    monkeypatch.setattr(device_module, "_cpu_flags", lambda: {"avx512f", "avx512_bf16"})
+    monkeypatch.setattr(device_module, "cpu_flags", lambda: {"avx512f", "avx512_bf16"})
     assert resolve_bf16("auto", cpu) is True
     with pytest.raises(ValueError, match="bf16 must be true, false or auto, got 'fast'"):
         resolve_bf16("fast", cpu)

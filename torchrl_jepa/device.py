@@ -83,7 +83,8 @@ def describe_device(device: torch.device) -> str:
     return f"cpu ({model}, {torch.get_num_threads()} threads)"
 
 
-def _cpu_flags() -> set[str]:
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags (``/proc/cpuinfo``; empty where it cannot be read)."""
     try:
         with open("/proc/cpuinfo") as f:
             return next(
@@ -100,7 +101,7 @@ def bf16_is_fast(device: torch.device) -> bool:
     float32 (``benchmarks/bench_precision.py`` on an AMD EPYC with AVX2 only)."""
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
-    return bool(_cpu_flags() & {"amx_bf16", "avx512_bf16"})
+    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
 
 
 def resolve_bf16(value: bool | str, device: torch.device) -> bool:
