@@ -320,6 +320,16 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
                 "max_num_timeout: 3",
             ],
         ),
+        (
+            ["launcher=submitit_slurm_gpu", "launcher.params.partition=gpu"],
+            [
+                "hydra_submitit_launcher.submitit_launcher.SlurmLauncher",
+                "partition: gpu",
+                "gpus_per_node: 1",
+                "cpus_per_task: 8",
+                "max_num_timeout: 3",
+            ],
+        ),
     ],
 )
 def test_launcher_commands_compose(launcher, expected, tmp_path):

@@ -3,8 +3,7 @@
 #       launcher.params.timeout_min=600 'extra=[data.root=/shared/datasets]'
 # The datasets are generated on the submitting node first (prepare_data=true): point data.root at
 # storage the compute nodes share (as `outputs`). Each run uses its job's GPU when it has one
-# (device=auto): for scale=paper on GPU nodes pass launcher.params.gpus_per_node=1 (and your GPU
-# partition); without GPUs a run at scale=cpu takes hours on 2 cores, so give it time or cores.
+# (device=auto): for scale=paper on GPU nodes use launcher=submitit_slurm_gpu (one GPU per run); without GPUs a run at scale=cpu takes hours on 2 cores, so give it time or cores.
 # A run killed at its time limit is requeued up to max_num_timeout times and resumes from its
 # checkpoints/last.pt (on any device: checkpoints load with map_location).
 name: submitit_slurm
@@ -16,7 +15,7 @@ params:  # hydra.launcher.<key>=<value>; null keeps the plugin's default
   qos: null
   timeout_min: 480  # per run
   cpus_per_task: 4
-  gpus_per_node: null  # 1 for GPU nodes (the runs' device=auto then picks cuda)
+  gpus_per_node: null  # submitit_slurm_gpu sets 1 (the runs' device=auto then picks cuda)
   mem_gb: 16
   array_parallelism: 64  # runs at a time
   max_num_timeout: 3  # requeues after a timeout (the recipe resumes)
