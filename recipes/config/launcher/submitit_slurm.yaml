@@ -3,7 +3,8 @@
 #       launcher.params.timeout_min=600 'extra=[data.root=/shared/datasets]'
 # The datasets are generated on the submitting node first (prepare_data=true): point data.root at
 # storage the compute nodes share (as `outputs`). Each run uses its job's GPU when it has one
-# (device=auto): for scale=paper on GPU nodes use launcher=submitit_slurm_gpu (one GPU per run); without GPUs a run at scale=cpu takes hours on 2 cores, so give it time or cores.
+# (device=auto): for scale=paper on GPU nodes use launcher=submitit_slurm_gpu (one GPU per
+# run); without GPUs a run at scale=cpu takes hours on 2 cores, so give it time or cores.
 # A run killed at its time limit is requeued up to max_num_timeout times and resumes from its
 # checkpoints/last.pt (on any device: checkpoints load with map_location).
 name: submitit_slurm
