@@ -178,7 +178,9 @@ def test_an_unwritable_destination_fails_before_generating(tmp_path, monkeypatch
     monkeypatch.setattr(WallTask, "generate", no_generation)
     blocker = tmp_path / "file"
     blocker.write_text("a regular file where a folder should be")
-    with pytest.raises(PermissionError, match=rf"cannot write a dataset to {blocker}/d"):
+    with pytest.raises(
+        PermissionError, match=rf"to {blocker}/d: {blocker} is a file, not a folder"
+    ):
         generate_dataset("ws", blocker / "d", num_trajectories=2, progress=False)
     if os.geteuid() != 0:  # root writes everywhere
         locked = tmp_path / "locked"

@@ -194,6 +194,11 @@ def check_writable(path: str | os.PathLike) -> None:
     before generating, which can take minutes)."""
     path = Path(path)
     parent = path.parent
+    blocker = next((p for p in (parent, *parent.parents) if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise PermissionError(
+            f"cannot write a dataset to {path}: {blocker} is a file, not a folder"
+        )
     try:
         parent.mkdir(parents=True, exist_ok=True)
         probe = parent / f".{path.name}.probe-{_writer_tag()}"
