@@ -221,6 +221,7 @@ def test_the_recipe_runs_on_cuda_and_its_run_evaluates_on_the_cpu(tmp_path, tiny
     from test_offline_vf_jepa import _run_in_process
 
     base = ["scale=smoke", "logger=none", f"run_dir={tmp_path / 'run'}", f"data.root={tmp_path}"]
+    base += ["train.bf16=false", "planner.bf16=false"]  # auto could differ between the devices
     on_gpu = _run_in_process([*base, "device=cuda"])
     assert on_gpu["mpc"]["episodes"] == 2
     again = _run_in_process([*base, "device=cpu", "force=true"])  # resumes the GPU checkpoint
