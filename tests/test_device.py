@@ -216,7 +216,7 @@ def test_checkpoints_load_across_devices(device, tmp_path, tiny_ws):
 
 @pytest.mark.gpu
 @pytest.mark.skipif(not CUDA, reason="no CUDA device")
-def test_the_recipe_runs_on_cuda_and_its_run_evaluates_on_the_cpu(tmp_path, tiny_ws):
+def test_the_recipe_runs_on_cuda_and_its_run_evaluates_on_the_cpu(tmp_path):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "recipes"))
     from test_offline_vf_jepa import _run_in_process
 
