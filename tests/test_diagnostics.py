@@ -1,6 +1,7 @@
 """The planning ladder's oracles: state read-back, true dynamics, geodesic and discounted-value
 costs, the learned-distance table, and the ladder script on a smoke run."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -136,15 +137,12 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
         capture_output=True,
         text=True,
     )
-    for name in (
-        "(a) true dynamics",
-        "(b) true dynamics",
-        "(c) true dynamics",
-        "(d) learned",
-        "K=32",
-        "fp32",
-    ):
+    # the fp32 row exists where the run planned in bf16 (planner.bf16=auto: CPUs with bf16 units)
+    bf16 = json.loads((run_dir / "config.json").read_text())["planner.bf16"]
+    names = ["(a) true dynamics", "(b) true dynamics", "(c) true dynamics", "(d) learned", "K=32"]
+    for name in names + (["fp32"] if bf16 else []):
         assert name in out.stdout
+    assert ("fp32 imagined" in out.stdout) == bf16
     report = (run_dir / "diagnosis" / "ladder.md").read_text()
-    assert report.count("| (") == 6 and "|table − exact|" in report
+    assert report.count("| (") == 5 + bf16 and "|table − exact|" in report
     assert (run_dir / "diagnosis" / "ladder.png").stat().st_size > 1000
