@@ -19,6 +19,7 @@ __all__ = [
     "configure_device",
     "bf16_is_fast",
     "describe_device",
+    "module_device",
     "resolve_bf16",
     "resolve_device",
     "to_device",
@@ -111,6 +112,12 @@ def resolve_bf16(value: bool | str, device: torch.device) -> bool:
     if value == "auto":
         return bf16_is_fast(device)
     raise ValueError(f"bf16 must be true, false or auto, got {value!r}")
+
+
+def module_device(module: torch.nn.Module) -> torch.device:
+    """Where ``module``'s parameters live (the CPU for a module without parameters)."""
+    param = next(module.parameters(), None)
+    return param.device if param is not None else torch.device("cpu")
 
 
 def configure_device(device: torch.device) -> None:

@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.data import OfflineDataset
-from torchrl_jepa.device import autocast, to_device
+from torchrl_jepa.device import autocast, module_device, to_device
 from torchrl_jepa.objectives import (
     ContrastiveLoss,
     JEPAPredictionLoss,
@@ -198,11 +198,6 @@ def _without_unused_targets(state: dict[str, Any], losses: nn.Module) -> dict[st
     return {k: v for k, v in state.items() if k in own or ".target_encoder_params." not in f".{k}"}
 
 
-def _device_of(module: nn.Module) -> torch.device:
-    param = next(module.parameters(), None)
-    return param.device if param is not None else torch.device("cpu")
-
-
 def lr_factor(step: int, total: int, warmup: int, min_fraction: float = 0.0) -> float:
     """Linear warm-up over ``warmup`` steps, then cosine decay to ``min_fraction``."""
     if warmup > 0 and step < warmup:
@@ -252,7 +247,7 @@ class WorldModelTrainer:
             )
         self.encoder, self.predictor, self.distance = encoder, predictor, distance
         self.planning_encoder, self.latent_map = planning_encoder, latent_map
-        self.device = _device_of(encoder)
+        self.device = module_device(encoder)
         elsewhere = [
             name
             for name, module in self._named_modules()

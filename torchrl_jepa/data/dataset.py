@@ -33,7 +33,7 @@ from torchrl.data import ImmutableDatasetWriter, SliceSampler, TensorDictReplayB
 from tqdm.auto import tqdm
 
 from torchrl_jepa.data.goals import TrajectoryGoals
-from torchrl_jepa.device import autocast, to_device
+from torchrl_jepa.device import autocast, module_device, to_device
 
 FORMAT_VERSION = 2  # 2: per-array integrity records in meta.json
 META_FILE = "meta.json"
@@ -500,8 +500,7 @@ class OfflineDataset:
         proprio = getattr(encoder, "proprio_dim", 0) > 0
         if proprio and proprio_key not in self.data.keys():
             raise KeyError(f"the encoder takes proprioception but the data has no {proprio_key!r}")
-        param = next(encoder.parameters(), None)
-        device = param.device if param is not None else torch.device("cpu")
+        device = module_device(encoder)
         modes = [(m, m.training) for m in encoder.modules()]
         encoder.eval()
         chunks = []

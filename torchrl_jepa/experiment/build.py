@@ -19,7 +19,7 @@ from torchrl_jepa.data import (
     load_dataset,
     save_dataset,
 )
-from torchrl_jepa.device import autocast
+from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
@@ -133,8 +133,7 @@ def make_encode(encoder: nn.Module, bf16: bool):
     """``(pixels[, velocity]) -> z`` in eval mode on the encoder's device (inputs are moved
     there; latents come out float32, on that device), bf16 autocast when asked."""
     encoder.eval()
-    param = next(encoder.parameters(), None)
-    device = param.device if param is not None else torch.device("cpu")
+    device = module_device(encoder)
 
     def encode(pixels: torch.Tensor, *proprio: torch.Tensor) -> torch.Tensor:
         inputs = [x.to(device, non_blocking=True) for x in (pixels, *proprio)]
