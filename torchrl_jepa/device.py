@@ -72,28 +72,25 @@ def describe_device(device: torch.device) -> str:
     if device.type == "cuda":
         index = device.index if device.index is not None else torch.cuda.current_device()
         return f"cuda:{index} ({torch.cuda.get_device_name(index)})"
-    model = "unknown CPU"
+    model = _cpuinfo("model name") or "unknown CPU"
+    return f"cpu ({model}, {torch.get_num_threads()} threads)"
+
+
+def _cpuinfo(field: str) -> str | None:
+    """The first ``field`` value of ``/proc/cpuinfo`` (None where it cannot be read)."""
     try:
         with open("/proc/cpuinfo") as f:
-            model = next(
-                (line.split(":", 1)[1].strip() for line in f if line.startswith("model name")),
-                model,
-            )
+            for line in f:
+                if line.startswith(field):
+                    return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return f"cpu ({model}, {torch.get_num_threads()} threads)"
+    return None
 
 
 def cpu_flags() -> set[str]:
     """The CPU's feature flags (``/proc/cpuinfo``; empty where it cannot be read)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(
-                (set(line.split(":", 1)[1].split()) for line in f if line.startswith("flags")),
-                set(),
-            )
-    except OSError:
-        return set()
+    return set((_cpuinfo("flags") or "").split())
 
 
 def bf16_is_fast(device: torch.device) -> bool:

@@ -37,20 +37,22 @@ def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
     an older version of the library (an older format); a corrupt cache, or one of another task
     or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`)."""
     task, d, path = run.task, run.data, dataset_path(run)
-    stale = False
-    if path.exists():
-        try:
-            load_dataset(path, verify="size")
-        except DatasetFormatError as err:
-            if not (isinstance(err.version, int) and err.version < FORMAT_VERSION):
-                raise
-            print(f"regenerating {path}: written in format {err.version}, read {FORMAT_VERSION}")
-            stale = True
-    if stale or not path.exists():
+
+    def generate(overwrite: bool) -> None:
         check_writable(path)  # before minutes of generation
         data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
-        save_dataset(data, meta, path, overwrite=stale)
-    dataset = load_dataset(path)
+        save_dataset(data, meta, path, overwrite=overwrite)
+
+    if not path.exists():
+        generate(overwrite=False)
+    try:
+        dataset = load_dataset(path)
+    except DatasetFormatError as err:
+        if not (isinstance(err.version, int) and err.version < FORMAT_VERSION):
+            raise
+        print(f"regenerating {path}: written in format {err.version}, read {FORMAT_VERSION}")
+        generate(overwrite=True)
+        dataset = load_dataset(path)
     task.check_meta(dataset.meta, path)
     return dataset
 
