@@ -33,7 +33,7 @@ from torch import nn
 from torchrl.modules import MPPIPlanner as StockMPPIPlanner
 
 from torchrl_jepa.device import configure_device, describe_device, resolve_device
-from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.envs.latent import LatentGoalEnv, default_chunk_size
 from torchrl_jepa.models.distances import make_distance
 from torchrl_jepa.models.predictor import Predictor
 from torchrl_jepa.planners.mppi import MPPIPlanner, get_config
@@ -103,12 +103,22 @@ def timed_round_robin(jobs: dict, reps: int, warmup: int, device: torch.device) 
     return {name: statistics.median(t) for name, t in times.items()}
 
 
-def make_methods(env: LatentGoalEnv, e: int, k: int, h: int, args) -> dict:
+CHUNKED = ("ours", "raw")  # the methods that imagine in row chunks
+
+
+def method_names(methods: list[str], chunk_sizes: list[int]) -> list[str]:
+    """``ours`` / ``raw`` once per chunk size (``ours@4096``) when several are compared."""
+    if len(chunk_sizes) == 1:
+        return list(methods)
+    return [
+        n for m in methods for n in ([f"{m}@{c}" for c in chunk_sizes] if m in CHUNKED else [m])
+    ]
+
+
+def make_methods(env: LatentGoalEnv, e: int, k: int, h: int, chunk_size: int, seed: int) -> dict:
     """The four callables of one setting, each planning (or imagining) E x K x H transitions."""
     z, goal = torch.randn(e, 512, device=env.device), torch.randn(e, 512, device=env.device)
-    ours = MPPIPlanner(
-        env, "wall_wb", num_samples=k, horizon=h, seed=args.seed, chunk_size=args.chunk_size
-    )
+    ours = MPPIPlanner(env, "wall_wb", num_samples=k, horizon=h, seed=seed, chunk_size=chunk_size)
     stock = StockMPPIPlanner(
         env,
         NormalisedReturn(),
@@ -126,9 +136,9 @@ def make_methods(env: LatentGoalEnv, e: int, k: int, h: int, args) -> dict:
     def raw_loop():
         with torch.no_grad():
             pred, dtype = env.planning_predictor, env.predictor_dtype
-            for s in range(0, rows, args.chunk_size):
-                zc = z_rows[s : s + args.chunk_size]
-                ac = actions[s : s + args.chunk_size]
+            for s in range(0, rows, chunk_size):
+                zc = z_rows[s : s + chunk_size]
+                ac = actions[s : s + chunk_size]
                 if dtype is not None:
                     zc, ac = zc.to(dtype), ac.to(dtype)
                 for t in range(h):
@@ -154,7 +164,14 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--chunk-size", type=int, default=4096)
+    parser.add_argument(
+        "--chunk-size",
+        type=int,
+        nargs="+",
+        default=None,
+        help="rows per chunk of ours and raw; several are compared side by side (default: the"
+        " device's, 4096 on a CPU, 131072 on CUDA)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--distance", choices=("euclidean", "iqe"), default="euclidean", help="planning cost"
@@ -170,39 +187,54 @@ def main() -> None:
     n_params = sum(p.numel() for p in predictor.parameters())
     distance = make_distance(args.distance, 512).to(device)
     env = LatentGoalEnv(predictor, distance, 512, action_bound=WB_BOUND, device=device)
+    chunk_sizes = args.chunk_size or [default_chunk_size(device)]
+    methods = method_names(args.methods, chunk_sizes)
     print(
         f"device {describe_device(device)}; "
         f"predictor {n_params:,} params, latent 512, {args.distance} cost, threads {torch.get_num_threads()}, "
         f"torch {torch.__version__}, reps {args.reps} (median; methods and precisions interleaved), warmup {args.warmup}, "
-        f"chunk {args.chunk_size}"
+        f"chunk {' '.join(map(str, chunk_sizes))}"
     )
     print("imagined transitions per second (E problems x K samples x H steps per call)")
-    print(f"{'setting':<30} {'prec':<5} " + " ".join(f"{m:>13}" for m in args.methods))
+    print(f"{'setting':<30} {'prec':<5} " + " ".join(f"{m:>13}" for m in methods))
     results: dict[tuple[str, str, str], float] = {}
     labels = []
     for label, e, k, h in settings_from_args(args.settings):
         labels.append(label)
         n_transitions = e * k * h
-        fns = make_methods(env, e, k, h, args)
+        fns = {}
+        for c in chunk_sizes:
+            for m, fn in make_methods(env, e, k, h, c, args.seed).items():
+                fns[f"{m}@{c}" if m in CHUNKED and len(chunk_sizes) > 1 else m] = fn
         jobs = {
             (prec, m): (
                 lambda p=prec: env.set_predictor_dtype(torch.bfloat16 if p == "bf16" else None),
                 fns[m],
             )
             for prec in args.precisions
-            for m in args.methods
+            for m in methods
         }
         secs = timed_round_robin(jobs, args.reps, args.warmup, device)
         for prec in args.precisions:
-            for m in args.methods:
+            for m in methods:
                 results[label, prec, m] = n_transitions / secs[prec, m]
-            row = " ".join(f"{results[label, prec, m]:>13,.0f}" for m in args.methods)
+            row = " ".join(f"{results[label, prec, m]:>13,.0f}" for m in methods)
             print(f"{label:<30} {prec:<5} {row}", flush=True)
 
     def ratio(label, a, pa, b, pb):
         ra, rb = results.get((label, pa, a)), results.get((label, pb, b))
         return f"{ra / rb:>6.2f}" if ra and rb else f"{'-':>6}"
 
+    if len(chunk_sizes) > 1:  # each chunk size against the first, per setting and precision
+        print(f"\nours@chunk / ours@{chunk_sizes[0]}")
+        for label in labels:
+            for prec in args.precisions:
+                cells = [
+                    f"{c}: {ratio(label, f'ours@{c}', prec, f'ours@{chunk_sizes[0]}', prec).strip()}"
+                    for c in chunk_sizes[1:]
+                ]
+                print(f"  {label:<30} {prec:<5} " + "   ".join(cells))
+        return
     print("\nratios (targets: ours >= 3x stock, ours >= 0.70 x raw)")
     cols = [
         ("ours/stock fp32", ("ours", "fp32", "stock", "fp32")),

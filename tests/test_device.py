@@ -147,6 +147,71 @@ def test_a_training_step_computes_only_on_the_device(device, approach, extra, ti
             assert buffer.device.type == device
 
 
+def _host_reads_by_the_package(monkeypatch) -> list[str]:
+    """Records each ``.item()`` / ``.tolist()`` called from torchrl_jepa's code (a device-to-host
+    copy, i.e. a sync, on CUDA); torch's own (Adam's CPU step counters) are not ours."""
+    package = str(Path(__file__).resolve().parents[1] / "torchrl_jepa")
+    calls: list[str] = []
+    for method in ("item", "tolist"):
+        original = getattr(torch.Tensor, method)
+
+        def wrapper(self, *args, _original=original, _method=method, **kwargs):
+            caller = sys._getframe(1).f_code
+            if caller.co_filename.startswith(package):
+                calls.append(f"{Path(caller.co_filename).name}:{caller.co_name}:{_method}")
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, method, wrapper)
+    return calls
+
+
+@pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg", "VF_quasi_pred"])
+def test_a_training_step_reads_the_device_twice_at_most(approach, tiny_ws, monkeypatch):
+    """One read of every loss and metric, one of the gradient norm: each ``.item()`` is a sync
+    that stalls a GPU, and a step used to make one per metric (9 in VF_quasi)."""
+    encoder, predictor, distance = _models("cpu")
+    if get_approach(approach).value_distance == "euclidean":
+        distance = EuclideanDistance()
+    config = TrainConfig(steps=1, predictor_steps=1, batch_size=4, num_random_goals=2)
+    trainer = WorldModelTrainer(approach, encoder, predictor, distance, config)
+    sampler = WindowSampler(trainer, tiny_ws, 4, generator=torch.Generator().manual_seed(0))
+    while not trainer.done:
+        batch = sampler()
+        calls = _host_reads_by_the_package(monkeypatch)
+        metrics = trainer.train_step(batch)
+        monkeypatch.undo()
+        assert len(calls) <= 2, calls
+        assert sorted(calls) == sorted(
+            ["training.py:train_step:tolist"]
+            + (["training.py:train_step:item"] if "grad_norm" in metrics else [])
+        )
+        assert all(isinstance(v, float) for k, v in metrics.items() if k != "step")
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not CUDA, reason="no CUDA device")
+def test_a_cuda_training_step_syncs_twice_at_most(tiny_ws):
+    """CUDA's own count: ``set_sync_debug_mode`` warns at every synchronising call."""
+    import warnings
+
+    encoder, predictor, distance = _models("cuda")
+    config = TrainConfig(steps=3, batch_size=4, num_random_goals=2)
+    trainer = WorldModelTrainer("VF_quasi", encoder, predictor, distance, config)
+    sampler = WindowSampler(trainer, tiny_ws, 4, generator=torch.Generator().manual_seed(0))
+    trainer.train_step(sampler())  # warm-up: lazy initialisations may sync
+    batch = sampler()
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("warn")
+    try:
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            trainer.train_step(batch)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    syncs = [str(w.message) for w in seen if "synchroniz" in str(w.message).lower()]
+    assert len(syncs) <= 2, syncs
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_encoding_planning_and_rollouts_compute_only_on_the_device(device):
     encoder, predictor, distance = _models(device)

@@ -450,20 +450,28 @@ class WorldModelTrainer:
             elif phase.encoder is not None:
                 td.set("latent", self._encode(phase.encoder, batch, grad=phase.trains_encoder))
             outputs = {name: loss(td) for name, loss in phase.losses.items()}
-        total = 0.0
-        metrics: dict[str, float] = {}
+        # every metric read in one device-to-host copy (one sync on CUDA, not one per value),
+        # before the update, so that a non-finite loss stops the run with the weights intact
+        losses, names, values, owners = [], [], [], {}
         for name, out in outputs.items():
             for key, value in out.items():
                 if key.startswith("loss_"):
-                    if not torch.isfinite(value):
-                        raise FloatingPointError(
-                            f"{key} of the {name} loss is {value.item()} at step {self.global_step} "
-                            f"(phase {phase.name}); stopping"
-                        )
-                    total = total + value
-                    metrics[key] = value.item()
+                    losses.append(value)
+                    names.append(key)
+                    owners[key] = name
+                    values.append(value.detach().float().reshape(()))
                 else:
-                    metrics[f"{name}/{key}"] = value.float().mean().item()
+                    names.append(f"{name}/{key}")
+                    values.append(value.detach().float().mean())
+        total = sum(losses[1:], losses[0])
+        read = torch.stack([*values, total.detach().float()]).tolist()
+        metrics: dict[str, float] = dict(zip(names, read[:-1], strict=True))
+        for key, name in owners.items():
+            if not math.isfinite(metrics[key]):
+                raise FloatingPointError(
+                    f"{key} of the {name} loss is {metrics[key]} at step {self.global_step} "
+                    f"(phase {phase.name}); stopping"
+                )
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if self.grad_clip:
@@ -475,7 +483,7 @@ class WorldModelTrainer:
         for updater in self.updaters:
             updater.step()
         metrics.update(
-            loss=total.item(), lr=self.optimizer.param_groups[0]["lr"], step=self.global_step
+            loss=read[-1], lr=self.optimizer.param_groups[0]["lr"], step=self.global_step
         )
         metrics["phase"] = float(self.phase_index)
         self.step_in_phase += 1

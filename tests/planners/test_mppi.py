@@ -25,7 +25,12 @@ from torchrl.envs.utils import check_env_specs
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_jepa.envs import wall
-from torchrl_jepa.envs.latent import LatentGoalEnv, project_actions
+from torchrl_jepa.envs.latent import (
+    DEFAULT_CHUNK_ROWS,
+    LatentGoalEnv,
+    default_chunk_size,
+    project_actions,
+)
 from torchrl_jepa.envs.wall_env import sample_tasks
 from torchrl_jepa.models.distances import IQE, EuclideanDistance, SquaredDistance
 from torchrl_jepa.models.predictor import Predictor
@@ -406,6 +411,27 @@ def test_batched_equals_separate_calls():
         start, goal, prev_plan=prev, shift=2
     )
     torch.testing.assert_close(batched, unchunked, rtol=0, atol=1e-6)
+
+
+def test_rows_per_chunk_follow_the_device_unless_given():
+    """The planner imagines in the env's chunks (4096 rows on a CPU, one 131072-row chunk of
+    50 x 2000 candidates on CUDA) unless its config names a size; the plan is the same."""
+    assert default_chunk_size("cpu") == 4096
+    assert default_chunk_size(torch.device("cuda", 1)) == DEFAULT_CHUNK_ROWS["cuda"] == 131072
+    assert DEFAULT_CHUNK_ROWS["cuda"] >= 50 * 2000
+    env = free_env()
+    assert env.chunk_size == 4096 and free_env(chunk_size=24).chunk_size == 24
+    kw = dict(num_samples=40, horizon=10, seed=7)
+    assert MPPIPlanner(env, **kw).chunk_rows == 4096
+    assert MPPIPlanner(free_env(chunk_size=80), **kw).chunk_rows == 80
+    assert MPPIPlanner(free_env(chunk_size=80), chunk_size=120, **kw).chunk_rows == 120
+    start, goal = random_problems(5)
+    by_env = MPPIPlanner(free_env(chunk_size=80), **kw).plan(start, goal)  # 2 problems a chunk
+    torch.testing.assert_close(by_env, MPPIPlanner(env, **kw).plan(start, goal), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="chunk_size must be a positive int"):
+        MPPIPlanner(env, chunk_size=0, **kw)
+    with pytest.raises(ValueError, match="chunk_size must be >= 1"):
+        free_env(chunk_size=0)
 
 
 def test_batched_mlp_predictor_matches_separate_calls():

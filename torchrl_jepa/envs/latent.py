@@ -101,6 +101,18 @@ def state_name(proprio_dim: int, what: str = "current") -> str:
     return f'{what} latent "latent"'
 
 
+#: Rows imagined per chunk by default, per device type. On a CPU, chunks of 2000-4000 rows keep
+#: the predictor's activations in cache (``benchmarks/bench_planner.py --chunk-size``); on a GPU,
+#: fewer and larger kernels pay: 131072 rows hold 50 problems x 2000 samples (the paper's Wall K)
+#: in one chunk (the imagined latents of a step take 256 MiB in float32).
+DEFAULT_CHUNK_ROWS = {"cpu": 4096, "cuda": 131072}
+
+
+def default_chunk_size(device: torch.device | str) -> int:
+    """Rows per :meth:`LatentGoalEnv.imagine` chunk when none is given, for ``device``'s type."""
+    return DEFAULT_CHUNK_ROWS.get(torch.device(device).type, DEFAULT_CHUNK_ROWS["cpu"])
+
+
 class LatentGoalEnv(ModelBasedEnvBase):
     """Goal-reaching in a JEPA latent space, driven by a predictor and a planning distance.
 
@@ -119,7 +131,8 @@ class LatentGoalEnv(ModelBasedEnvBase):
         device: device of the env and of its inputs.
         predictor_dtype: ``None`` (use ``predictor`` itself) or a dtype such as ``torch.bfloat16``
             for a planning copy of the predictor.
-        chunk_size: default number of rows per chunk in :meth:`imagine`.
+        chunk_size: default number of rows per chunk in :meth:`imagine` (``None``:
+            :func:`default_chunk_size` of ``device``).
 
     Keys: ``"latent"`` [D], ``"goal_latent"`` [D] (and ``"proprio"`` [P]) are in both the
     observation and the state spec; ``"action"`` is ``Bounded(-m, m, (A,))``; ``"reward"`` [1];
@@ -150,7 +163,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
         proprio_dim: int = 0,
         device: torch.device | str = "cpu",
         predictor_dtype: torch.dtype | None = None,
-        chunk_size: int = 4096,
+        chunk_size: int | None = None,
     ) -> None:
         if latent_dim < 1:
             raise ValueError(f"latent_dim must be >= 1, got {latent_dim}")
@@ -162,7 +175,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
             raise ValueError(f"action_bound must be > 0, got {action_bound}")
         if action_norm not in ACTION_NORMS:
             raise ValueError(f"action_norm must be one of {ACTION_NORMS}, got {action_norm!r}")
-        if chunk_size < 1:
+        if chunk_size is not None and chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         world_model = TensorDictModule(predictor, in_keys=["latent", "action"], out_keys=["latent"])
         super().__init__(world_model, device=device, batch_size=torch.Size([]))
@@ -172,7 +185,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
         self.proprio_dim = int(proprio_dim)
         self.action_bound = float(action_bound)
         self.action_norm = action_norm
-        self.chunk_size = int(chunk_size)
+        self.chunk_size = default_chunk_size(self.device) if chunk_size is None else int(chunk_size)
 
         obs = {
             "latent": Unbounded((self.latent_dim,), device=self.device),

@@ -90,7 +90,9 @@ class MPPIConfig:
             ``pytorch_mppi`` has it; off by default).
         pad: how the shifted warm-start plan is padded: ``"zero"`` or ``"last"`` (repeat the
             last kept action).
-        chunk_size: rows (problems × samples) imagined per chunk; 2000-4000 is best on CPU.
+        chunk_size: rows (problems × samples) imagined per chunk; ``None``: the env's
+            (:func:`~torchrl_jepa.envs.latent.default_chunk_size` of its device: 4096 on a CPU,
+            where 2000-4000 is best, 131072 on CUDA). Plans do not depend on it.
         name: preset name.
 
     The episode length and the replanning period belong to the task and the MPC loop
@@ -111,7 +113,7 @@ class MPPIConfig:
     discount: float = 1.0
     control_cost: bool = False
     pad: str = "zero"
-    chunk_size: int = 4096
+    chunk_size: int | None = None
     name: str = "custom"
 
     def __post_init__(self) -> None:
@@ -120,8 +122,10 @@ class MPPIConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
 
-        for name in ("num_samples", "horizon", "iterations", "chunk_size"):
+        for name in ("num_samples", "horizon", "iterations"):
             positive_int(name)
+        if self.chunk_size is not None:
+            positive_int("chunk_size")
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"temperature must be > 0, got {self.temperature!r}")
         if self.noise_sigma is not None and self.noise_std is not None:
@@ -329,6 +333,11 @@ class MPPIPlanner(MPCPlannerBase):
     def num_samples(self) -> int:
         return self.config.num_samples
 
+    @property
+    def chunk_rows(self) -> int:
+        """Rows (problems × samples) imagined per chunk: the config's, else the env's."""
+        return self.config.chunk_size or self.env.chunk_size
+
     # ------------------------------------------------------------------ planning
     @torch.no_grad()
     def plan(
@@ -408,7 +417,7 @@ class MPPIPlanner(MPCPlannerBase):
         gen = self.generator if generator is None else generator
         z, goal = z.float(), goal.float()
 
-        per_chunk = max(1, cfg.chunk_size // cfg.num_samples)
+        per_chunk = max(1, self.chunk_rows // cfg.num_samples)
         plans, infos = [], []
         for s in range(0, e, per_chunk):
             sl = slice(s, s + per_chunk)
@@ -445,7 +454,7 @@ class MPPIPlanner(MPCPlannerBase):
                 z_rows,
                 actions.reshape(e * k, horizon, a_dim),
                 g_rows,
-                chunk_size=cfg.chunk_size,
+                chunk_size=self.chunk_rows,
                 check_inputs=False,  # plan() checked z and goal once
             ).view(e, k, horizon)
             if cfg.cost == "sum":
