@@ -2,12 +2,13 @@
 cost on a GPU.
 
     python benchmarks/paper_cost_floor.py [--task wb] [--approach VF_quasi] [--threads 2]
+    python benchmarks/paper_cost_floor.py --device cuda     # unit times measured on the GPU
 
 The run's own models and settings are composed from the recipe's config (``scale=paper``). For
 one training step of each phase, one MPPI call and one encoded frame this counts the
 floating-point operations (``torch.utils.flop_counter``), the aten operations that launch work (a
 GPU kernel each, at least; views excluded) and the host syncs, and times them here (median of
-``--repeats``). A full run multiplies them by its counts: the steps of each phase, and for the
+``--repeats``, CUDA synchronised before each clock stops). A full run multiplies them by its counts: the steps of each phase, and for the
 evaluation ``episodes / eval.chunk`` chunks of episodes, each replanning every
 ``replan_every`` steps for the whole episode length with the horizon clipped at the end (an upper
 bound: a chunk stops early only when all of its episodes have succeeded).
@@ -52,9 +53,10 @@ class Counter(TorchDispatchMode):
     operations that launch work (not views) and host syncs (``.item()``). Unlike
     ``FlopCounterMode`` it tracks no modules (whose tracker fails on TensorDict modules)."""
 
-    def __init__(self) -> None:
+    def __init__(self, exclude: set[int] = frozenset()) -> None:
         super().__init__()
         self.flops = self.ops = self.syncs = 0
+        self.exclude = exclude  # ids of tensors whose reads are no syncs (CPU step counters)
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
@@ -64,7 +66,7 @@ class Counter(TorchDispatchMode):
             self.flops += flop_registry[packet](*args, **kwargs, out_val=out)
         name = packet.__name__
         if name == "_local_scalar_dense":
-            self.syncs += 1
+            self.syncs += id(args[0]) not in self.exclude
         elif not func.is_view and name not in NO_KERNEL:
             self.ops += 1
         return out
@@ -80,15 +82,23 @@ class Unit:
     seconds: float
 
 
-def measure(fn, repeats: int) -> Unit:
-    """Counts of one ``fn()`` call (after a warm-up call) and its median time over ``repeats``."""
+def measure(fn, repeats: int, device: torch.device, exclude=lambda: set()) -> Unit:
+    """Counts of one ``fn()`` call (after a warm-up call) and its median time over ``repeats``;
+    ``exclude()`` names the tensors whose ``.item()`` is no sync."""
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
     fn()
-    with Counter() as counter:
+    with Counter(exclude()) as counter:
         fn()
     times = []
     for _ in range(repeats):
+        sync()
         tic = time.perf_counter()
         fn()
+        sync()
         times.append(time.perf_counter() - tic)
     return Unit(counter.flops, counter.ops, counter.syncs, statistics.median(times))
 
@@ -99,6 +109,8 @@ def floor(flops: float, launches: float, peak_tflops: float, launch_us: float) -
 
 
 def hours(seconds: float) -> str:
+    if seconds < 60:
+        return f"{seconds:.1f} s"
     return f"{seconds / 3600:,.1f} h" if seconds >= 3600 else f"{seconds / 60:,.1f} min"
 
 
@@ -112,6 +124,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--peak-tflops", type=float, default=798.0)
     ap.add_argument("--launch-us", type=float, default=5.0)
+    ap.add_argument("--device", default="cpu", help="where the unit times are measured")
+    ap.add_argument("--plan-problems", type=int, default=None, help="problems per timed plan call")
     ap.add_argument("--runs", type=int, default=60, help="Wall runs of Table 2 (10 x 2 x 3)")
     ap.add_argument("overrides", nargs="*", help="more recipe overrides, e.g. train.bf16=false")
     args = ap.parse_args()
@@ -124,11 +138,12 @@ def main() -> None:
                 "scale=paper",
                 f"task={args.task}",
                 f"approach={args.approach}",
-                "device=cpu",
+                f"device={args.device}",
                 *args.overrides,
             ],
         )
     run = load_config(cfg)
+    device = run.device
     torch.manual_seed(0)
     models = make_models(run)
     trainer = make_trainer(run, models)
@@ -143,11 +158,15 @@ def main() -> None:
         sampler = WindowSampler(
             trainer, data, t.batch_size, t.slice_len, generator=gen, bf16=t.bf16, progress=False
         )
+
+        def adam_steps() -> set[int]:  # on CUDA too, Adam counts its steps in CPU tensors
+            return {id(state["step"]) for state in trainer.optimizer.state.values()}
+
         for index, phase in enumerate(trainer.phases):
             trainer.phase_index, trainer.step_in_phase = index, 0
             trainer._start_phase()
             batch = sampler()
-            unit = measure(lambda b=batch: trainer.train_step(b), args.repeats)
+            unit = measure(lambda b=batch: trainer.train_step(b), args.repeats, device, adam_steps)
             units[f"train: {phase.name} step"] = (unit, phase.steps)
         frames = data.data["pixels"][: run.eval.chunk]
 
@@ -159,38 +178,41 @@ def main() -> None:
     # the horizons of the calls of one chunk of episodes: min(H, L - t) at t = 0, r, 2r, ...
     horizons = [min(horizon, episode_length - s) for s in range(0, episode_length, every)]
     d = run.model.latent_dim
-    z, goal = torch.randn(1, d), torch.randn(1, d)
-    # one problem per call: FLOPs and time grow with problems x horizon; launches with the
-    # chunks of rows a call imagines in (and the horizon)
-    full = measure(lambda: planner.plan(z, goal), args.repeats)
-    one = measure(lambda: planner.plan(z, goal, horizon=1), args.repeats)
+    # measured on E problems per call (default: a whole chunk of episodes on CUDA, where
+    # batching is the point; one on a CPU, where time is linear in the problems); FLOPs and
+    # time grow with problems x horizon, launches with the row chunks of a call and the horizon
+    e = args.plan_problems or (chunk if device.type == "cuda" else 1)
+    z, goal = torch.randn(e, d, device=device), torch.randn(e, d, device=device)
+    full = measure(lambda: planner.plan(z, goal), args.repeats, device)
+    one = measure(lambda: planner.plan(z, goal, horizon=1), args.repeats, device)
     per_step = Unit(
         (full.flops - one.flops) / (horizon - 1),
         round((full.ops - one.ops) / (horizon - 1)),
         0,
         (full.seconds - one.seconds) / (horizon - 1),
     )
-    encode_unit = measure(lambda: encode(frames), args.repeats)
+    encode_unit = measure(lambda: encode(frames), args.repeats, device)
 
     def plan_cost(rows_per_chunk: int) -> tuple[float, float, float]:
         """FLOPs, launches and seconds-here of one run's planning with this chunk size."""
-        problems_per_chunk = max(1, rows_per_chunk // k)
+        measured_chunks = math.ceil(e / max(1, planner.chunk_rows // k))
+        launch_scale = math.ceil(chunk / max(1, rows_per_chunk // k)) / measured_chunks
         flops = launches = seconds = 0.0
         for h in horizons:
             steps = h - 1
-            flops += chunk * (one.flops + steps * per_step.flops)
-            seconds += chunk * (one.seconds + steps * per_step.seconds)
-            launches += math.ceil(chunk / problems_per_chunk) * (one.ops + steps * per_step.ops)
+            flops += chunk / e * (one.flops + steps * per_step.flops)
+            seconds += chunk / e * (one.seconds + steps * per_step.seconds)
+            launches += launch_scale * (one.ops + steps * per_step.ops)
         return flops * chunks, launches * chunks, seconds * chunks
 
     calls = len(horizons) * chunks
-    encode_count = calls * 2  # the frames and, once per call as an upper bound, the goals
+    encode_count = calls + chunks  # the current frames at each call, the goals once per chunk
     print(
         f"scale=paper, {run.task.name}, {run.approach.name}: "
         + " + ".join(f"{p.name} {p.steps} steps" for p in trainer.phases)
         + f" of {t.batch_size} x {t.slice_len} frames; eval {run.eval.episodes} episodes of"
         f" {episode_length} steps, {chunk} at a time, replanning every {every}"
-        f" (K={k}, H={horizon}, {run.planner.preset}); measured on {describe_device(torch.device('cpu'))},"
+        f" (K={k}, H={horizon}, {run.planner.preset}); measured on {describe_device(device)},"
         f" train.bf16={t.bf16}, planner.bf16={run.planner.bf16}"
     )
     print(
@@ -203,7 +225,7 @@ def main() -> None:
             f" {unit.seconds:>12.3f} {count:>10,}"
         )
     print(
-        f"{'plan: 1 problem, horizon 1':<34} {one.flops / 1e9:>11,.2f} {one.ops:>9,} {one.syncs:>6}"
+        f"{f'plan: {e} problem(s), horizon 1':<34} {one.flops / 1e9:>11,.2f} {one.ops:>9,} {one.syncs:>6}"
         f" {one.seconds:>12.4f}"
     )
     print(
@@ -218,8 +240,8 @@ def main() -> None:
     train_flops = sum(u.flops * n for u, n in units.values())
     train_ops = sum(u.ops * n for u, n in units.values())
     train_here = sum(u.seconds * n for u, n in units.values())
-    cpu_rows, gpu_rows = default_chunk_size("cpu"), default_chunk_size("cuda")
-    plan_flops, _, plan_here = plan_cost(cpu_rows)
+    here_rows, gpu_rows = planner.chunk_rows, default_chunk_size("cuda")
+    plan_flops, _, plan_here = plan_cost(here_rows)
     _, plan_launches_gpu, _ = plan_cost(gpu_rows)
     eval_flops = plan_flops + encode_count * encode_unit.flops
     eval_launches = plan_launches_gpu + encode_count * encode_unit.ops
@@ -249,7 +271,7 @@ def main() -> None:
     )
     print(
         f"(GPU launches with {gpu_rows}-row planning chunks, {max(1, gpu_rows // k)} problems each;"
-        f" this machine's with {cpu_rows}-row chunks, {max(1, cpu_rows // k)} problems each)"
+        f" this machine's with {here_rows}-row chunks, {max(1, here_rows // k)} problems each)"
     )
 
 
