@@ -29,10 +29,11 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.data import ImmutableDatasetWriter, SliceSampler, TensorDictReplayBuffer, TensorStorage
+from torchrl.data import ImmutableDatasetWriter, SliceSampler, TensorDictReplayBuffer
 from tqdm.auto import tqdm
 
 from torchrl_jepa.data.goals import TrajectoryGoals
+from torchrl_jepa.data.storage import FrameStorage
 from torchrl_jepa.device import autocast, module_device, to_device
 
 FORMAT_VERSION = 2  # 2: per-array integrity records in meta.json
@@ -434,7 +435,7 @@ class OfflineDataset:
             output_layout="batch_time",
         )
         return TensorDictReplayBuffer(
-            storage=TensorStorage(self.data),
+            storage=FrameStorage(self.data),
             sampler=sampler,
             writer=ImmutableDatasetWriter(),
             batch_size=batch_size * slice_len,

@@ -19,8 +19,10 @@ sub-TensorDict ``[B, T+1]`` (one goal per frame: ``pixels``, the proprioception 
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.envs import Transform
+
+from torchrl_jepa.data.storage import gather
 
 __all__ = ["TrajectoryGoals"]
 
@@ -112,10 +114,7 @@ class TrajectoryGoals(Transform):
         episode = tensordict["episode"].reshape(tensordict.shape)
         step = tensordict["step"].reshape(tensordict.shape)
         idx = self.goal_indices(episode, step)
-        frames = self.data[idx.reshape(-1)]
-        goal = TensorDict(
-            {k: frames[k] for k in (*self.keys, "episode", "step")}, batch_size=[idx.numel()]
-        ).reshape(tensordict.shape)
+        goal = gather(self.data.select(*self.keys, "episode", "step"), idx)
         tensordict.set(self.out_key, goal)
         return tensordict
 
