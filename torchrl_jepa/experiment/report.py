@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from torchrl_jepa.data.storage import gather
 from torchrl_jepa.experiment.build import make_encode, make_planner
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.metrics import linear_probe_r2
@@ -48,7 +49,7 @@ def latent_probe(run: RunConfig, encode, dataset) -> dict:
     if n < 6:
         return {}
     g = torch.Generator().manual_seed(run.eval.seed + 2)
-    frames = dataset.data[torch.randperm(total, generator=g)[:n]]
+    frames = gather(dataset.data, torch.randperm(total, generator=g)[:n])
     inputs = run.task.encoder_inputs()
     z = torch.cat(
         [encode(*(frames[k][i : i + 500] for k in inputs)).float().cpu() for i in range(0, n, 500)]
