@@ -45,7 +45,15 @@ from torchrl_jepa.tasks import register_config_resolvers
 from torchrl_jepa.training import WindowSampler
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
-NO_KERNEL = {"detach", "alias", "lift_fresh", "_local_scalar_dense", "set_", "empty"}
+NO_KERNEL = {
+    "detach",
+    "alias",
+    "lift_fresh",
+    "_local_scalar_dense",
+    "set_",
+    "empty",
+    "_unsafe_view",
+}
 
 
 class Counter(TorchDispatchMode):

@@ -5,8 +5,9 @@
     python benchmarks/project_paper_cost.py outputs/paper-probe
 
 Training seconds scale with the steps of the run against ``--paper-steps`` per phase (7500 at
-scale=paper), evaluation seconds with its episodes against ``--paper-episodes`` (200 Wall); the
-rest is taken as measured. Table 2 is ``--runs`` such runs (10 approaches x 3 tasks x 3 seeds =
+scale=paper), except the one-off encoding of the dataset for a frozen-encoder phase
+(``seconds.train_encode_latents``, taken once); evaluation seconds scale with its episodes against
+``--paper-episodes`` (200 Wall); the rest is taken as measured. Table 2 is ``--runs`` such runs (10 approaches x 3 tasks x 3 seeds =
 90; Maze runs differ, so this is an estimate for the Wall columns).
 """
 
@@ -22,9 +23,10 @@ def project(metrics: dict, paper_steps: int, paper_episodes: int) -> dict[str, f
     seconds = metrics["seconds"]
     phases = 2 if metrics["budget"]["train_steps"] > metrics["config"]["train"]["steps"] else 1
     steps = metrics["budget"]["train_steps"]
-    train = seconds["train"] * paper_steps * phases / steps
+    once = seconds.get("train_encode_latents", 0.0)
+    train = (seconds["train"] - once) * paper_steps * phases / steps + once
     evaluation = seconds["eval"] * paper_episodes / metrics["mpc"]["episodes"]
-    other = sum(v for k, v in seconds.items() if k not in ("train", "eval"))
+    other = sum(v for k, v in seconds.items() if k not in ("train", "eval", "train_encode_latents"))
     return {"train": train, "eval": evaluation, "other": other, "total": train + evaluation + other}
 
 

@@ -84,6 +84,8 @@ def main(cfg: DictConfig) -> dict:
     )
     trainer.fit(sampler, on_step=loop)
     seconds["train"] = loop.checkpoint(trainer)
+    if sampler.encode_seconds:  # the one-off part of train (projections scale the rest)
+        seconds["train_encode_latents"] = sampler.encode_seconds
     if run_dir.curve:
         seconds["curve"] = sum(p["seconds"] for p in run_dir.curve)
 

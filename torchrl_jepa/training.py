@@ -13,6 +13,7 @@ encoder pass per loss.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -621,15 +622,18 @@ class WindowSampler:
             )
         self.latents = None  # the latent replay buffer of the current frozen-encoder phase
         self._latent_phase = None
+        self.encode_seconds = 0.0  # one-off: encoding the dataset for frozen-encoder phases
 
     def __call__(self) -> TensorDictBase:
         phase = self.trainer.phase
         if not phase.latent_inputs:
             return self.frames.sample()
         if self._latent_phase is not phase:
+            tic = time.perf_counter()
             encoded = self.dataset.encode_latents(
                 phase.encoder, bf16=self.bf16, progress=self.progress
             )
+            self.encode_seconds += time.perf_counter() - tic
             self.latents = encoded.replay_buffer(
                 self.batch_size, self.slice_len, generator=self.generator
             )

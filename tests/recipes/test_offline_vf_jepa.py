@@ -16,7 +16,7 @@ RECIPE = ROOT / "recipes" / "offline_vf_jepa.py"
 CONFIG_DIR = str(ROOT / "recipes" / "config")
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from torchrl_jepa.approaches import APPROACHES  # noqa: E402
+from torchrl_jepa.approaches import APPROACHES, get_approach  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -60,7 +60,12 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
         {"layout_r2"} if metrics["layout"] == "random" else set()
     )
     assert all(v <= 1.0 for k, v in probe.items() if k.endswith("_r2"))
-    assert set(metrics["seconds"]) >= {"data", "train", "eval", "value_quality", "plots"}
+    seconds = metrics["seconds"]
+    assert set(seconds) >= {"data", "train", "eval", "value_quality", "plots"}
+    if get_approach(approach).sep:  # the one-off encoding of the Sep predictor phase, in train
+        assert 0 < seconds["train_encode_latents"] <= seconds["train"]
+    else:
+        assert "train_encode_latents" not in seconds
     for name in plots:
         assert (run_dir / "plots" / f"{name}.png").read_bytes()[:8] == PNG
     assert (run_dir / "checkpoints" / "last.pt").stat().st_size > 0
