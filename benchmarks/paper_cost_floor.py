@@ -173,6 +173,8 @@ def main() -> None:
         for index, phase in enumerate(trainer.phases):
             trainer.phase_index, trainer.step_in_phase = index, 0
             trainer._start_phase()
+            for group in trainer.optimizer.param_groups:  # Adam as on CUDA: multi-tensor
+                group["foreach"] = True  # kernels, not a loop of per-parameter ones (CPU's)
             batch = sampler()
             unit = measure(lambda b=batch: trainer.train_step(b), args.repeats, device, adam_steps)
             units[f"train: {phase.name} step"] = (unit, phase.steps)

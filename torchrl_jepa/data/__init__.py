@@ -14,15 +14,18 @@ from torchrl_jepa.data.dataset import (
     save_dataset,
 )
 from torchrl_jepa.data.goals import TrajectoryGoals
+from torchrl_jepa.data.storage import FrameStorage, gather
 
 __all__ = [
     "FORMAT_VERSION",
     "VERIFY_MODES",
     "DatasetError",
     "DatasetFormatError",
+    "FrameStorage",
     "OfflineDataset",
     "TrajectoryGoals",
     "check_writable",
+    "gather",
     "generate_wall_trajectories",
     "load_dataset",
     "regenerate_command",
