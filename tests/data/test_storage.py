@@ -35,6 +35,14 @@ def test_gather_is_advanced_indexing(dtype, shape):
         assert out[key].dtype == expected[key].dtype
 
 
+def test_gather_counts_negative_indices_from_the_end_and_refuses_out_of_range():
+    data = _data()
+    index = torch.tensor([[-1, 0], [-30, 29]])
+    assert torch.equal(gather(data, index)["pixels"], data[index]["pixels"])
+    with pytest.raises(IndexError):
+        gather(data, torch.tensor([30]))
+
+
 def test_gather_leaves_other_indices_to_tensordict():
     data = _data()
     assert torch.equal(gather(data, torch.tensor(3))["action"], data[3]["action"])

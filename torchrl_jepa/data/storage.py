@@ -19,10 +19,11 @@ __all__ = ["FrameStorage", "gather"]
 
 def gather(data: TensorDictBase, index: torch.Tensor) -> TensorDictBase:
     """``data[index]`` for an integer ``index`` of any shape (``[*S]`` -> batch ``[*S]``), with
-    ``index_select`` on every leaf. Indices must lie in ``[0, len(data))``."""
+    ``index_select`` on every leaf (negative indices count from the end, as in indexing)."""
     if index.dtype not in (torch.int64, torch.int32) or index.ndim == 0:
         return data[index]
     flat = index.reshape(-1).to(torch.int64)
+    flat = torch.where(flat < 0, flat + data.batch_size[0], flat)
     shape = index.shape
     return data.apply(
         lambda x: x.index_select(0, flat).unflatten(0, shape),
