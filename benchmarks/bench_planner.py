@@ -202,10 +202,11 @@ def main() -> None:
     for label, e, k, h in settings_from_args(args.settings):
         labels.append(label)
         n_transitions = e * k * h
-        fns = {}
-        for c in chunk_sizes:
-            for m, fn in make_methods(env, e, k, h, c, args.seed).items():
-                fns[f"{m}@{c}" if m in CHUNKED and len(chunk_sizes) > 1 else m] = fn
+        fns = make_methods(env, e, k, h, chunk_sizes[0], args.seed)
+        if len(chunk_sizes) > 1:  # ours / raw once per chunk size, the others once
+            for c in chunk_sizes:
+                per_chunk = make_methods(env, e, k, h, c, args.seed)
+                fns.update({f"{m}@{c}": per_chunk[m] for m in CHUNKED})
         jobs = {
             (prec, m): (
                 lambda p=prec: env.set_predictor_dtype(torch.bfloat16 if p == "bf16" else None),

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDictBase, is_tensor_collection
 from torchrl.data import TensorStorage
 
 __all__ = ["FrameStorage", "gather"]
@@ -42,10 +42,8 @@ class FrameStorage(TensorStorage):
             index = index[0]
         if (
             isinstance(index, torch.Tensor)
-            and index.dtype in (torch.int64, torch.int32)
-            and index.ndim > 0
             and self._is_full
-            and isinstance(self._storage, TensorDictBase)
+            and is_tensor_collection(self._storage)
         ):
-            return gather(self._storage, index)
+            return gather(self._storage, index)  # which leaves non-integer indices to indexing
         return super().get(index)
