@@ -2,7 +2,9 @@
 
 import gc
 from collections import deque
+from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -11,9 +13,14 @@ from torchrl.envs.utils import check_env_specs
 
 import torchrl_jepa.envs  # noqa: F401  (registers torchrl_jepa/PointMaze-v0)
 from torchrl_jepa.envs import MAZE_ENV_ID, MazeEnv, maze, maze_info_reader
-from torchrl_jepa.envs.maze_env import to_pixel
+from torchrl_jepa.envs.maze_env import orthographic_fovy, to_pixel
 
 CELL_PX = 64 / maze.MAP_SIZE  # pixels per cell (~10.67)
+MUJOCO = f"mujoco {mujoco.__version__}"
+# A frame of a known state (train layout 0, ball at the centre of open cell (1, 2)), rendered on
+# mujoco 4.0.1, where the camera shows the whole map; every supported version must match it.
+REFERENCE_FRAME = Path(__file__).parent / "data" / "maze_reference_frame.npy"
+REFERENCE_CELL = (1, 2)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -65,10 +72,7 @@ def env(layout):
 
 @pytest.fixture
 def fresh_env(layout):
-    """An env for pixel checks, created in the test: closing (or garbage-collecting) any other
-    MazeEnv makes the older ones render black frames (see test_closing_one_env_...), so collect
-    the garbage of earlier tests first rather than in the middle of this one."""
-    gc.collect()
+    """An env for pixel checks, created in the test."""
     env = MazeEnv(layout=layout)
     yield env
     env.close()
@@ -328,6 +332,69 @@ def test_no_goal_marker_and_goal_pixels(fresh_env, layout):
     fresh_env.reset(seed=0, options={"start": start, "goal": goal2})
     obs3, *_ = fresh_env.step(np.array([2.0, 0.0], dtype=np.float32))
     assert np.array_equal(obs3["goal_pixels"], obs2["goal_pixels"])
+
+
+# ---------------------------------------------------------------------------- camera
+def test_orthographic_fovy_follows_the_version_meaning():
+    # up to 4.0 the orthographic fovy is the view height; from 4.1 an angle (degrees)
+    assert orthographic_fovy(6.0, 10.0, "3.2.7") == 6.0
+    assert orthographic_fovy(6.0, 10.0, "4.0.1") == 6.0
+    for version in ("4.1.0", "4.12.3"):
+        fovy = orthographic_fovy(6.0, 10.0, version)
+        assert np.isclose(2 * 10.0 * np.tan(np.radians(fovy) / 2), 6.0)
+
+
+def test_camera_shows_the_whole_map_at_the_right_scale(fresh_env, layout):
+    """Every one of the 6 x 6 map cells (border walls included) is where to_pixel puts it: its
+    centre pixel is wall-coloured (orange) exactly for the wall cells, floor (blue) otherwise
+    (the ball's cell: green)."""
+    fresh_env.reset(seed=0)
+    fresh_env.set_state(maze.cell_center(REFERENCE_CELL))
+    frame = fresh_env.frame().astype(int)
+    walls = np.array(maze.maze_map(layout), dtype=bool)
+    seen = np.zeros_like(walls)
+    for r in range(maze.MAP_SIZE):
+        for c in range(maze.MAP_SIZE):
+            col, row = np.round(to_pixel([c + 0.5 - maze.HALF, maze.HALF - r - 0.5])).astype(int)
+            red, green, blue = frame[:, row, col]
+            seen[r, c] = red > blue + 50
+            if (r - 1, c - 1) == REFERENCE_CELL:
+                assert green > red + 50 and green > blue + 50, (MUJOCO, "ball", frame[:, row, col])
+            elif not seen[r, c]:
+                assert blue > red, (MUJOCO, (r, c), frame[:, row, col])
+    assert np.array_equal(seen, walls), f"{MUJOCO}: wall cells seen\n{seen.astype(int)}"
+    ball = _agent_centroid(frame)
+    expected = to_pixel(maze.cell_center(REFERENCE_CELL))
+    assert np.abs(ball - expected).max() <= 1.0, (MUJOCO, ball, expected)
+
+
+def test_frames_match_the_reference_rendering(fresh_env):
+    """The frame of a known state equals mujoco 4.0.1's within a few levels of 255 (any camera
+    or lighting change between MuJoCo versions fails here, naming the version)."""
+    fresh_env.reset(seed=0)
+    fresh_env.set_state(maze.cell_center(REFERENCE_CELL))
+    frame = fresh_env.frame().astype(int)
+    reference = np.load(REFERENCE_FRAME).astype(int)
+    diff = np.abs(frame - reference)
+    assert diff.max() <= 8, (
+        f"{MUJOCO}: the maze frame differs from the reference by up to {diff.max()} levels "
+        f"({(diff.max(0) > 8).sum()} of 4096 pixels)"
+    )
+
+
+def test_a_garbage_collected_env_does_not_blank_the_frames_of_another(layout):
+    """An env dropped without close() frees its render context in its own GL context, not in
+    whichever is current (which would delete the other env's buffers)."""
+    a = MazeEnv(layout=layout)
+    before = a.reset(seed=0)[0]["pixels"]
+    b = MazeEnv(layout=maze.train_layouts()[1])
+    b.reset(seed=0)
+    a.frame()  # a's context is current when b is collected
+    del b
+    gc.collect()
+    after = a.reset(seed=0)[0]["pixels"]
+    a.close()
+    assert np.array_equal(before, after), f"frame max after collecting the other env: {after.max()}"
 
 
 def test_closing_one_env_does_not_blank_the_frames_of_another(layout):

@@ -22,7 +22,10 @@ Rendering uses MuJoCo's EGL backend headless (``MUJOCO_GL=egl``); this module se
 
 from __future__ import annotations
 
+import gc
+import math
 import os
+import weakref
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")
@@ -38,9 +41,10 @@ from torchrl.envs import EnvBase  # noqa: E402
 from torchrl_jepa.envs import maze  # noqa: E402
 from torchrl_jepa.envs.wall_env import wall_info_reader  # noqa: E402
 
-__all__ = ["MazeBatchEnv", "MazeEnv", "maze_info_reader", "to_pixel"]
+__all__ = ["MazeBatchEnv", "MazeEnv", "maze_info_reader", "orthographic_fovy", "to_pixel"]
 
 IMAGE_SIZE = 64
+CAMERA_DISTANCE = 10.0  # metres above the map (any distance: the view is orthographic)
 MAX_SPEED = 5.0
 EPISODE_LENGTH = 200  # time limit of an evaluation episode (PLDM, the paper)
 
@@ -55,6 +59,27 @@ def to_pixel(xy) -> np.ndarray:
     return np.stack(
         [(xy[..., 0] + maze.HALF) * scale - 0.5, (maze.HALF - xy[..., 1]) * scale - 0.5], -1
     )
+
+
+def orthographic_fovy(height: float, distance: float, version: str = mujoco.__version__) -> float:
+    """The ``vis.global.fovy`` at which an orthographic free camera ``distance`` away shows a view
+    ``height`` metres tall. Up to MuJoCo 4.0 an orthographic ``fovy`` *is* the height in metres;
+    from 4.1 it is an angle in degrees, as for a perspective camera (4.1.0 changelog)."""
+    major, minor = (int(part) for part in version.split(".")[:2])
+    if (major, minor) < (4, 1):
+        return float(height)
+    return math.degrees(2.0 * math.atan(height / (2.0 * distance)))
+
+
+def _release_gl(viewer) -> None:
+    """Free a viewer's MuJoCo render context with its own GL context current, then the GL
+    context. (Left to the garbage collector, the render context is freed later, in whatever
+    context is then current: another env's, whose buffers it deletes; its frames turn black.)"""
+    try:
+        viewer.make_context_current()
+        viewer.con.free()
+    finally:
+        viewer.opengl_context.free()
 
 
 def _as_layout(layout) -> np.ndarray:
@@ -124,14 +149,16 @@ class MazeEnv(gym.Env):
         model = self._sim.model
         model.actuator_ctrlrange[:] = [-ctrl_limit, ctrl_limit]
         model.site_rgba[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target"), 3] = 0.0
-        model.vis.global_.fovy = float(maze.MAP_SIZE)  # orthographic: the view's height in metres
-        self._sim.mujoco_renderer.default_cam_config = {
-            "orthographic": 1,
-            "elevation": -90.0,
-            "azimuth": 90.0,
-            "distance": 10.0,
-            "lookat": np.zeros(3),
-        }
+        model.vis.global_.orthographic = 1  # MuJoCo 3.x reads this flag, 4.x the camera's
+        model.vis.global_.fovy = orthographic_fovy(maze.MAP_SIZE, CAMERA_DISTANCE)
+        camera = {"elevation": -90.0, "azimuth": 90.0, "distance": CAMERA_DISTANCE}
+        if hasattr(mujoco.MjvCamera(), "orthographic"):
+            camera["orthographic"] = 1
+        self._sim.mujoco_renderer.default_cam_config = {**camera, "lookat": np.zeros(3)}
+        # The viewer (and its GL context) now, so that it is freed in the right order (below).
+        self._viewer = self._sim.mujoco_renderer._get_viewer("rgb_array")
+        self._release_gl = weakref.finalize(self, _release_gl, self._viewer)
+        self._release_gl.atexit = False  # at exit MuJoCo terminates the display itself
         # over `substeps` free steps with a constant ctrl u: v_n = a^n v_0 + c (1 - a^n) / (1 - a) u
         a, c = self._identify_dynamics()
         n = self.substeps
@@ -209,15 +236,24 @@ class MazeEnv(gym.Env):
 
     def frame(self) -> np.ndarray:
         """The top-down frame of the current state, uint8 [3, 64, 64]."""
-        viewer = self._sim.mujoco_renderer.viewer
-        if viewer is not None:  # another env may have made its own GL context current
-            viewer.make_context_current()
-        return np.ascontiguousarray(self._sim.render().transpose(2, 0, 1))
+        # Several envs share one thread, each with its GL context: this env's context is made
+        # current before each frame, and no garbage collection (which may free another env's
+        # context, leaving none current) runs between that and the read-back.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            self._viewer.make_context_current()
+            frame = self._sim.render()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        return np.ascontiguousarray(frame.transpose(2, 0, 1))
 
     def render(self):
         return self.frame().transpose(1, 2, 0)
 
     def close(self):
+        self._release_gl()
         self._maze.close()
 
     # ------------------------------------------------------------------ state
