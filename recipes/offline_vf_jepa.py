@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from torchrl_jepa.device import configure_device
 from torchrl_jepa.experiment import (
@@ -36,6 +36,7 @@ from torchrl_jepa.experiment import (
     run_metrics,
     run_mpc,
     save_plots,
+    stored_config,
     summary,
     value_quality,
 )
@@ -51,9 +52,7 @@ def main(cfg: DictConfig) -> dict:
     task, seconds = run.task, Stopwatch()
     torch.set_num_threads(run.train.threads)
     configure_device(run.device)
-    config = OmegaConf.to_container(cfg, resolve=True)
-    for group in ("train", "planner"):  # the precision a run computes in, not "auto"
-        config[group]["bf16"] = getattr(run, group).bf16
+    config = stored_config(cfg, run)
     run_dir = RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config)
     if (finished := run_dir.finished_metrics()) is not None:
         print(f"finished run found (force=true to redo it)\n{summary(finished, run_dir.path)}")

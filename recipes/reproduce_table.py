@@ -42,6 +42,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_jepa.experiment.config import stored_config
 from torchrl_jepa.experiment.table import (
     APPROACH_ORDER,
     HYDRA_RUN_DIR,
@@ -397,9 +398,17 @@ def main(cfg: DictConfig) -> None:
         print("dry run: nothing launched, nothing written")
         return
 
+    def expected(task: str, approach: str, seed: int) -> dict:
+        """The config the table asks of one cell's run: what its command composes."""
+        return stored_config(recipe_config(task, approach, scale, [f"seed={seed}", *extra]))
+
     md, png, cells = write_table(
-        outputs, results, tasks, approaches, seeds, scale_name, command=command_line, layout=layout
-    )
+        outputs, results, tasks, approaches, seeds, scale_name, command=command_line,
+        layout=layout, expected=expected,
+    )  # fmt: skip
+    for (a, t), cell in cells.items():
+        for seed, diffs in cell.off_settings.items():
+            print(f"left out {a}/{t} seed {seed}: not at the table's settings: {'; '.join(diffs)}")
     missing = [(a, t) for (a, t), cell in cells.items() if cell.n < len(seeds)]
     print(f"wrote {md} and {png}")
     print(md.read_text())

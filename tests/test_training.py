@@ -104,6 +104,53 @@ def test_sep_phase_two_freezes_the_encoder(tiny_ws):
     assert not all(torch.equal(predictor_before[k], v) for k, v in predictor.state_dict().items())
 
 
+@pytest.mark.parametrize("name", PAPER_NAMES)
+def test_every_approach_gets_the_same_encoder_and_predictor_updates(name):
+    """Table 2's budget: E encoder updates and P predictor updates for every approach (Sep: E
+    encoder steps then P predictor steps; joint: E joint steps then P - E predictor steps)."""
+    trainer = WorldModelTrainer(name, *_models(name), TrainConfig(steps=3, predictor_steps=7))
+    assert trainer.updates == {"encoder": 3, "predictor": 7}
+    assert trainer.total_steps == (10 if get_approach(name).sep else 7)
+    # P = E (the default): joint approaches run their joint phase only, as before
+    trainer = WorldModelTrainer(name, *_models(name), TrainConfig(steps=3))
+    assert trainer.updates == {"encoder": 3, "predictor": 3}
+    assert [p.name for p in trainer.phases] == (
+        ["encoder", "predictor"] if get_approach(name).sep else ["joint"]
+    )
+
+
+def test_a_joint_approach_cannot_have_fewer_predictor_than_joint_steps():
+    with pytest.raises(ValueError, match=r"predictor_steps \(2\) must be >= train.steps \(3\)"):
+        WorldModelTrainer(
+            "pred_VCReg", *_models("pred_VCReg"), TrainConfig(steps=3, predictor_steps=2)
+        )
+
+
+def test_joint_then_predictor_phase_freezes_the_encoder_and_trains_the_predictor(tiny_ws):
+    encoder, predictor, distance = _models("pred_VCReg")
+    cfg = TrainConfig(steps=2, predictor_steps=5, warmup_steps=0)
+    trainer = WorldModelTrainer("pred_VCReg", encoder, predictor, distance, cfg)
+    assert [(p.name, p.steps) for p in trainer.phases] == [("joint", 2), ("predictor", 3)]
+    sampler = WindowSampler(trainer, tiny_ws, batch_size=4, slice_len=9, progress=False,
+                            generator=torch.Generator().manual_seed(0))  # fmt: skip
+    for _ in range(2):
+        trainer.train_step(sampler())
+    assert trainer.phase.name == "predictor" and trainer.phase.latent_inputs
+    encoder_after_joint = copy.deepcopy(encoder.state_dict())
+    predictor_after_joint = copy.deepcopy(predictor.state_dict())
+    batch = sampler()
+    assert "latent" in batch.keys()  # windows of the frozen encoder's cached latents
+    losses = [trainer.train_step(batch)["loss"]]
+    losses += [trainer.train_step(sampler())["loss"] for _ in range(2)]
+    assert trainer.done and all(torch.isfinite(torch.tensor(losses)))
+    assert all(torch.equal(encoder_after_joint[k], v) for k, v in encoder.state_dict().items()), (
+        "the predictor-only phase must change neither encoder weights nor BatchNorm statistics"
+    )
+    assert not all(
+        torch.equal(predictor_after_joint[k], v) for k, v in predictor.state_dict().items()
+    ), "the predictor must keep learning after the joint phase"
+
+
 def test_encode_latents_encodes_every_frame_in_eval_mode(tiny_ws):
     encoder, _, _ = _models("VF")
     encoder.train()

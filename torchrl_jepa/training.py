@@ -46,8 +46,11 @@ VALUE_DEFAULTS = PAPER_HYPERPARAMETERS  # the paper's γ, τ per distance
 class TrainConfig:
     """Hyperparameters of :class:`WorldModelTrainer` (the recipe's ``train`` group mirrors it).
 
-    ``steps`` counts gradient steps *per phase*: Sep approaches run ``steps`` encoder steps, then
-    ``predictor_steps`` (default: ``steps``) predictor steps.
+    The update budget: every Table-1 approach ends with ``steps`` (E) encoder updates and
+    ``predictor_steps`` (P, default E) predictor updates. Sep approaches run E encoder steps, then
+    P predictor steps on the frozen encoder; joint approaches run E joint steps (encoder and
+    predictor), then P - E predictor steps on the frozen encoder (P >= E). ``two_level`` runs its
+    three phases of E, E and P steps.
     """
 
     steps: int = 1000
@@ -317,27 +320,37 @@ class WorldModelTrainer:
         default = VALUE_DEFAULTS[self.approach.value_distance]["gamma"]
         return self.config.gamma if self.config.gamma is not None else default
 
+    @property
+    def predictor_steps(self) -> int:
+        """P: the predictor updates of the run (``train.predictor_steps``, default ``steps``)."""
+        cfg = self.config
+        return cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps
+
+    def _predictor_phase(self, steps: int) -> Phase:
+        """L_pred on the frozen encoder's latents (which may be precomputed)."""
+        loss = JEPAPredictionLoss(
+            self.encoder,
+            self.predictor,
+            target="detach",
+            train_encoder=False,
+            teacher_forcing=self.config.teacher_forcing,
+        )
+        return Phase(
+            "predictor",
+            nn.ModuleDict({"pred": loss}),
+            steps,
+            self.encoder,
+            frozen=(self.encoder,),
+            latent_inputs=True,
+        )
+
     def _build_phases(self) -> list[Phase]:
         cfg, a = self.config, self.approach
         if a.sep:
-            predictor_loss = JEPAPredictionLoss(
-                self.encoder,
-                self.predictor,
-                target="detach",
-                train_encoder=False,
-                teacher_forcing=cfg.teacher_forcing,
+            encoder_phase = Phase(
+                "encoder", nn.ModuleDict(self._encoder_losses()), cfg.steps, self.encoder
             )
-            return [
-                Phase("encoder", nn.ModuleDict(self._encoder_losses()), cfg.steps, self.encoder),
-                Phase(
-                    "predictor",
-                    nn.ModuleDict({"pred": predictor_loss}),
-                    cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps,
-                    self.encoder,
-                    frozen=(self.encoder,),
-                    latent_inputs=True,
-                ),
-            ]
+            return [encoder_phase, self._predictor_phase(self.predictor_steps)]
         pred = JEPAPredictionLoss(
             self.encoder,
             self.predictor,
@@ -346,7 +359,16 @@ class WorldModelTrainer:
         )
         joint = nn.ModuleDict({"pred": pred, **self._encoder_losses()})
         phases = [Phase("joint", joint, cfg.steps, self.encoder)]
-        if a.two_level:  # then the planning space, then the map into it
+        if not a.two_level:
+            if self.predictor_steps < cfg.steps:
+                raise ValueError(
+                    f"train.predictor_steps ({self.predictor_steps}) must be >= train.steps"
+                    f" ({cfg.steps}) for the joint approach {a.name}: its E joint steps are"
+                    " predictor updates too"
+                )
+            if self.predictor_steps > cfg.steps:  # then the predictor alone, to P updates
+                phases.append(self._predictor_phase(self.predictor_steps - cfg.steps))
+        else:  # then the planning space, then the map into it
             level = get_approach(a.planning_level)
             phases += [
                 Phase(
@@ -361,7 +383,7 @@ class WorldModelTrainer:
                     nn.ModuleDict(
                         {"map": LatentMapLoss(self.encoder, self.planning_encoder, self.latent_map)}
                     ),
-                    cfg.steps if cfg.predictor_steps is None else cfg.predictor_steps,
+                    self.predictor_steps,
                     self.encoder,
                     frozen=(self.encoder, self.predictor, self.planning_encoder),
                 ),
@@ -412,6 +434,19 @@ class WorldModelTrainer:
     @property
     def done(self) -> bool:
         return self.phase_index >= len(self.phases)
+
+    @property
+    def updates(self) -> dict[str, int]:
+        """Gradient updates of the encoder and of the predictor over the whole run (the budget
+        that Table 2 holds equal across approaches)."""
+        counts = {"encoder": 0, "predictor": 0}
+        for phase in self.phases:
+            frozen = {id(p) for m in phase.frozen for p in m.parameters()}
+            trained = {id(p) for loss in phase.losses.values() for p in loss.parameters()} - frozen
+            for name, module in (("encoder", self.encoder), ("predictor", self.predictor)):
+                if any(id(p) in trained for p in module.parameters()):
+                    counts[name] += phase.steps
+        return counts
 
     @property
     def total_steps(self) -> int:

@@ -18,6 +18,7 @@ from torchrl_jepa.experiment.config import (
     PlannerConfig,
     RunConfig,
     load_config,
+    stored_config,
 )
 from torchrl_jepa.experiment.report import (
     curve_point,
@@ -53,6 +54,7 @@ __all__ = [
     "dataset_path",
     "latent_probe",
     "load_config",
+    "stored_config",
     "make_dataset",
     "make_encode",
     "make_loggers",

@@ -172,6 +172,12 @@ def load_config(cfg: Any) -> RunConfig:
     if planner.preset is None:
         planner = dataclasses.replace(planner, preset=task.planner_preset)
     train = _group("train", TrainConfig, raw["train"])
+    joint = not approach.sep and not approach.two_level
+    if joint and train.predictor_steps is not None and train.predictor_steps < train.steps:
+        raise ValueError(
+            f"train.predictor_steps must be >= train.steps ({train.steps}) for the joint approach"
+            f" {approach.name} (its joint steps update the predictor too), got {train.predictor_steps}"
+        )
     if not 2 <= train.slice_len <= data.length + 1:
         raise ValueError(
             f"train.slice_len must lie in [2, data.length + 1 = {data.length + 1}], got {train.slice_len}"
@@ -187,6 +193,18 @@ def load_config(cfg: Any) -> RunConfig:
         seed=_seed(raw.get("seed", 0)),
         device=device,
     )
+
+
+def stored_config(cfg: Any, run: RunConfig | None = None) -> dict[str, Any]:
+    """The resolved config a run directory stores (``config.json``) and Table 2 compares:
+    ``cfg`` resolved, with each group's ``bf16`` the precision it computes in (not ``auto``)."""
+    from omegaconf import DictConfig, OmegaConf
+
+    run = load_config(cfg) if run is None else run
+    config = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    for group in ("train", "planner"):
+        config[group] = {**config[group], "bf16": getattr(run, group).bf16}
+    return config
 
 
 def _seed(value: Any) -> int:

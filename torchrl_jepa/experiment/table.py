@@ -20,12 +20,13 @@ import os
 import platform
 import statistics
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from torchrl_jepa.experiment.run import config_differences, result_config
 from torchrl_jepa.io import atomic_write_bytes
 from torchrl_jepa.tasks import Task, get_task
 
@@ -125,6 +126,8 @@ class Cell:
     approach: str
     seeds_asked: tuple[int, ...]
     runs: dict[int, dict[str, Any]] = field(default_factory=dict)  # seed -> metrics
+    # seed -> "key: run -> table" of finished runs made at other settings (never counted)
+    off_settings: dict[int, list[str]] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -159,6 +162,20 @@ class Cell:
         return PAPER_TABLE2.get(self.approach, {}).get(self.task)
 
 
+#: ``expected(task, approach, seed)``: the resolved recipe config the table asks of that run
+ExpectedConfig = Callable[[str, str, int], dict[str, Any]]
+
+
+def settings_differences(metrics: dict[str, Any], expected: dict[str, Any]) -> list[str]:
+    """``"key: run -> table"`` for every setting that can change results (all but
+    :data:`~torchrl_jepa.experiment.run.IGNORED_KEYS`) in which a finished run differs from the
+    table's config; a run that stored no config differs in ``config``."""
+    stored = metrics.get("config")
+    if not isinstance(stored, dict):
+        return ["config: (none stored) -> the table's"]
+    return config_differences(result_config(stored), result_config(expected))
+
+
 def collect(
     outputs: str | os.PathLike,
     tasks: Sequence[str],
@@ -166,8 +183,11 @@ def collect(
     seeds: Sequence[int],
     scale_name: str,
     layout: str | None = None,
+    expected: ExpectedConfig | None = None,
 ) -> dict[tuple[str, str], Cell]:
-    """``{(approach, task): Cell}`` from the finished runs under ``outputs``."""
+    """``{(approach, task): Cell}`` from the finished runs under ``outputs``. With ``expected``,
+    a run whose stored config differs from ``expected(task, approach, seed)`` is not a cell's
+    run: it is listed in the cell's ``off_settings`` with the differences."""
     cells = {}
     for approach in approaches:
         for task in tasks:
@@ -176,10 +196,39 @@ def collect(
                 metrics = load_metrics(
                     run_dir_for(outputs, task, approach, scale_name, seed, layout)
                 )
-                if metrics is not None:
+                if metrics is None:
+                    continue
+                diffs = [] if expected is None else settings_differences(
+                    metrics, expected(task, approach, seed)
+                )  # fmt: skip
+                if diffs:
+                    cell.off_settings[seed] = diffs
+                else:
                     cell.runs[seed] = metrics
             cells[approach, task] = cell
     return cells
+
+
+def kendall_tau(x: Sequence[float], y: Sequence[float]) -> float:
+    """Kendall's tau-b of two paired sequences: (concordant - discordant pairs) /
+    sqrt((pairs - pairs tied in x) (pairs - pairs tied in y))."""
+    if len(x) != len(y):
+        raise ValueError(f"kendall_tau needs paired sequences, got lengths {len(x)} and {len(y)}")
+    concordant = discordant = tied_x = tied_y = 0
+    for i in range(len(x)):
+        for j in range(i + 1, len(x)):
+            sign = (x[i] > x[j]) - (x[i] < x[j]), (y[i] > y[j]) - (y[i] < y[j])
+            tied_x += sign[0] == 0
+            tied_y += sign[1] == 0
+            if sign[0] * sign[1] > 0:
+                concordant += 1
+            elif sign[0] * sign[1] < 0:
+                discordant += 1
+    pairs = len(x) * (len(x) - 1) // 2
+    denominator = math.sqrt((pairs - tied_x) * (pairs - tied_y))
+    if denominator == 0:
+        raise ValueError("kendall_tau is undefined when a sequence is constant (or too short)")
+    return (concordant - discordant) / denominator
 
 
 # ------------------------------------------------------------------------------------ text
@@ -319,6 +368,8 @@ def render_markdown(
         ' distance (value quality). "not run": no finished run (no parseable metrics.json).'
         " Nothing is copied from the paper into the measured numbers.",
         "",
+        *ordering_section(cells, tasks, approaches),
+        *off_settings_section(cells, approaches, tasks),
         "## Budget used (from the runs' metrics.json)",
         "",
         *_md_table(
@@ -342,11 +393,63 @@ def render_markdown(
         "",
         machine if machine is not None else machine_info(),
         "",
-        f"Rendered {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}"
+        f"Rendered {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}"
         + (f" by `{command}`." if command else "."),
         "",
     ]
     return "\n".join(lines)
+
+
+def ordering_section(
+    cells: dict[tuple[str, str], Cell], tasks: Sequence[str], approaches: Sequence[str]
+) -> list[str]:
+    """Per task, Kendall's tau between the paper's ordering of the approaches and ours (over the
+    approaches with both numbers); empty when no task has two such approaches."""
+    rows = []
+    for task in tasks:
+        pairs = [
+            (cells[a, task].paper, cells[a, task].mean)
+            for a in approaches
+            if cells[a, task].paper is not None and cells[a, task].mean is not None
+        ]
+        if len(pairs) < 2:
+            continue
+        try:
+            paper, measured = zip(*pairs, strict=True)
+            tau = f"{kendall_tau(paper, measured):+.2f}"
+        except ValueError:  # one side constant
+            tau = "undefined (constant)"
+        rows.append([TASK_LABELS.get(task, task), str(len(pairs)), tau])
+    if not rows:
+        return []
+    return [
+        "## Ordering against the paper",
+        "",
+        *_md_table(["Task", "approaches with both numbers", "Kendall τ (paper vs measured)"], rows),
+        "",
+    ]
+
+
+def off_settings_section(
+    cells: dict[tuple[str, str], Cell], approaches: Sequence[str], tasks: Sequence[str]
+) -> list[str]:
+    """The finished runs left out of their cells because they were made at other settings."""
+    lines = []
+    for approach in approaches:
+        for task in tasks:
+            for seed, diffs in sorted(cells[approach, task].off_settings.items()):
+                shown = "; ".join(diffs[:4]) + (
+                    f"; … ({len(diffs)} in all)" if len(diffs) > 4 else ""
+                )
+                lines.append(f"- {approach} / {task} seed {seed}: {shown}")
+    if not lines:
+        return []
+    return [
+        "## Runs left out (not at the table's settings: `setting: run -> table`)",
+        "",
+        *lines,
+        "",
+    ]
 
 
 # ------------------------------------------------------------------------------------ plot
@@ -427,9 +530,11 @@ def write_table(
     scale_name: str,
     command: str | None = None,
     layout: str | None = None,
+    expected: ExpectedConfig | None = None,
 ) -> tuple[Path, Path, dict[tuple[str, str], Cell]]:
-    """Render ``results/table2.md`` and ``results/table2.png`` from the runs under ``outputs``."""
-    cells = collect(outputs, tasks, approaches, seeds, scale_name, layout)
+    """Render ``results/table2.md`` and ``results/table2.png`` from the runs under ``outputs``
+    (with ``expected``: only runs at the table's settings, see :func:`collect`)."""
+    cells = collect(outputs, tasks, approaches, seeds, scale_name, layout, expected)
     results = Path(results)
     md, png = results / "table2.md", results / "table2.png"
     text = render_markdown(cells, tasks, approaches, seeds, scale_name, command=command)
