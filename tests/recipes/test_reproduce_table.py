@@ -20,6 +20,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import reproduce_table as rt  # noqa: E402
 
 from torchrl_jepa.approaches import APPROACHES  # noqa: E402
+from torchrl_jepa.experiment.config import stored_config  # noqa: E402
 from torchrl_jepa.experiment.table import (  # noqa: E402
     APPROACH_ORDER,
     PAPER_TABLE2,
@@ -33,7 +34,9 @@ from torchrl_jepa.experiment.table import (  # noqa: E402
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def fake_run(outputs, task, approach, seed, success, spearman=None, scale="cpu", **budget):
+def fake_run(
+    outputs, task, approach, seed, success, spearman=None, scale="cpu", config=None, **budget
+):
     """A finished run's metrics.json, as the recipe writes it (the fields the table reads)."""
     run_dir = run_dir_for(outputs, task, approach, scale, seed)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -54,7 +57,7 @@ def fake_run(outputs, task, approach, seed, success, spearman=None, scale="cpu",
             **budget,
         },
         "seconds": {"data": 10.0, "train": 3000.0, "eval": 590.0},
-        "config": {},
+        "config": config or {},
     }
     (run_dir / "metrics.json").write_text(json.dumps(metrics))
     return run_dir
@@ -124,6 +127,57 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     assert cells["VF", "wb"].success == [0.5, 0.6, 0.7]
     assert png.read_bytes()[:8] == PNG
     assert sorted(p.name for p in results.iterdir()) == ["table2.md", "table2.png"]  # no temp
+
+
+def test_kendall_tau_against_hand_computed_cases():
+    from torchrl_jepa.experiment.table import kendall_tau
+
+    assert kendall_tau([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(4 / 6)  # 5 - 1 of 6 pairs
+    assert kendall_tau([1, 2, 3], [3, 2, 1]) == -1.0
+    # tau-b with one tie in each: C = 4, D = 0, 5 untied pairs in each -> 4 / sqrt(5 * 5)
+    assert kendall_tau([1, 2, 2, 3], [1, 2, 3, 3]) == pytest.approx(0.8)
+    with pytest.raises(ValueError, match="paired sequences, got lengths 2 and 3"):
+        kendall_tau([1, 2], [1, 2, 3])
+    with pytest.raises(ValueError, match="constant"):
+        kendall_tau([1, 1, 1], [1, 2, 3])
+
+
+def test_a_cell_run_at_other_settings_is_left_out_and_named(tmp_path):
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    table = {"train": {"steps": 300, "predictor_steps": 1500, "threads": 1}, "seed": 0}
+
+    def expected(task, approach, seed):
+        return {**table, "seed": seed, "approach": {"name": approach}}
+
+    def config(seed, **train):
+        return {**expected("wb", "VF", seed), "train": {**table["train"], **train}}
+
+    fake_run(outputs, "wb", "VF", 0, 0.9, 0.9, config=config(0))
+    fake_run(outputs, "wb", "VF", 1, 0.8, 0.9, config=config(1, threads=2))  # ignored key
+    fake_run(outputs, "wb", "VF", 2, 0.1, 0.5, config=config(2, predictor_steps=300))
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.5, 0.5)  # no config stored
+    md, _, cells = write_table(outputs, results, ["wb"], ["VF", "VF_quasi"], [0, 1, 2], "cpu",
+                               expected=expected)  # fmt: skip
+    assert sorted(cells["VF", "wb"].runs) == [0, 1]
+    assert cells["VF", "wb"].off_settings == {2: ["train.predictor_steps: 300 -> 1500"]}
+    assert cells["VF_quasi", "wb"].n == 0
+    text = md.read_text()
+    assert "| VF | 0.850 ± 0.071 (2/3 seeds)" in text
+    assert "## Runs left out (not at the table's settings" in text
+    assert "- VF / wb seed 2: train.predictor_steps: 300 -> 1500" in text
+    assert "- VF_quasi / wb seed 0: config: (none stored)" in text
+    # without `expected`, every finished run counts (as before)
+    assert collect(outputs, ["wb"], ["VF"], [0, 1, 2], "cpu")["VF", "wb"].n == 3
+
+
+def test_the_ordering_section_compares_with_the_paper(tmp_path):
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    # the paper on WB: VF_quasi 0.96 > VF 0.94 > pred_VCReg 0.89
+    for approach, success in (("VF_quasi", 0.5), ("VF", 0.9), ("pred_VCReg", 0.1)):
+        fake_run(outputs, "wb", approach, 0, success, 0.5)
+    md, _, _ = write_table(outputs, results, ["wb"], ["pred_VCReg", "VF", "VF_quasi"], [0], "cpu")
+    # pairs (paper, measured): (0.89, 0.1), (0.94, 0.9), (0.96, 0.5): C = 2, D = 1 -> +0.33
+    assert "| WB | 3 | +0.33 |" in md.read_text()
 
 
 def test_cell_formats_and_an_empty_table(tmp_path):
@@ -237,7 +291,11 @@ def _run(args, timeout=120):
 
 def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
     outputs, results, data = tmp_path / "outputs", tmp_path / "results", tmp_path / "data"
-    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.5, scale="smoke")
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):  # what the table asks
+        config = stored_config(
+            rt.recipe_config("wb", "VF_quasi", "smoke", ["seed=0", "eval.curve_steps=[]"])
+        )
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.5, scale="smoke", config=config)
     common = [
         SCRIPT,
         "tasks=[wb]",

@@ -171,7 +171,7 @@ def settings_differences(metrics: dict[str, Any], expected: dict[str, Any]) -> l
     :data:`~torchrl_jepa.experiment.run.IGNORED_KEYS`) in which a finished run differs from the
     table's config; a run that stored no config differs in ``config``."""
     stored = metrics.get("config")
-    if not isinstance(stored, dict):
+    if not isinstance(stored, dict) or not stored:
         return ["config: (none stored) -> the table's"]
     return config_differences(result_config(stored), result_config(expected))
 
