@@ -1,6 +1,6 @@
 """Table 2 from one command: launch the missing runs of ``offline_vf_jepa.py``, render the table.
 
-    python recipes/reproduce_table.py                                  # all of Table 2, scale=cpu
+    python recipes/reproduce_table.py                                  # all of Table 2, scale=table
     python recipes/reproduce_table.py tasks=[wb] approaches=[VF_quasi,VF,pred_VCReg] seeds=3
     python recipes/reproduce_table.py launcher=joblib jobs=2           # 2 runs at a time
     python recipes/reproduce_table.py launcher=submitit_slurm launcher.params.partition=cpu

@@ -1,6 +1,6 @@
 # Table 2 from one command: every (task, approach, seed) run of recipes/offline_vf_jepa.py that is
 # not finished yet, launched as hydra multiruns, then results/table2.md and results/table2.png.
-#   python recipes/reproduce_table.py                                  # the whole table, scale=cpu
+#   python recipes/reproduce_table.py                                  # the whole table, scale=table
 #   python recipes/reproduce_table.py tasks=[wb] approaches=[VF_quasi,VF,pred_VCReg] seeds=3
 #   python recipes/reproduce_table.py launcher=joblib jobs=2           # 2 runs at a time, 1 thread each
 #   python recipes/reproduce_table.py launcher=submitit_slurm launcher.params.partition=cpu
@@ -12,7 +12,7 @@
 # launcher plugin of each choice and its settings (launcher.params.*).
 defaults:
   - _self_
-  - scale@_group_: cpu  # the recipe's scale: smoke | default | cpu | paper
+  - scale@_group_: table  # the recipe's scale: smoke | default | table (Table 2's budget) | cpu | paper
   - logger: csv  # the recipe's logger: csv | wandb | none
   - launcher: basic  # basic (sequential) | joblib (jobs in parallel) | submitit_slurm (see launcher/)
   - override hydra/job_logging: stdout  # no log file in the launch directory

@@ -76,7 +76,7 @@ def test_table1_order_paper_numbers_and_defaults():
     cfg = _compose_table()
     assert list(cfg.approaches) == list(APPROACH_ORDER)
     assert list(cfg.tasks) == ["ws", "wb", "maze"] and cfg.seeds == 3
-    assert cfg.scale.scale_name == "cpu" and cfg.launcher.name == "basic" and cfg.jobs == 2
+    assert cfg.scale.scale_name == "table" and cfg.launcher.name == "basic" and cfg.jobs == 2
     assert (cfg.outputs, cfg.results, cfg.dry_run, cfg.render_only) == (
         "outputs",
         "results",
