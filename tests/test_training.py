@@ -119,6 +119,28 @@ def test_every_approach_gets_the_same_encoder_and_predictor_updates(name):
     )
 
 
+def test_value_hyperparameters_per_distance_then_overrides():
+    paper = TrainConfig()
+    assert paper.value_hyperparameters("euclidean") == {"gamma": 0.98, "expectile": 0.8}
+    assert paper.value_hyperparameters("iqe") == {"gamma": 0.93, "expectile": 0.6}
+    chosen = TrainConfig(value_defaults={"iqe": {"gamma": 0.98}})
+    assert chosen.value_hyperparameters("iqe") == {"gamma": 0.98, "expectile": 0.6}
+    assert chosen.value_hyperparameters("euclidean") == {"gamma": 0.98, "expectile": 0.8}
+    both = TrainConfig(value_defaults={"iqe": {"gamma": 0.98}}, gamma=0.9, expectile=0.7)
+    assert both.value_hyperparameters("iqe") == {"gamma": 0.9, "expectile": 0.7}
+    trainer = WorldModelTrainer("VF_quasi", *_models("VF_quasi"), chosen)
+    assert trainer.value_gamma == 0.98
+    assert trainer.phases[0].losses["value"].gamma == 0.98
+    for bad, message in (
+        ({"l2": {"gamma": 0.9}}, "value_defaults must map distances among"),
+        ({"iqe": {"gama": 0.9}}, "value_defaults.iqe.gama is no setting"),
+        ({"iqe": {"gamma": 1.0}}, r"value_defaults.iqe.gamma must lie in \(0, 1\)"),
+        ({"iqe": {"gamma": "high"}}, "value_defaults.iqe.gamma must be a number"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            TrainConfig(value_defaults=bad)
+
+
 def test_a_joint_approach_cannot_have_fewer_predictor_than_joint_steps():
     with pytest.raises(ValueError, match=r"predictor_steps \(2\) must be >= train.steps \(3\)"):
         WorldModelTrainer(

@@ -69,8 +69,11 @@ class TrainConfig:
     bf16: bool = False
     value_target_tau: float = 1.0
     prediction_target_tau: float = 0.01
-    gamma: float | None = None
-    expectile: float | None = None
+    gamma: float | None = None  # the value loss's γ for every distance (None: value_defaults)
+    expectile: float | None = None  # its expectile τ for every distance (None: value_defaults)
+    # γ and τ per distance, e.g. {"iqe": {"gamma": 0.98, "expectile": 0.8}} (a distance or a
+    # field left out, or None: the paper's, PAPER_HYPERPARAMETERS); Table 2's scale sets them
+    value_defaults: dict[str, dict[str, float]] | None = None
     num_random_goals: int = 16
     vcreg_std_coeff: float | None = None  # None: VCRegLoss's defaults (PLDM's Wall values)
     vcreg_cov_coeff: float | None = None
@@ -111,6 +114,7 @@ class TrainConfig:
             check_range(name, getattr(self, name), 0, low_open=True)
         for name in ("gamma", "expectile"):
             check_range(name, getattr(self, name), 0, 1, low_open=True, high_open=True)
+        _check_value_defaults(self.value_defaults)
         for name in ("value_target_tau", "prediction_target_tau"):
             check_range(name, getattr(self, name), 0, 1, low_open=True)
         for name in (
@@ -122,6 +126,15 @@ class TrainConfig:
             "idm_coeff",
         ):
             check_range(name, getattr(self, name), 0)
+
+    def value_hyperparameters(self, distance: str) -> dict[str, float]:
+        """``{"gamma", "expectile"}`` of the value loss with ``distance``: ``gamma`` /
+        ``expectile`` if set, else ``value_defaults[distance]``, else the paper's."""
+        chosen = {**VALUE_DEFAULTS[distance], **(self.value_defaults or {}).get(distance, {})}
+        for name in ("gamma", "expectile"):
+            if getattr(self, name) is not None:
+                chosen[name] = getattr(self, name)
+        return {name: float(chosen[name]) for name in ("gamma", "expectile")}
 
     def optimizer_settings(self, phase_steps: int) -> OptimizerSettings:
         """The Adam + warm-up + cosine settings of one phase of ``phase_steps`` steps.
@@ -151,6 +164,22 @@ class TrainConfig:
 
 SCHEDULES = ("cosine", "pldm")
 GOALS = ("batch", "trajectory")
+
+
+def _check_value_defaults(value_defaults: dict | None) -> None:
+    for distance, values in (value_defaults or {}).items():
+        if distance not in VALUE_DEFAULTS or not isinstance(values, dict):
+            raise ValueError(
+                f"value_defaults must map distances among {list(VALUE_DEFAULTS)} to"
+                f" {{gamma, expectile}}, got {distance!r}: {values!r}"
+            )
+        for name, value in values.items():
+            key = f"value_defaults.{distance}.{name}"
+            if name not in ("gamma", "expectile"):
+                raise ValueError(f"{key} is no setting; valid: gamma, expectile")
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{key} must be a number, got {value!r}")
+            check_range(key, value, 0, 1, low_open=True, high_open=True)
 
 
 @dataclass(frozen=True)
@@ -277,12 +306,10 @@ class WorldModelTrainer:
         encoder = encoder or self.encoder
         losses: dict[str, LossModule] = {}
         if "value" in a.encoder_losses:
-            defaults = VALUE_DEFAULTS[a.value_distance]
             losses["value"] = ValueDistanceLoss(
                 encoder,
                 self.distance,
-                gamma=cfg.gamma if cfg.gamma is not None else defaults["gamma"],
-                expectile=cfg.expectile if cfg.expectile is not None else defaults["expectile"],
+                **cfg.value_hyperparameters(a.value_distance),
                 num_random_goals=cfg.num_random_goals,
                 # tau = 1 (a copy after every step) is the stop-gradient: no second encoder pass
                 target_encoder=cfg.value_target_tau < 1,
@@ -317,8 +344,7 @@ class WorldModelTrainer:
         """γ of the value loss (None if the approach has none)."""
         if self.approach.value_distance is None:
             return None
-        default = VALUE_DEFAULTS[self.approach.value_distance]["gamma"]
-        return self.config.gamma if self.config.gamma is not None else default
+        return self.config.value_hyperparameters(self.approach.value_distance)["gamma"]
 
     @property
     def predictor_steps(self) -> int:

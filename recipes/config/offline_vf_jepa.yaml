@@ -46,6 +46,9 @@ train:  # maps 1:1 onto torchrl_jepa.training.TrainConfig (tests/recipes check i
   bf16: auto  # true | false | auto: where it beats fp32 (AMX / AVX-512 BF16 CPUs, bf16 GPUs; not AVX2-only CPUs)
   gamma: null  # null: the paper's (0.98 Euclidean, 0.93 IQE)
   expectile: null  # null: the paper's (0.80 Euclidean, 0.60 IQE)
+  # per-distance γ/τ used where gamma/expectile are null, e.g. {iqe: {gamma: 0.98, expectile: 0.8}}
+  # (null, or a distance left out: the paper's); scale=table sets the appendix sweep's choice
+  value_defaults: null
   num_random_goals: 16
   # goals of L_VF: batch (the paper's: each window's last frame + num_random_goals batch frames)
   # | trajectory (also one goal per state from its own trajectory: p_trajgoal geometric offsets
