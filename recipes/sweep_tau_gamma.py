@@ -1,6 +1,6 @@
 """The appendix's tau/gamma sweep for VF and VF_quasi, through hydra multiruns, and its figure.
 
-    python recipes/sweep_tau_gamma.py                          # scale=default, 1 seed, basic launcher
+    python recipes/sweep_tau_gamma.py                          # scale=table, 1 seed, basic launcher
     python recipes/sweep_tau_gamma.py --seeds 3 --launcher joblib --jobs 2
     python recipes/sweep_tau_gamma.py --dry-run                # print the jobs, run nothing
     python recipes/sweep_tau_gamma.py --plot-only              # redraw from finished runs
@@ -79,8 +79,9 @@ def multirun_command(name: str, args: argparse.Namespace) -> list[str]:
     return cmd + list(args.extra)
 
 
-def collect(outputs: Path) -> list[dict]:
-    """Finished sweep runs under ``outputs`` (``.../metrics.json``) as flat records."""
+def collect(outputs: Path, scale: str | None = None) -> list[dict]:
+    """Finished sweep runs under ``outputs`` (``.../metrics.json``) as flat records (only those
+    of ``scale`` if given: a figure never mixes budgets)."""
     records = []
     for path in sorted(outputs.glob("**/metrics.json")):
         try:
@@ -100,7 +101,7 @@ def collect(outputs: Path) -> list[dict]:
                 "scale": m["scale"],
             }
         )
-    return records
+    return [r for r in records if scale is None or r["scale"] == scale]
 
 
 def on_curve(record: dict, sweep: str) -> bool:
@@ -211,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--scale", default="default")
+    parser.add_argument("--scale", default="table", help="the runs' scale (Table 2's budget)")
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--launcher", choices=("basic", "joblib"), default="basic")
     parser.add_argument("--jobs", type=int, default=2, help="joblib parallel jobs")
@@ -237,7 +238,7 @@ def main(argv: list[str] | None = None) -> None:
             subprocess.run(cmd, check=True)
     if args.dry_run:
         return
-    records = collect(args.outputs)
+    records = collect(args.outputs, args.scale)
     table = write_markdown(records, args.figure.with_suffix(".md"))
     print(f"{len(records)} finished runs -> {plot(records, args.figure)}, {table}")
 

@@ -55,8 +55,9 @@ def test_a_real_sweep_multirun_and_its_figure(tmp_path):
         f"hydra.sweep.dir={tmp_path / 'multirun'}",
     ]
     subprocess.run(cmd, check=True, capture_output=True, timeout=600)
-    records = sweep_tau_gamma.collect(outputs)
+    records = sweep_tau_gamma.collect(outputs, "smoke")
     assert sorted(r["tau"] for r in records) == [0.6, 0.9]
+    assert sweep_tau_gamma.collect(outputs, "table") == []  # a figure never mixes budgets
     assert {r["approach"] for r in records} == {"VF"} and {r["gamma"] for r in records} == {0.98}
     figure = sweep_tau_gamma.plot(records, tmp_path / "fig.png")
     assert figure.read_bytes()[:8] == PNG
