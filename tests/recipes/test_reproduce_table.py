@@ -180,6 +180,26 @@ def test_the_ordering_section_compares_with_the_paper(tmp_path):
     assert "| WB | 3 | +0.33 |" in md.read_text()
 
 
+def test_the_papers_claims_are_checked_per_column(tmp_path):
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    for approach, success in (("VF_quasi", 0.9), ("VF", 0.8), ("VF_VCReg", 0.85)):
+        fake_run(outputs, "wb", approach, 0, success, 0.5)
+    fake_run(outputs, "ws", "VF_quasi", 0, 0.2, 0.5)
+    fake_run(outputs, "ws", "VF", 0, 0.3, 0.5)
+    md, _, _ = write_table(outputs, results, ["ws", "wb"], list(APPROACH_ORDER), [0], "cpu")
+    rows = {line.split(" | ")[0][2:]: line for line in md.read_text().splitlines()}
+    assert rows["VF_quasi outperforms VF"] == (
+        "| VF_quasi outperforms VF | fails: VF_quasi 0.20 ≤ VF 0.30 | holds: VF_quasi 0.90 > VF 0.80 |"
+    )
+    assert rows["VCReg with L_VF hurts planning"].endswith(
+        "| not measured | fails: VF 0.80 ≤ VF_VCReg 0.85 |"
+    )
+    # a comparison with an unmeasured side is never decided
+    assert (
+        rows["L_pred on the encoder with L_VF is worse than L_VF alone"].count("not measured") == 2
+    )
+
+
 def test_cell_formats_and_an_empty_table(tmp_path):
     from torchrl_jepa.experiment.table import Cell, render_markdown
 

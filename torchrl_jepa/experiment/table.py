@@ -369,6 +369,7 @@ def render_markdown(
         " Nothing is copied from the paper into the measured numbers.",
         "",
         *ordering_section(cells, tasks, approaches),
+        *claims_section(cells, tasks),
         *off_settings_section(cells, approaches, tasks),
         "## Budget used (from the runs' metrics.json)",
         "",
@@ -426,6 +427,70 @@ def ordering_section(
         "## Ordering against the paper",
         "",
         *_md_table(["Task", "approaches with both numbers", "Kendall τ (paper vs measured)"], rows),
+        "",
+    ]
+
+
+#: The paper's claims about Table 2 (its "Results" paragraph), as (claim, [(better, worse)]):
+#: a claim holds in a column when every ``better`` approach's mean beats its ``worse`` one's.
+#: A tuple of approaches stands for the best of them.
+CLAIMS: tuple[tuple[str, tuple[tuple[Any, Any], ...]], ...] = (
+    ("VF_quasi outperforms VF", (("VF_quasi", "VF"),)),
+    (
+        "the IQL approaches beat the intuitive and prediction-based ones (best vs best)",
+        (
+            (
+                ("VF", "VF_pred", "VF_quasi", "VF_quasi_pred", "VF_VCReg", "VF_VCReg_pred"),
+                ("Contrastive", "Regressive", "pred_VCReg", "pred_EMA"),
+            ),
+        ),
+    ),
+    (
+        "L_pred on the encoder with L_VF is worse than L_VF alone",
+        (("VF", "VF_pred"), ("VF_quasi", "VF_quasi_pred"), ("VF_VCReg", "VF_VCReg_pred")),
+    ),
+    ("VCReg with L_VF hurts planning", (("VF", "VF_VCReg"),)),
+)
+
+
+def _group_mean(cells: dict[tuple[str, str], Cell], names: Any, task: str):
+    """(label, mean) of an approach, or of the best measured one of a tuple of approaches."""
+    names = (names,) if isinstance(names, str) else names
+    measured = [(cells[n, task].mean, n) for n in names if (n, task) in cells]
+    measured = [(m, n) for m, n in measured if m is not None]
+    if len(measured) < len(names):
+        return None
+    mean, name = max(measured)
+    return (name if len(names) == 1 else f"best {name}"), mean
+
+
+def claims_section(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> list[str]:
+    """The paper's :data:`CLAIMS`, checked per column: holds / fails, with the numbers, or "not
+    measured" while a compared cell has no finished run."""
+    rows = []
+    for claim, comparisons in CLAIMS:
+        row = [claim]
+        for task in tasks:
+            evidence, verdicts = [], []
+            for better, worse in comparisons:
+                a, b = _group_mean(cells, better, task), _group_mean(cells, worse, task)
+                if a is None or b is None:
+                    verdicts.append(None)
+                    continue
+                verdicts.append(a[1] > b[1])
+                evidence.append(
+                    f"{a[0]} {a[1]:.2f} {'>' if a[1] > b[1] else '≤'} {b[0]} {b[1]:.2f}"
+                )
+            if None in verdicts:
+                row.append("not measured")
+            else:
+                row.append(f"{'holds' if all(verdicts) else 'fails'}: {'; '.join(evidence)}")
+        rows.append(row)
+    labels = [TASK_LABELS.get(t, t) for t in tasks]
+    return [
+        "## The paper's claims, checked",
+        "",
+        *_md_table(["Claim", *labels], rows),
         "",
     ]
 
