@@ -314,6 +314,8 @@ class WorldModelTrainer:
                 # tau = 1 (a copy after every step) is the stop-gradient: no second encoder pass
                 target_encoder=cfg.value_target_tau < 1,
             )
+            if cfg.goals == "trajectory":  # the sampler relabels one goal per state
+                losses["value"].set_keys(goal="goal")
         if "vcreg" in a.encoder_losses:
             coeffs = {"std_coeff": cfg.vcreg_std_coeff, "cov_coeff": cfg.vcreg_cov_coeff}
             coeffs = {k: v for k, v in coeffs.items() if v is not None}
@@ -371,6 +373,14 @@ class WorldModelTrainer:
         )
 
     def _build_phases(self) -> list[Phase]:
+        phases = self._phases()
+        for phase in phases:  # the step encodes a window once (or samples cached latents)
+            if phase.encoder is not None:
+                for loss in phase.losses.values():
+                    loss.set_keys(latent="latent")
+        return phases
+
+    def _phases(self) -> list[Phase]:
         cfg, a = self.config, self.approach
         if a.sep:
             encoder_phase = Phase(

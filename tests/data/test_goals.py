@@ -151,6 +151,7 @@ def test_value_loss_goal_column_matches_its_definition():
         gamma=0.9,
         generator=gen,
     )
+    loss.set_keys(goal="goal")  # own goals are opt-in
     data = TensorDict(
         {
             "pixels": torch.randint(0, 256, (3 * 9, 2, 64, 64), dtype=torch.uint8),
@@ -182,6 +183,10 @@ def test_value_loss_goal_column_matches_its_definition():
     no_goal = loss(window.clone())["loss_value"]
     assert no_goal.shape == (3, 4, 3)
     assert torch.allclose(per_term[..., :3], no_goal, atol=1e-6)
+    # without the key set, a "goal" entry is not read
+    loss.set_keys(goal=None)
+    gen.manual_seed(0)
+    assert loss(td)["loss_value"].shape == (3, 4, 3)
 
 
 def test_value_loss_rejects_misshaped_goals():
@@ -197,5 +202,6 @@ def test_value_loss_rejects_misshaped_goals():
         batch_size=[2, 4],
     )
     td["goal"] = TensorDict({"pixels": torch.zeros(2, 4, 2, 64, 64, dtype=torch.uint8)}, [2, 4])
+    loss.set_keys(goal="goal")
     with pytest.raises(KeyError, match="episode"):
         loss(td)

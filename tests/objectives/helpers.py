@@ -10,3 +10,9 @@ def check_td_steady(td):
     yield
     assert set(td.keys(True, True)) == set(before.keys(True, True))
     assert (td == before).all(), "the loss modified its input"
+
+
+def with_latent(loss, key="latent"):
+    """``loss`` set to read precomputed latents from ``key`` (they are opt-in)."""
+    loss.set_keys(latent=key)
+    return loss

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from helpers import with_latent
 from tensordict import TensorDict
 from torch import nn
 
@@ -149,7 +150,7 @@ def test_real_window_forward_backward(window, name):
 def test_losses_share_one_encoder():
     encoder = FlatEncoder(3, 2)
     ids = {id(p) for p in encoder.parameters()}
-    a, b = ContrastiveLoss(encoder), RegressiveLoss(encoder)
+    a, b = with_latent(ContrastiveLoss(encoder)), with_latent(RegressiveLoss(encoder))
     assert {id(p) for p in a.parameters()} == ids == {id(p) for p in b.parameters()}
 
 
@@ -184,11 +185,11 @@ def test_set_keys(window, name):
 
 def test_default_keys():
     for cls, _ in LOSSES.values():
-        keys = cls(FlatEncoder(3, 2)).tensor_keys
-        assert (keys.pixels, keys.proprio, keys.latent) == ("pixels", "velocity", "latent")
-    keys = ContrastiveLoss(FlatEncoder(3, 2)).tensor_keys
+        keys = cls(FlatEncoder(3, 2)).tensor_keys  # precomputed latents are opt-in
+        assert (keys.pixels, keys.proprio, keys.latent) == ("pixels", "velocity", None)
+    keys = with_latent(ContrastiveLoss(FlatEncoder(3, 2))).tensor_keys
     assert (keys.episode, keys.step) == ("episode", "step")
-    proprio = ContrastiveLoss(StateEncoder.small(proprio_dim=2, latent_dim=8))
+    proprio = with_latent(ContrastiveLoss(StateEncoder.small(proprio_dim=2, latent_dim=8)))
     assert proprio.in_keys == ["pixels", "velocity", "episode", "step"]
 
 
@@ -196,7 +197,7 @@ def test_default_keys():
 def test_latent_key_replaces_the_encoder(name):
     cls, loss_key = LOSSES[name]
     z = torch.randn(2, 3, 4, generator=torch.Generator().manual_seed(0), requires_grad=True)
-    loss_fn = cls(FlatEncoder(3, 4))
+    loss_fn = with_latent(cls(FlatEncoder(3, 4)))
     loss_fn.set_keys(latent=("shared", "z"))
     td = _latent_td(z).rename_key_("latent", ("shared", "z"))
     loss_fn(td)[loss_key].backward()
@@ -222,21 +223,21 @@ def test_state_dict_round_trip(window, name):
 def test_reduction(name):
     cls, loss_key = LOSSES[name]
     td = _latent_td(torch.randn(3, 5, 4, generator=torch.Generator().manual_seed(1)))
-    per_sample = cls(FlatEncoder(3, 4), reduction="none")(td)[loss_key]
+    per_sample = with_latent(cls(FlatEncoder(3, 4), reduction="none"))(td)[loss_key]
     assert per_sample.shape == (3, 4)
-    mean = cls(FlatEncoder(3, 4))(td)[loss_key]
-    total = cls(FlatEncoder(3, 4), reduction="sum")(td)[loss_key]
+    mean = with_latent(cls(FlatEncoder(3, 4)))(td)[loss_key]
+    total = with_latent(cls(FlatEncoder(3, 4), reduction="sum"))(td)[loss_key]
     torch.testing.assert_close(mean, per_sample.mean())
     torch.testing.assert_close(total, per_sample.sum())
     with pytest.raises(ValueError, match="reduction must be one of"):
-        cls(FlatEncoder(3, 4), reduction="max")
+        with_latent(cls(FlatEncoder(3, 4), reduction="max"))
 
 
 @pytest.mark.parametrize("name", sorted(LOSSES))
 def test_float32_under_autocast(name):
     cls, loss_key = LOSSES[name]
     td = _latent_td(torch.randn(2, 3, 4).to(torch.bfloat16))
-    loss_fn = cls(FlatEncoder(3, 4))
+    loss_fn = with_latent(cls(FlatEncoder(3, 4)))
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = loss_fn(td)
     assert all(out[k].dtype == torch.float32 for k in loss_fn.out_keys)
@@ -252,12 +253,14 @@ def test_float32_under_autocast(name):
 def test_contrastive_matches_hand_computation(similarity, temperature, exclude_predecessor):
     z = torch.randn(2, 4, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     td = _latent_td(z.float())
-    out = ContrastiveLoss(
-        FlatEncoder(3, 2),
-        similarity=similarity,
-        temperature=temperature,
-        exclude_predecessor=exclude_predecessor,
-        reduction="none",
+    out = with_latent(
+        ContrastiveLoss(
+            FlatEncoder(3, 2),
+            similarity=similarity,
+            temperature=temperature,
+            exclude_predecessor=exclude_predecessor,
+            reduction="none",
+        )
     )(td)
     ref = _infonce_by_hand(
         z, td["episode"], td["step"], similarity, temperature, exclude_predecessor
@@ -272,7 +275,7 @@ def test_contrastive_matches_hand_computation(similarity, temperature, exclude_p
 def test_contrastive_large_latents_are_precise():
     z = torch.randn(2, 4, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     z = z + 1000.0  # far from 0: the centring keeps |a|^2 + |b|^2 - 2ab exact enough
-    out = ContrastiveLoss(FlatEncoder(3, 3), reduction="none")(_latent_td(z.float()))
+    out = with_latent(ContrastiveLoss(FlatEncoder(3, 3), reduction="none"))(_latent_td(z.float()))
     td = _latent_td(z)
     ref = _infonce_by_hand(z, td["episode"], td["step"])
     torch.testing.assert_close(
@@ -286,7 +289,7 @@ def test_contrastive_excludes_identical_states_by_index():
     step = torch.tensor([[0, 1, 2], [1, 2, 3], [0, 1, 2]])
     # Latents that do not reveal which frames are the same state.
     z = torch.randn(3, 3, 2, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
-    loss_fn = ContrastiveLoss(FlatEncoder(3, 2), reduction="none")
+    loss_fn = with_latent(ContrastiveLoss(FlatEncoder(3, 2), reduction="none"))
     out = loss_fn(_latent_td(z.float(), episode, step))
     ref = _infonce_by_hand(z, episode, step)
     torch.testing.assert_close(
@@ -305,7 +308,7 @@ def test_contrastive_float_equality_does_not_exclude():
     # Window 1 copies window 0's latents but holds other states: its frames stay negatives.
     z = torch.tensor([[[0.0, 0.0], [1.0, 0.0]]] * 2)
     step = torch.arange(2).expand(2, 2)
-    loss_fn = ContrastiveLoss(FlatEncoder(3, 2), reduction="none")
+    loss_fn = with_latent(ContrastiveLoss(FlatEncoder(3, 2), reduction="none"))
     out = loss_fn(_latent_td(z))
     ref = _infonce_by_hand(z, torch.tensor([[0, 0], [1, 1]]), step)
     torch.testing.assert_close(out["loss_contrastive"], torch.tensor(ref["losses"]))
@@ -318,7 +321,7 @@ def test_contrastive_float_equality_does_not_exclude():
 
 def test_contrastive_without_negatives_is_zero_and_finite():
     z = torch.randn(1, 2, 3, requires_grad=True)
-    out = ContrastiveLoss(FlatEncoder(3, 3))(_latent_td(z))
+    out = with_latent(ContrastiveLoss(FlatEncoder(3, 3)))(_latent_td(z))
     assert out["loss_contrastive"] == 0.0 and out["accuracy"] == 1.0
     assert torch.isnan(out["negative_distance"])
     out["loss_contrastive"].backward()
@@ -331,9 +334,9 @@ def test_contrastive_without_negatives_is_zero_and_finite():
 @pytest.mark.parametrize("target_distance", [1.0, 2.5])
 def test_regressive_matches_hand_computation(target_distance):
     z = torch.randn(2, 4, 3, generator=torch.Generator().manual_seed(6), dtype=torch.float64)
-    out = RegressiveLoss(FlatEncoder(3, 3), target_distance=target_distance, reduction="none")(
-        _latent_td(z.float())
-    )
+    out = with_latent(
+        RegressiveLoss(FlatEncoder(3, 3), target_distance=target_distance, reduction="none")
+    )(_latent_td(z.float()))
     losses, mean_dist = _regressive_by_hand(z, target_distance)
     torch.testing.assert_close(out["loss_regressive"], torch.tensor(losses).float())
     torch.testing.assert_close(out["one_step_distance"], torch.tensor(mean_dist).float())
@@ -341,7 +344,7 @@ def test_regressive_matches_hand_computation(target_distance):
 
 def test_regressive_zero_step_is_nan_safe():
     z = torch.tensor([[[0.0, 0.0], [0.0, 0.0], [3.0, 4.0]]], requires_grad=True)
-    out = RegressiveLoss(FlatEncoder(3, 2), reduction="none")(_latent_td(z))
+    out = with_latent(RegressiveLoss(FlatEncoder(3, 2), reduction="none"))(_latent_td(z))
     torch.testing.assert_close(out["loss_regressive"], torch.tensor([[1.0, 16.0]]))
     out["loss_regressive"].sum().backward()
     assert torch.isfinite(z.grad).all()
@@ -363,7 +366,7 @@ def test_safe_norm():
 @pytest.mark.parametrize("name", sorted(LOSSES))
 def test_bad_windows(window, name):
     cls, _ = LOSSES[name]
-    loss_fn = cls(_pixel_encoder())
+    loss_fn = with_latent(cls(_pixel_encoder()))
     with pytest.raises(ValueError, match="at least 2 frames"):
         loss_fn(window[:, :1])
     with pytest.raises(ValueError, match=r"expected a \[B, T\+1\] window"):
@@ -372,7 +375,7 @@ def test_bad_windows(window, name):
     nan_pixels["pixels"][1, 3, 0, 5, 5] = math.nan
     with pytest.raises(ValueError, match="NaN"):
         loss_fn(nan_pixels)
-    with pytest.raises(KeyError, match="neither"):
+    with pytest.raises(KeyError, match="no 'pixels' entry and no 'latent'"):
         loss_fn(window.exclude("pixels"))
     with pytest.raises(ValueError, match="latents"):
         loss_fn(_latent_td(torch.randn(2, 3, 4)).set("latent", torch.randn(2, 3, 4, 1)))
@@ -381,13 +384,13 @@ def test_bad_windows(window, name):
 @pytest.mark.parametrize("temperature", [0.0, -1.0, math.nan, math.inf])
 def test_contrastive_bad_temperature(temperature):
     with pytest.raises(ValueError, match="temperature must be a finite number > 0"):
-        ContrastiveLoss(FlatEncoder(3, 2), temperature=temperature)
+        with_latent(ContrastiveLoss(FlatEncoder(3, 2), temperature=temperature))
 
 
 def test_contrastive_bad_arguments():
     with pytest.raises(ValueError, match="similarity must be one of"):
-        ContrastiveLoss(FlatEncoder(3, 2), similarity="dot")
-    loss_fn = ContrastiveLoss(FlatEncoder(3, 2))
+        with_latent(ContrastiveLoss(FlatEncoder(3, 2), similarity="dot"))
+    loss_fn = with_latent(ContrastiveLoss(FlatEncoder(3, 2)))
     td = _latent_td(torch.randn(2, 3, 2))
     with pytest.raises(KeyError, match="episode"):
         loss_fn(td.exclude("episode"))
@@ -398,7 +401,7 @@ def test_contrastive_bad_arguments():
 @pytest.mark.parametrize("target_distance", [0.0, -1.0, math.nan])
 def test_regressive_bad_target_distance(target_distance):
     with pytest.raises(ValueError, match="target_distance must be a finite number > 0"):
-        RegressiveLoss(FlatEncoder(3, 2), target_distance=target_distance)
+        with_latent(RegressiveLoss(FlatEncoder(3, 2), target_distance=target_distance))
 
 
 # --------------------------------------------------------------------------- learning

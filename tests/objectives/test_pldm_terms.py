@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from helpers import with_latent
 from tensordict import TensorDict
 
 from torchrl_jepa.objectives import InverseDynamicsLoss, VCRegLoss
@@ -31,15 +32,15 @@ def test_temporal_terms_values():
 def test_vcreg_emits_the_terms_over_time_only_when_weighted():
     z = torch.randn(8, 5, 16, requires_grad=True)
     td = TensorDict({"latent": z}, batch_size=[8, 5])
-    plain = VCRegLoss(Identity())(td)
+    plain = with_latent(VCRegLoss(Identity()))(td)
     assert "loss_vcreg_std_t" not in plain.keys() and "loss_vcreg_sim_t" not in plain.keys()
-    out = VCRegLoss(Identity(), std_t_coeff=0.5, sim_t_coeff=2.0)(td)
+    out = with_latent(VCRegLoss(Identity(), std_t_coeff=0.5, sim_t_coeff=2.0))(td)
     std_t, sim_t = temporal_terms(z)
     assert out["loss_vcreg_std_t"].item() == pytest.approx(0.5 * std_t.item())
     assert out["loss_vcreg_sim_t"].item() == pytest.approx(2.0 * sim_t.item())
     torch.testing.assert_close(out["loss_vcreg_std"], plain["loss_vcreg_std"])
     with pytest.raises(ValueError, match="sim_t_coeff must be a finite number >= 0"):
-        VCRegLoss(Identity(), sim_t_coeff=-1)
+        with_latent(VCRegLoss(Identity(), sim_t_coeff=-1))
 
 
 def _walk(batch=64, frames=9, seed=0):
@@ -50,7 +51,7 @@ def _walk(batch=64, frames=9, seed=0):
 
 
 def test_idm_head_is_fixed_by_default_and_gradients_reach_the_encoder():
-    loss = InverseDynamicsLoss(Identity(), latent_dim=2, hidden=32, coeff=2.0)
+    loss = with_latent(InverseDynamicsLoss(Identity(), latent_dim=2, hidden=32, coeff=2.0))
     assert not any(p.requires_grad for p in loss.head.parameters())
     z = torch.randn(4, 6, 2, requires_grad=True)
     td = TensorDict({"latent": z, "action": torch.randn(4, 6, 2)}, batch_size=[4, 6])
@@ -65,7 +66,9 @@ def test_idm_head_is_fixed_by_default_and_gradients_reach_the_encoder():
 def test_a_trained_idm_head_recovers_the_actions_of_a_walk():
     """z_{t+1} - z_t = a_t: a trainable head learns the inverse dynamics (MSE -> ~0)."""
     torch.manual_seed(0)
-    loss = InverseDynamicsLoss(Identity(), latent_dim=2, hidden=64, train_head=True, coeff=1.0)
+    loss = with_latent(
+        InverseDynamicsLoss(Identity(), latent_dim=2, hidden=64, train_head=True, coeff=1.0)
+    )
     opt = torch.optim.Adam(loss.head.parameters(), lr=3e-3)
     first = None
     for step in range(600):

@@ -139,6 +139,7 @@ def test_online_grad_reaches_encoder_and_predictor():
 def test_target_gradient_isolated(target, teacher_forcing, has_grad):
     """With a precomputed leaf ``latent``, see which frames' latents receive a gradient."""
     loss = make_loss(target, teacher_forcing=teacher_forcing)
+    loss.set_keys(latent="latent")
     td = toy_window()
     latent = torch.randn(4, 6, LATENT, requires_grad=True)
     td["latent"] = latent
@@ -210,6 +211,7 @@ def test_ema_flag():
 @pytest.mark.parametrize("target", ["online", "detach", "ema"])
 def test_frozen_encoder_only_predictor_trains(target):
     loss = make_loss(target, train_encoder=False)
+    loss.set_keys(latent="latent")
     if target == "ema":
         SoftUpdate(loss, tau=0.1)
     td = toy_window()
@@ -283,8 +285,18 @@ def test_reduction_consistent():
         make_loss(reduction="max")
 
 
+def test_a_latent_entry_is_read_only_when_asked_for():
+    """An entry that happens to be called ``latent`` (even of the wrong size) is not taken for
+    precomputed latents: the encoder runs and trains."""
+    loss = make_loss("online")
+    td = toy_window().set("latent", torch.zeros(4, 6, 3))
+    loss(td)["loss_pred"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.encoder.parameters())
+
+
 def test_given_latent_used_as_is():
     loss = make_loss("online", reduction="none")
+    loss.set_keys(latent="latent")
     td = toy_window()
     latent = torch.randn(4, 6, LATENT)
     td_lat = td.exclude("pixels").set("latent", latent)
@@ -314,7 +326,7 @@ def test_set_keys():
         loss.set_keys(observation="obs")
     loss.set_keys(pixels=None, action=None)  # back to the defaults
     assert loss.tensor_keys.pixels == "pixels" and loss.tensor_keys.action == "action"
-    assert loss.tensor_keys.latent == "latent" and loss.tensor_keys.proprio == "velocity"
+    assert loss.tensor_keys.latent is None and loss.tensor_keys.proprio == "velocity"
 
 
 def test_proprio_key():
@@ -363,14 +375,45 @@ def test_bad_inputs():
         loss(td)
     with pytest.raises(ValueError, match="batch_size"):
         loss(toy_window()[0])
-    with pytest.raises(KeyError, match="neither"):
+    with pytest.raises(KeyError, match=r"no 'pixels' entry \(precomputed latents are read only"):
         loss(toy_window().exclude("pixels"))
     with pytest.raises(KeyError, match="action"):
         loss(toy_window().exclude("action"))
     with pytest.raises(ValueError, match=r"one of \('online', 'detach', 'ema'\).*'stopgrad'"):
         make_loss("stopgrad")
-    with pytest.raises(TypeError, match="rollout"):
-        JEPAPredictionLoss(ToyEncoder(), nn.Linear(3, 3))
+    with pytest.raises(TypeError, match=r"predictor\(z, a\) -> z, got int"):
+        JEPAPredictionLoss(ToyEncoder(), 3)
+
+
+class OneStep(nn.Module):
+    """What every user has: ``(z, a) -> z``, no rollout method."""
+
+    def __init__(self, out_dim=LATENT):
+        super().__init__()
+        self.net = nn.Linear(LATENT + ACT, out_dim)
+
+    def forward(self, z, a):
+        return self.net(torch.cat([z, a], -1))
+
+
+def test_a_plain_one_step_predictor_is_rolled_out():
+    torch.manual_seed(0)
+    predictor = OneStep()
+    loss = JEPAPredictionLoss(ToyEncoder(), predictor, target="detach", reduction="none")
+    td = toy_window()
+    out = loss(td)
+    with torch.no_grad():
+        z = loss.encoder(td["pixels"])
+        preds = manual_rollout(predictor, z[:, 0], td["action"][:, :-1])
+    torch.testing.assert_close(out["loss_pred"], ((preds - z[:, 1:]) ** 2).mean(-1))
+    out["loss_pred"].mean().backward()
+    assert predictor.net.weight.grad.abs().sum() > 0
+    # a predictor of the wrong output size is named
+    bad = JEPAPredictionLoss(ToyEncoder(), OneStep(out_dim=LATENT + 1), target="detach")
+    with pytest.raises(
+        ValueError, match=r"predictor OneStep\(z \[B, D\], a \[B, A\]\) must return"
+    ):
+        bad(td)
 
 
 # --------------------------------------------------------------------------- real window
@@ -514,3 +557,25 @@ def test_learning_online_alone_collapses(one_thread):
     start, end = train_toy("online", vcreg=False, steps=400, weight_decay=0.0)
     print(_fmt("L_pred alone (online targets)", start, end))
     assert end["std"].max() < 0.1 * start["std"].min()
+
+
+def test_input_checks_can_be_switched_off():
+    """The NaN checks of float inputs are host syncs: ``check_inputs = False`` drops them (for
+    torch.vmap or a GPU loop); they are on by default."""
+    loss = make_loss("detach")
+    td = toy_window()
+    td["pixels"][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        loss(td)
+    loss.check_inputs = False
+    assert torch.isnan(loss(td)["loss_pred"])  # computed, not checked
+    # and the loss maps over a batch of window batches with torch.vmap
+    clean = toy_window()
+
+    def batch_loss(pixels, action):
+        window = TensorDict(pixels=pixels, action=action, batch_size=pixels.shape[:2])
+        return loss(window)["loss_pred"]
+
+    stacked = [clean[k][None].expand(3, *clean[k].shape) for k in ("pixels", "action")]
+    mapped = torch.vmap(batch_loss)(*stacked)
+    torch.testing.assert_close(mapped, loss(clean)["loss_pred"].expand(3))

@@ -93,12 +93,13 @@ def test_defaults_keys_and_factories() -> None:
     assert loss.num_random_goals == 16 and loss.use_last_state_goal and loss.num_goals == 17
     assert loss.reduction == "mean"
     keys = loss.tensor_keys
-    assert (keys.pixels, keys.proprio, keys.latent, keys.episode, keys.step) == (
+    assert (keys.pixels, keys.proprio, keys.latent, keys.episode, keys.step, keys.goal) == (
         "pixels",
         "velocity",
-        "latent",
+        None,  # precomputed latents and own goals are opt-in (set_keys)
         "episode",
         "step",
+        None,
     )
     assert tuple(loss.out_keys) == OUT_KEYS
     assert loss.in_keys == ["pixels", "episode", "step"]
@@ -268,6 +269,7 @@ def test_stop_gradient_target_equals_a_hard_copy_every_step() -> None:
     for key in params_a.keys(True, True):
         torch.testing.assert_close(params_a.get(key), params_b.get(key), rtol=1e-4, atol=1e-6)
     # without a target encoder the latents alone suffice
+    loss.set_keys(latent="latent")
     latent_only = TensorDict(
         {"latent": torch.randn(3, 4, 512), "episode": window["episode"], "step": window["step"]},
         batch_size=[3, 4],
@@ -302,6 +304,7 @@ def test_latent_key_replaces_online_encoding() -> None:
     with loss.encoder_params.to_module(loss.encoder):
         latent = loss.encoder(td["pixels"])
     td_lat = td.clone().set("latent", latent)
+    loss.set_keys(latent="latent")
     loss.generator = _gen(123)
     out = loss(td_lat)
     for key in OUT_KEYS:
@@ -569,6 +572,7 @@ def test_bad_inputs() -> None:
     with pytest.raises(TypeError, match="integer"):
         loss(td)
     td = _flat_window()
+    loss.set_keys(latent="latent")
     with pytest.raises(KeyError, match="'pixels' for the target latents"):
         loss(
             TensorDict(

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from helpers import check_td_steady
+from helpers import check_td_steady, with_latent
 from tensordict import TensorDict
 from torch import nn
 
@@ -34,7 +34,7 @@ def toy_window(batch=5, frames=3, seed=0):
 
 def make_loss(seed=0, **kwargs):
     torch.manual_seed(seed)
-    return VCRegLoss(ToyEncoder(), **kwargs)
+    return with_latent(VCRegLoss(ToyEncoder(), **kwargs))
 
 
 def manual_vcreg(z, over, pairs=False):
@@ -216,7 +216,7 @@ def test_bad_inputs():
 def test_real_window_small_encoder(window):
     torch.manual_seed(0)
     encoder = StateEncoder.small()
-    loss = VCRegLoss(encoder, over="batch_time")
+    loss = with_latent(VCRegLoss(encoder, over="batch_time"))
     with check_td_steady(window):
         out = loss(window)
     (out["loss_vcreg_std"] + out["loss_vcreg_cov"]).backward()

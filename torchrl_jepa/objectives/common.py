@@ -5,9 +5,13 @@ Every loss of :mod:`torchrl_jepa.objectives` reads TensorDict windows ``[B, T+1]
 
 * ``pixels``: uint8 [B, T+1, C, H, W]; ``action``: float [B, T+1, A] (``action[:, t]`` leads from
   frame ``t`` to ``t+1``); ``episode``, ``step``: long [B, T+1]; optionally ``velocity`` (Maze);
-* ``latent`` (optional): online latents float [B, T+1, D] already computed by the caller with
-  gradient. When several losses share one encoder (the joint approaches), the trainer encodes a
-  window once and every loss reuses it instead of encoding again.
+* precomputed online latents float [B, T+1, D] (with gradient), read only when asked for with
+  ``loss.set_keys(latent="latent")`` (never because an entry happens to have that name). When
+  several losses share one encoder (the joint approaches), the trainer encodes a window once,
+  stores it under ``latent`` and sets that key on every loss.
+
+Windows are ``[B, T+1]``: a batch of a TorchRL ``SliceSampler`` is flat ``[B * (T+1)]``; reshape it
+with ``batch.reshape(-1, slice_len)`` (or sample with ``OfflineDataset.replay_buffer``, which does).
 
 The encoder is held through ``convert_to_functional`` so ``encoder_params`` are the very
 ``nn.Parameter`` objects of the module (shared between losses built on the same encoder), and
@@ -61,13 +65,14 @@ class WindowKeys:
             encoder input. Defaults to ``"pixels"``.
         proprio (NestedKey): proprioceptive input ``[B, T+1, P]``, read only when the encoder has
             ``proprio_dim > 0`` (the Maze velocity). Defaults to ``"velocity"``.
-        latent (NestedKey): optional precomputed online latents ``[B, T+1, D]`` (with gradient),
-            used instead of encoding ``pixels``. Defaults to ``"latent"``.
+        latent (NestedKey, optional): the entry of precomputed online latents ``[B, T+1, D]``
+            (with gradient), used instead of encoding ``pixels``. Defaults to ``None``: the loss
+            always encodes ``pixels``; ``set_keys(latent="latent")`` reads that entry instead.
     """
 
     pixels: NestedKey = "pixels"
     proprio: NestedKey = "velocity"
-    latent: NestedKey = "latent"
+    latent: NestedKey | None = None
 
 
 class WindowLoss(LossModule):
@@ -101,20 +106,47 @@ class WindowLoss(LossModule):
             keys.append(self.tensor_keys.proprio)
         return keys
 
+    #: Check float inputs for NaN / inf (a host sync per batch; skipped under ``torch.compile``).
+    #: Set ``loss.check_inputs = False`` to drop it, e.g. under ``torch.vmap`` or on a GPU.
+    check_inputs: bool = True
+
+    def _checking(self) -> bool:
+        return self.check_inputs and not torch.compiler.is_compiling()
+
+    def _given_latents(self, td: TensorDictBase) -> torch.Tensor | None:
+        key = self.tensor_keys.latent
+        return None if key is None else td.get(key, None)
+
     def check_window(self, td: TensorDictBase, min_frames: int = 2) -> None:
         """Raise a clear error unless ``td`` is a ``[B, T+1]`` window with ``T+1 >= min_frames``."""
         if td.batch_dims != 2:
+            flat = (
+                " (a flat SliceSampler batch: reshape it with batch.reshape(-1, slice_len))"
+                if td.batch_dims == 1
+                else ""
+            )
             raise ValueError(
-                f"expected a [B, T+1] window TensorDict, got batch_size {list(td.batch_size)}"
+                f"expected a [B, T+1] window TensorDict, got batch_size {list(td.batch_size)}{flat}"
             )
         if td.shape[1] < min_frames:
             raise ValueError(f"windows must have at least {min_frames} frames, got {td.shape[1]}")
         pixels = td.get(self.tensor_keys.pixels, None)
-        if pixels is None and td.get(self.tensor_keys.latent, None) is None:
+        if pixels is None and self._given_latents(td) is None:
+            latent = self.tensor_keys.latent
             raise KeyError(
-                f"the window has neither {self.tensor_keys.pixels!r} nor {self.tensor_keys.latent!r}"
+                f"the window has no {self.tensor_keys.pixels!r} entry"
+                + (
+                    f" and no {latent!r}"
+                    if latent is not None
+                    else " (precomputed latents are read only after loss.set_keys(latent=...))"
+                )
             )
-        if pixels is not None and pixels.is_floating_point() and not torch.isfinite(pixels).all():
+        if (
+            pixels is not None
+            and pixels.is_floating_point()
+            and self._checking()
+            and not torch.isfinite(pixels).all()
+        ):
             raise ValueError(f"{self.tensor_keys.pixels!r} contains NaN or inf")
 
     def _encode(self, td: TensorDictBase, params: TensorDictParams) -> torch.Tensor:
@@ -124,8 +156,9 @@ class WindowLoss(LossModule):
             return self.encoder(pixels, proprio) if proprio is not None else self.encoder(pixels)
 
     def online_latents(self, td: TensorDictBase) -> torch.Tensor:
-        """float [B, T+1, D]: ``td[latent]`` if given, else the online encoder's output."""
-        z = td.get(self.tensor_keys.latent, None)
+        """float [B, T+1, D]: the precomputed latents if the ``latent`` key is set and present,
+        else the online encoder's output."""
+        z = self._given_latents(td)
         if z is None:
             z = self._encode(td, self.encoder_params)
         key = self.tensor_keys.latent

@@ -73,9 +73,10 @@ class JEPAPredictionLoss(WindowLoss):
             ``[B, T+1, D]``. Held through ``convert_to_functional``: its parameters live in
             ``encoder_params`` (the very ``nn.Parameter`` objects of the module, so several losses
             built on one encoder share them).
-        predictor (nn.Module): latent dynamics ``predictor(z [..., D], a [..., A]) -> [..., D]``
-            with a ``rollout(z0 [B, D], actions [B, T, A]) -> [B, T, D]`` method, e.g.
-            :class:`torchrl_jepa.models.Predictor`. Kept as a plain submodule: its parameters
+        predictor (nn.Module): latent dynamics ``predictor(z [..., D], a [..., A]) -> [..., D]``,
+            any one-step module (rolled out one call per step); a
+            ``rollout(z0 [B, D], actions [B, T, A]) -> [B, T, D]`` method, as
+            :class:`torchrl_jepa.models.Predictor`'s, is used instead when present. Kept as a plain submodule: its parameters
             appear once in ``loss.parameters()``.
 
     Keyword Args:
@@ -103,7 +104,8 @@ class JEPAPredictionLoss(WindowLoss):
 
     Window keys (see :mod:`torchrl_jepa.objectives.common`): ``pixels`` [B, T+1, ...],
     ``action`` [B, T+1, A] (``action[:, t]`` leads from frame ``t`` to ``t+1``; the action of the
-    last frame is unused), optional ``latent`` [B, T+1, D] (used as-is instead of encoding),
+    last frame is unused), precomputed latents [B, T+1, D] under the ``latent`` key if it is set
+    (``set_keys(latent="latent")``; used as-is instead of encoding),
     ``velocity`` when the encoder has a proprioceptive input.
 
     Returns a TensorDict with ``loss_pred`` and the detached diagnostics ``pred_error_first``
@@ -169,9 +171,9 @@ class JEPAPredictionLoss(WindowLoss):
             ema = target == "ema"
         elif not ema and target == "ema":
             raise ValueError("target='ema' needs the EMA target encoder: leave ema=None or True")
-        if not callable(getattr(predictor, "rollout", None)):
+        if not callable(predictor):
             raise TypeError(
-                f"predictor must have a rollout(z0, actions) method, got {type(predictor).__name__}"
+                f"predictor must be a module predictor(z, a) -> z, got {type(predictor).__name__}"
             )
         super().__init__()
         self._init_encoder(encoder, target=bool(ema))
@@ -196,7 +198,7 @@ class JEPAPredictionLoss(WindowLoss):
             raise ValueError(
                 f"{key!r} must have shape [B, T+1, A] = {expected}, got {list(action.shape)}"
             )
-        if not torch.isfinite(action).all():
+        if self._checking() and not torch.isfinite(action).all():
             raise ValueError(f"{key!r} contains NaN or inf")
         return action
 
@@ -216,6 +218,23 @@ class JEPAPredictionLoss(WindowLoss):
             targets = self.target_latents(td)[:, 1:] if self.target == "ema" else z[:, 1:]
         return z, targets
 
+    def _rollout(self, z0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Open-loop predictions ``[B, T, D]`` from ``z0 [B, D]``: the predictor's own
+        ``rollout`` if it has one (the fast path), else one ``predictor(z, a)`` call per step."""
+        rollout = getattr(self.predictor, "rollout", None)
+        if callable(rollout):
+            return rollout(z0, actions)
+        z, preds = z0, []
+        for t in range(actions.shape[1]):
+            z = self.predictor(z, actions[:, t])
+            if t == 0 and z.shape != z0.shape:
+                raise ValueError(
+                    f"predictor {type(self.predictor).__name__}(z [B, D], a [B, A]) must return"
+                    f" [B, D] = {list(z0.shape)}, got {list(z.shape)}"
+                )
+            preds.append(z)
+        return torch.stack(preds, dim=1)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self.check_window(tensordict, min_frames=2)
         action = self._check_action(tensordict)
@@ -229,7 +248,7 @@ class JEPAPredictionLoss(WindowLoss):
         if self.teacher_forcing:
             preds = self.predictor(z[:, :-1], actions)
         else:
-            preds = self.predictor.rollout(z[:, 0], actions)
+            preds = self._rollout(z[:, 0], actions)
         err = (preds.float() - targets.float()).pow(2).mean(-1)  # [B, T]
         err_steps = err.detach().mean(0)
         out = TensorDict(

@@ -163,14 +163,15 @@ class ValueDistanceLoss(WindowLoss):
                 state for the ``s == g`` indicator. Defaults to ``"episode"``.
             step (NestedKey): integer time index within the episode ``[B, T+1]``. Defaults to
                 ``"step"``.
-            goal (NestedKey): optional sub-TensorDict ``[B, T+1]`` of one goal per state, with
-                the ``pixels``/``proprio``/``episode``/``step`` keys above. Defaults to
-                ``"goal"``.
+            goal (NestedKey, optional): a sub-TensorDict ``[B, T+1]`` of one goal per state (e.g.
+                :class:`~torchrl_jepa.data.TrajectoryGoals`' ``"goal"``), with the
+                ``pixels``/``proprio``/``episode``/``step`` keys above. Defaults to ``None``: no
+                own goals are read; ``set_keys(goal="goal")`` adds them.
         """
 
         episode: NestedKey = "episode"
         step: NestedKey = "step"
-        goal: NestedKey = "goal"
+        goal: NestedKey | None = None
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -390,7 +391,8 @@ class ValueDistanceLoss(WindowLoss):
         value = -self._distances(z[:, :-1], last_z, rand_z)  # V_θ(s_t, g_n)
         with torch.no_grad():
             next_value = -self._distances(z_target[:, 1:], last_zt, rand_zt)  # V_θ̄(s_t+1, g_n)
-        goals = td.get(self.tensor_keys.goal, None)
+        key = self.tensor_keys.goal
+        goals = None if key is None else td.get(key, None)
         if goals is not None:  # each state's own (relabelled) goal: one more column
             goal_value, goal_next, goal_cost = self._own_goal_terms(goals, td, z, z_target)
             value = torch.cat([value, goal_value], dim=-1)
