@@ -579,3 +579,17 @@ def test_input_checks_can_be_switched_off():
     stacked = [clean[k][None].expand(3, *clean[k].shape) for k in ("pixels", "action")]
     mapped = torch.vmap(batch_loss)(*stacked)
     torch.testing.assert_close(mapped, loss(clean)["loss_pred"].expand(3))
+
+
+def test_a_plain_function_is_a_fixed_encoder():
+    """A function of the frames is accepted as an encoder without parameters."""
+    torch.manual_seed(0)
+    loss = JEPAPredictionLoss(lambda px: px[..., :LATENT] * 2.0, toy_predictor(), target="detach")
+    out = loss(toy_window())
+    out["loss_pred"].backward()
+    assert len(list(loss.encoder.parameters())) == 0
+    assert all(p.grad is not None for p in loss.predictor.parameters())
+    with pytest.raises(
+        TypeError, match="encoder must be an nn.Module or a function of the frames, got str"
+    ):
+        JEPAPredictionLoss("encoder", toy_predictor())

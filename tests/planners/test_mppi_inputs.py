@@ -121,3 +121,34 @@ def test_huge_finite_latents_are_not_rejected():
     z = torch.full((4, D), 3e38)
     assert not torch.isfinite(z.sum())
     assert planner.plan(z, torch.full((D,), 3e38)).shape == (4, 4, 2)
+
+
+def test_integer_latents_are_refused_and_float64_ones_plan_as_float32():
+    planner = make_planner()
+    z, goal = torch.randn(3, D), torch.randn(3, D)
+    with pytest.raises(
+        TypeError, match="goal latent .* must be a floating-point tensor, got torch.int64"
+    ):
+        planner.plan(z, goal.long())
+    with pytest.raises(TypeError, match="current latent .* must be a floating-point tensor"):
+        planner.plan(z.long(), goal)
+    td = TensorDict({"latent": z.long(), "goal_latent": goal}, [3])
+    with pytest.raises(TypeError, match="latent must be a floating-point tensor, got torch.int64"):
+        planner(td)
+    plan64 = make_planner().plan(z.double(), goal.double())
+    torch.testing.assert_close(plan64, make_planner().plan(z, goal))
+    assert plan64.dtype == torch.float32
+
+
+class WrongSize(torch.nn.Module):
+    def forward(self, z, a):
+        return z[..., :-1]
+
+
+def test_a_predictor_of_the_wrong_output_size_is_named():
+    env = LatentGoalEnv(WrongSize(), EuclideanDistance(), D, action_bound=1.8)
+    planner = MPPIPlanner(env, seed=0, num_samples=8, horizon=4)
+    with pytest.raises(
+        ValueError, match=r"the predictor WrongSize\(state \[.*\]\) must return the state's shape"
+    ):
+        planner.plan(torch.randn(2, D), torch.randn(2, D))

@@ -94,6 +94,13 @@ NONFINITE_HINT = (
 )
 
 
+def check_floating(name: str, t: torch.Tensor) -> None:
+    """Latents are real vectors: an integer or boolean tensor is refused, not cast (float64
+    ones are computed in float32)."""
+    if not t.is_floating_point():
+        raise TypeError(f"{name} must be a floating-point tensor, got {t.dtype}")
+
+
 def state_name(proprio_dim: int, what: str = "current") -> str:
     """Name of a predictor state ``[..., S]`` in error messages, with its tensordict key(s)."""
     if proprio_dim:
@@ -256,7 +263,14 @@ class LatentGoalEnv(ModelBasedEnvBase):
         dtype = self._predictor_dtype
         if dtype is not None:
             state, action = state.to(dtype), action.to(dtype)  # no-ops when already cast
-        return self.planning_predictor(state, action).float()
+        out = self.planning_predictor(state, action)
+        if out.shape != state.shape:
+            raise ValueError(
+                f"the predictor {type(self.predictor).__name__}(state {_shape(state)}, action"
+                f" {_shape(action)}) must return the state's shape {_shape(state)}"
+                f" (latent_dim {self.latent_dim} + proprio_dim {self.proprio_dim}), got {_shape(out)}"
+            )
+        return out.float()
 
     def project_action(self, action: torch.Tensor) -> torch.Tensor:
         """Project ``action [..., A]`` onto the env's action set (norm ball or box)."""
@@ -282,6 +296,8 @@ class LatentGoalEnv(ModelBasedEnvBase):
             )
         self._check_last("latent", latent, self.latent_dim)
         self._check_last("goal_latent", goal, self.latent_dim)
+        check_floating("latent", latent)
+        check_floating("goal_latent", goal)
         check_finite(latent, LATENT_NAME, NONFINITE_HINT)
         check_finite(goal, GOAL_NAME, NONFINITE_HINT)
         if self.proprio_dim:

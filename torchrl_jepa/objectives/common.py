@@ -75,6 +75,18 @@ class WindowKeys:
     latent: NestedKey | None = None
 
 
+class FunctionEncoder(nn.Module):
+    """A plain function ``encoder(pixels[, proprio]) -> latents`` as a module without
+    parameters (a fixed encoder: nothing of it trains)."""
+
+    def __init__(self, fn) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.fn(*inputs)
+
+
 class WindowLoss(LossModule):
     """Base of the losses that encode ``[B, T+1]`` windows with a (possibly shared) encoder.
 
@@ -87,6 +99,13 @@ class WindowLoss(LossModule):
     target_encoder_params: TensorDictParams
 
     def _init_encoder(self, encoder: nn.Module, target: bool) -> None:
+        if not isinstance(encoder, nn.Module):
+            if not callable(encoder):
+                raise TypeError(
+                    f"encoder must be an nn.Module or a function of the frames, got"
+                    f" {type(encoder).__name__}"
+                )
+            encoder = FunctionEncoder(encoder)  # fixed: it has no parameters to train
         self.convert_to_functional(encoder, "encoder", create_target_params=target)
         self.has_target = target
 

@@ -47,7 +47,13 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_jepa.checks import check_finite
-from torchrl_jepa.envs.latent import GOAL_NAME, NONFINITE_HINT, LatentGoalEnv, state_name
+from torchrl_jepa.envs.latent import (
+    GOAL_NAME,
+    NONFINITE_HINT,
+    LatentGoalEnv,
+    check_floating,
+    state_name,
+)
 
 __all__ = [
     "COST_MODES",
@@ -279,8 +285,10 @@ class MPPIPlanner(MPCPlannerBase):
     any batch dims ``[*B]``, warm-starts from ``td[plan_key]`` if present (rows with
     ``td["is_init"]`` True start fresh), and writes ``td["action"] [*B, A]`` (the first action of
     the plan) and ``td[plan_key] [*B, H, A]``. ``env.rollout(n, planner)`` carries the plan from
-    one step to the next. For closed-loop evaluation with several executed steps per plan, call
-    :meth:`plan` directly.
+    one step to the next. In a TorchRL ``Collector`` (or any loop that resets some rows), add
+    ``torchrl.envs.InitTracker()`` to the env: without its ``is_init`` key a reset row keeps the
+    previous episode's plan as its warm start. For closed-loop evaluation with several executed
+    steps per plan, call :meth:`plan` directly.
 
     Example:
         >>> planner = MPPIPlanner(env, "wall_wb", num_samples=200, horizon=32, seed=0)
@@ -355,6 +363,7 @@ class MPPIPlanner(MPCPlannerBase):
         Args:
             z: float [E, S] current states (``S = latent_dim + proprio_dim``: the latent, with
                 the proprioception concatenated when the env has it), or [S] for one problem.
+                Planning computes in float32 (float64 inputs are cast; integer ones refused).
             goal: float [E, D] goal latents, or [D] (shared by all problems).
             horizon: plan length H (default: ``config.horizon``); may change from call to call,
                 e.g. ``min(H, steps left)``.
@@ -393,6 +402,7 @@ class MPPIPlanner(MPCPlannerBase):
                 f"z must have shape [E, {env.state_dim}] (latent_dim {env.latent_dim} + "
                 f"proprio_dim {env.proprio_dim}), got {list(z.shape)}"
             )
+        check_floating(state_name(env.proprio_dim), z)
         check_finite(z, state_name(env.proprio_dim), NONFINITE_HINT)
         e, a_dim = z.shape[0], env.action_dim
         if goal.ndim not in (1, 2) or goal.shape[-1] != env.latent_dim:
@@ -400,6 +410,7 @@ class MPPIPlanner(MPCPlannerBase):
                 f"goal latent must have shape [E, {env.latent_dim}] or [{env.latent_dim}], "
                 f"got {list(goal.shape)}"
             )
+        check_floating(GOAL_NAME, goal)
         check_finite(goal, GOAL_NAME, NONFINITE_HINT)
         if goal.ndim == 1 or goal.shape[0] == 1:
             goal = goal.reshape(1, -1).expand(e, -1)
