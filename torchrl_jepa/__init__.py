@@ -27,7 +27,7 @@ from torchrl_jepa.objectives import (
     ValueDistanceLoss,
     VCRegLoss,
 )
-from torchrl_jepa.planners import MPCResult, MPPIConfig, MPPIPlanner, evaluate
+from torchrl_jepa.planners import CEMPlanner, MPCResult, MPPIConfig, MPPIPlanner, evaluate
 from torchrl_jepa.tasks import TASKS, MazeTask, Problems, Task, WallTask, get_task
 from torchrl_jepa.training import TrainConfig, WindowSampler, WorldModelTrainer
 
@@ -45,6 +45,7 @@ __all__ = [
     "MPCResult",
     "MPPIConfig",
     "MPPIPlanner",
+    "CEMPlanner",
     "MappedDistance",
     "MazeEnv",
     "MazeTask",

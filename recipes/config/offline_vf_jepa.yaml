@@ -74,6 +74,7 @@ train:  # maps 1:1 onto torchrl_jepa.training.TrainConfig (tests/recipes check i
   compile: false  # torch.compile the encoder's training forward (~40 s once; worth it from ~500 big-encoder steps)
 
 planner:
+  name: mppi  # mppi | cem (elites: 10 % of num_samples; use iterations >= 3)
   preset: ${task_attr:planner_preset}
   num_samples: null  # null: the preset's value
   horizon: null

@@ -64,8 +64,10 @@ def _flat_window(batch: int = 3, frames: int = 5, dim: int = 4, seed: int = 0) -
 def _flat_loss(
     seed: int = 0, dim: int = 4, latent: int = 8, updater: bool = True, **kwargs
 ) -> ValueDistanceLoss:
-    """Euclidean loss on a FlatEncoder, with a SoftUpdate attached unless ``updater=False``."""
+    """Euclidean loss on a FlatEncoder with an EMA target encoder (not the default), and a
+    SoftUpdate attached unless ``updater=False``."""
     torch.manual_seed(seed)
+    kwargs.setdefault("target_encoder", True)
     kwargs.setdefault("num_random_goals", 4)
     kwargs.setdefault("generator", _gen(123))
     loss = ValueDistanceLoss(FlatEncoder(dim, latent), EuclideanDistance(), **kwargs)
@@ -155,9 +157,13 @@ def test_real_window_steady_outputs_and_gradients(window, kind: str) -> None:
     torch.manual_seed(0)
     enc = StateEncoder.small()
     if kind == "iqe":
-        loss = ValueDistanceLoss.quasi(enc, num_random_goals=8, generator=_gen(0))
+        loss = ValueDistanceLoss.quasi(
+            enc, num_random_goals=8, generator=_gen(0), target_encoder=True
+        )
     else:
-        loss = ValueDistanceLoss(enc, EuclideanDistance(), num_random_goals=8, generator=_gen(0))
+        loss = ValueDistanceLoss(
+            enc, EuclideanDistance(), num_random_goals=8, generator=_gen(0), target_encoder=True
+        )
     SoftUpdate(loss, tau=0.01)
     before = window.clone()
     with warnings.catch_warnings():
@@ -327,7 +333,9 @@ def test_generator_reproducible() -> None:
 
 def test_state_dict_round_trip() -> None:
     td = _flat_window()
-    src = ValueDistanceLoss.quasi(FlatEncoder(4, 16), num_components=2, generator=_gen(1))
+    src = ValueDistanceLoss.quasi(
+        FlatEncoder(4, 16), num_components=2, generator=_gen(1), target_encoder=True
+    )
     updater = SoftUpdate(src, tau=0.3)
     optim = torch.optim.Adam(src.parameters(), lr=0.1)
     src(td)["loss_value"].backward()
@@ -336,7 +344,9 @@ def test_state_dict_round_trip() -> None:
     assert not (src.encoder_params.data == src.target_encoder_params).all()
 
     torch.manual_seed(99)
-    dst = ValueDistanceLoss.quasi(FlatEncoder(4, 16), num_components=2, alpha_init=0.5)
+    dst = ValueDistanceLoss.quasi(
+        FlatEncoder(4, 16), num_components=2, alpha_init=0.5, target_encoder=True
+    )
     SoftUpdate(dst, tau=0.3)
     assert set(dst.state_dict()) == set(src.state_dict())
     dst.load_state_dict(src.state_dict())
@@ -406,6 +416,7 @@ def test_loss_matches_hand_computation(use_last: bool, num_random: int) -> None:
         use_last_state_goal=use_last,
         reduction="none",
         generator=_gen(seed),
+        target_encoder=True,
     )
     SoftUpdate(loss, tau=0.01)
     with torch.no_grad():
@@ -651,7 +662,7 @@ def _fit_spearman(table, make_loss, *, steps, batch, lr, ema_tau, seed=0, frames
     """Train on random walks; Spearman of learnt d(E(s), E(g)) vs the true d over all s != g."""
     torch.manual_seed(seed)
     loss = make_loss(_gen(seed))
-    updater = SoftUpdate(loss, tau=ema_tau)
+    updater = SoftUpdate(loss, tau=ema_tau) if loss.has_target else None
     optim = torch.optim.Adam(loss.parameters(), lr=lr)
     data_gen = _gen(seed + 1)
     for it in range(steps):
@@ -659,7 +670,8 @@ def _fit_spearman(table, make_loss, *, steps, batch, lr, ema_tau, seed=0, frames
         optim.zero_grad()
         out["loss_value"].backward()
         optim.step()
-        updater.step()
+        if updater is not None:
+            updater.step()
     n = table.shape[0]
     with torch.no_grad(), loss.encoder_params.to_module(loss.encoder):
         z = loss.encoder(torch.eye(n))
@@ -677,8 +689,12 @@ def test_learns_grid_shortest_paths_euclidean() -> None:
     rho = _fit_spearman(
         table,
         lambda g: ValueDistanceLoss(
-            FlatEncoder(n, 16), EuclideanDistance(), num_random_goals=16, generator=g
-        ),  # paper's VF defaults gamma=0.98, expectile=0.8
+            FlatEncoder(n, 16),
+            EuclideanDistance(),
+            num_random_goals=16,
+            generator=g,
+            target_encoder=True,
+        ),  # paper's VF defaults gamma=0.98, expectile=0.8; a fast EMA target (tau 0.2)
         steps=500,
         batch=32,
         lr=2e-2,
@@ -698,12 +714,16 @@ def test_iqe_fits_directed_cycle_better_than_euclidean() -> None:
     common = dict(steps=500, batch=16, lr=3e-2, ema_tau=0.2)
     rho_iqe = _fit_spearman(
         table,
-        lambda g: ValueDistanceLoss.quasi(FlatEncoder(n, 64), generator=g, **kwargs),
+        lambda g: ValueDistanceLoss.quasi(
+            FlatEncoder(n, 64), generator=g, target_encoder=True, **kwargs
+        ),
         **common,
     )
     rho_euc = _fit_spearman(
         table,
-        lambda g: ValueDistanceLoss(FlatEncoder(n, 64), EuclideanDistance(), generator=g, **kwargs),
+        lambda g: ValueDistanceLoss(
+            FlatEncoder(n, 64), EuclideanDistance(), generator=g, target_encoder=True, **kwargs
+        ),
         **common,
     )
     print(f"directed 12-cycle: Spearman IQE = {rho_iqe:.3f}, Euclidean = {rho_euc:.3f}")

@@ -39,6 +39,7 @@ from torchrl_jepa.planners.mppi import (
     PRESETS,
     WALL_WB,
     WALL_WS,
+    CEMPlanner,
     MPPIConfig,
     MPPIPlanner,
     get_config,
@@ -600,3 +601,52 @@ def test_oracle_wall_geodesic_beats_euclidean():
     print(f"wall success: {rates}")
     assert rates["geodesic"] >= 0.9
     assert rates["euclidean"] <= rates["geodesic"] - 0.2
+
+
+# ---------------------------------------------------------------------------- CEM
+def test_cem_oracle_open_arena_reaches_goal():
+    """CEM on the same oracle as MPPI's test: >= 95 % of 40 episodes."""
+    env = free_env()
+    planner = CEMPlanner(env, "wall_wb", num_samples=200, horizon=16, iterations=3, seed=0)
+    start, goal = random_problems(40, seed=11)
+
+    def step(p, a, idx):
+        return (p + wall.clip_action_norm(a, WB)).clamp(wall.FREE_LO, wall.FREE_HI)
+
+    stepper = _Stepper(start, step)
+    success = closed_loop(planner, lambda: stepper.pos, stepper, goal, goal, steps=48)
+    assert success.float().mean() >= 0.95
+
+
+def test_cem_oracle_wall_geodesic_crosses_the_door():
+    layouts, start, goal = sample_tasks(40, torch.Generator().manual_seed(1))
+    env = LatentGoalEnv(WallDynamics(), GeodesicDistance(), 8, action_bound=WB)
+    planner = CEMPlanner(env, "wall_wb", num_samples=200, horizon=16, iterations=3, seed=0)
+    stepper = _Stepper(start, lambda p, a, idx: wall.step_positions(p, a, layouts[idx], WB))
+    _, goal_z = wall_latents(start, goal, layouts)
+    success = closed_loop(
+        planner,
+        lambda: wall_latents(stepper.pos, goal, layouts)[0],
+        stepper,
+        goal,
+        goal_z,
+        steps=wall.PRESETS["wb"].episode_length,
+    )
+    assert success.float().mean() >= 0.8
+
+
+def test_cem_weights_are_uniform_on_the_elites_and_the_policy_api_is_mppis():
+    env = free_env()
+    planner = CEMPlanner(env, num_samples=20, horizon=4, seed=0)
+    assert planner.num_elites == 2  # 10 % of the samples
+    costs = torch.tensor([[5.0, 1.0, float("nan"), 3.0, 0.5]])
+    w = CEMPlanner(env, num_samples=5, num_elites=2, seed=0).weights(costs)
+    assert torch.equal(w, torch.tensor([[0.0, 0.5, 0.0, 0.0, 0.5]]))
+    td = TensorDict({"latent": torch.randn(3, 2), "goal_latent": torch.randn(3, 2)}, [3])
+    out = planner(td)
+    assert out["action"].shape == (3, 2) and out["plan"].shape == (3, 4, 2)
+    for bad in (0, 21, 2.5, True):
+        with pytest.raises(
+            ValueError, match="num_elites must be an int in \\[1, num_samples = 20\\]"
+        ):
+            CEMPlanner(env, num_samples=20, num_elites=bad)

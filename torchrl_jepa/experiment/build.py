@@ -23,7 +23,7 @@ from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
-from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.planners.mppi import CEMPlanner, MPPIPlanner
 from torchrl_jepa.training import WindowSampler, WorldModelTrainer
 
 
@@ -148,8 +148,8 @@ def make_encode(encoder: nn.Module, bf16: bool):
 def make_planner(
     run: RunConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int
 ) -> MPPIPlanner:
-    """MPPI over the learned model wrapped as a :class:`LatentGoalEnv` (the task's action
-    bound; bf16 imagined states if ``planner.bf16``)."""
+    """MPPI (or CEM, ``planner.name=cem``) over the learned model wrapped as a
+    :class:`LatentGoalEnv` (the task's action bound; bf16 imagined states if ``planner.bf16``)."""
     predictor.eval()
     env = LatentGoalEnv(
         predictor,
@@ -160,4 +160,5 @@ def make_planner(
         device=run.device,
         predictor_dtype=torch.bfloat16 if run.planner.bf16 else None,
     )
-    return MPPIPlanner(env, run.planner.preset, seed=seed, **run.planner.overrides())
+    planner = CEMPlanner if run.planner.name == "cem" else MPPIPlanner
+    return planner(env, run.planner.preset, seed=seed, **run.planner.overrides())

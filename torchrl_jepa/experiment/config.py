@@ -65,10 +65,15 @@ class ModelConfig:
             check_range("predictor_hidden", width, 1)  # each width
 
 
+PLANNERS = ("mppi", "cem")
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
-    """``planner``: the MPPI preset and the fields that override it (None: the preset's)."""
+    """``planner``: which planner (``name``: ``"mppi"`` or ``"cem"``), the MPPI preset of its
+    sampling settings and the fields that override it (None: the preset's)."""
 
+    name: str = "mppi"
     preset: str | None = None  # None: the task's
     num_samples: int | None = None
     horizon: int | None = None
@@ -77,6 +82,8 @@ class PlannerConfig:
 
     def __post_init__(self):
         check_types(self)
+        if self.name not in PLANNERS:
+            raise ValueError(f"name must be one of {list(PLANNERS)}, got {self.name!r}")
         if self.preset is not None and self.preset not in PLANNER_PRESETS:
             raise ValueError(
                 f"preset must be one of {sorted(PLANNER_PRESETS)}, got {self.preset!r}"

@@ -79,12 +79,14 @@ class ValueDistanceLoss(WindowLoss):
     distance, such terms carry no gradient into ``V_θ`` (they only shift the diagnostics).
 
     **Latents.** ``V_θ(s_t, g_n)`` uses online latents for both arguments (with gradient, read
-    from ``td[latent]`` when present, else encoded from ``pixels``). ``V_θ̄(s_{t+1}, g_n)`` uses the
-    EMA target encoder (``target_encoder_params``, moved by :class:`torchrl.objectives.SoftUpdate`)
-    for both arguments, always encoded from ``pixels``. With ``target_encoder=False`` it uses the
-    online latents under a stop-gradient instead (``θ̄ = sg(θ)``): exactly what a target encoder
-    copied after every step gives (``HardUpdate`` with interval 1, the trainer's default), without
-    its second encoder pass. The distance module is a plain submodule
+    from the ``latent`` key when it is set and present, else encoded from ``pixels``).
+    ``V_θ̄(s_{t+1}, g_n)`` uses, by default (``target_encoder=False``), the online latents under
+    a stop-gradient (``θ̄ = sg(θ)``): exactly what a target encoder copied after every step gives
+    (``HardUpdate`` with interval 1, the trainer's), without its second encoder pass. With
+    ``target_encoder=True`` it uses an EMA target encoder (``target_encoder_params``, moved by
+    :class:`torchrl.objectives.SoftUpdate`) for both arguments, always encoded from ``pixels``
+    (on a toy grid a slow EMA, ``tau=0.005``, learned a worse distance than the stop-gradient:
+    ``examples/value_distance_grid.py --ema``). The distance module is a plain submodule
     (IQE's mixing weight ``raw_alpha`` is trained through ``V_θ``); the target side applies it with
     its current parameters under ``torch.no_grad()``. This is the paper's own definition of
     ``θ̄`` (a stop-gradient) for the distance; the EMA lag is kept for the encoder only, since a
@@ -112,9 +114,9 @@ class ValueDistanceLoss(WindowLoss):
         expectile: expectile τ in (0, 1). Defaults to 0.8.
         num_random_goals: random goals per batch (>= 0). Defaults to 16.
         use_last_state_goal: add each window's last frame as its own goal. Defaults to True.
-        target_encoder: keep EMA target encoder parameters for ``V_θ̄`` (default). ``False``:
-            ``V_θ̄`` reads the online latents under a stop-gradient; no target parameters, no
-            updater needed, one encoder pass fewer per step.
+        target_encoder: keep EMA target encoder parameters for ``V_θ̄`` (then move them with
+            ``SoftUpdate``). ``False`` (default): ``V_θ̄`` reads the online latents under a
+            stop-gradient; no target parameters, no updater needed, one encoder pass fewer.
         reduction: ``"mean"`` (default when None), ``"sum"`` or ``"none"``.
         generator: optional :class:`torch.Generator` for the random goal indices (also settable
             later as the ``generator`` attribute); None uses the global RNG of the latents' device.
@@ -128,7 +130,6 @@ class ValueDistanceLoss(WindowLoss):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl.objectives import SoftUpdate
         >>> from torchrl_jepa.models.encoders import StateEncoder
         >>> from torchrl_jepa.models.distances import EuclideanDistance
         >>> from torchrl_jepa.objectives.value_distance import ValueDistanceLoss
@@ -136,7 +137,6 @@ class ValueDistanceLoss(WindowLoss):
         >>> loss_fn = ValueDistanceLoss(
         ...     StateEncoder.small(), EuclideanDistance(), num_random_goals=4,
         ...     generator=torch.Generator().manual_seed(0))
-        >>> updater = SoftUpdate(loss_fn, tau=0.005)
         >>> optim = torch.optim.Adam(loss_fn.parameters(), lr=1e-3)
         >>> B, T1 = 2, 4
         >>> td = TensorDict({
@@ -149,7 +149,6 @@ class ValueDistanceLoss(WindowLoss):
         torch.Size([])
         >>> out["loss_value"].backward()
         >>> optim.step()
-        >>> updater.step()
         >>> loss_fn.set_keys(pixels="obs")  # read td["obs"] instead of td["pixels"]
     """
 
@@ -195,7 +194,7 @@ class ValueDistanceLoss(WindowLoss):
         expectile: float = PAPER_HYPERPARAMETERS["euclidean"]["expectile"],
         num_random_goals: int = 16,
         use_last_state_goal: bool = True,
-        target_encoder: bool = True,
+        target_encoder: bool = False,
         reduction: str | None = None,
         generator: torch.Generator | None = None,
     ) -> None:

@@ -1,4 +1,4 @@
-"""MPPI planning on a learned world model and closed-loop MPC evaluation."""
+"""MPPI (and CEM) planning on a learned world model and closed-loop MPC evaluation."""
 
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
 from torchrl_jepa.planners.mppi import (
@@ -6,6 +6,7 @@ from torchrl_jepa.planners.mppi import (
     PRESETS,
     WALL_WB,
     WALL_WS,
+    CEMPlanner,
     MPPIConfig,
     MPPIPlanner,
     get_config,
@@ -17,6 +18,7 @@ __all__ = [
     "PRESETS",
     "WALL_WB",
     "WALL_WS",
+    "CEMPlanner",
     "MPCResult",
     "MPPIConfig",
     "MPPIPlanner",

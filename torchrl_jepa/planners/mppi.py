@@ -56,6 +56,7 @@ from torchrl_jepa.envs.latent import (
 )
 
 __all__ = [
+    "CEMPlanner",
     "COST_MODES",
     "MAZE",
     "MPPIConfig",
@@ -442,10 +443,16 @@ class MPPIPlanner(MPCPlannerBase):
             info = {k: v[0] for k, v in info.items()}
         return (plan, info) if return_info else plan
 
+    def weights(self, costs: torch.Tensor) -> torch.Tensor:
+        """Sample weights ``[e, K]`` (rows sum to 1) of the costs ``[e, K]``: MPPI's softmax."""
+        return mppi_weights(costs, self.config.temperature, self.config.top_k)
+
     def _optimize(
         self, z: torch.Tensor, goal: torch.Tensor, mean: torch.Tensor, gen: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """MPPI iterations for one chunk of e problems: z [e, S], goal [e, D], mean [e, H, A]."""
+        """The iterations for one chunk of e problems: z [e, S], goal [e, D], mean [e, H, A]:
+        sample around the mean, weigh the samples by their cost (:meth:`weights`), refit the
+        mean and std to the weighted samples."""
         cfg, env = self.config, self.env
         e, horizon, a_dim = mean.shape
         k, n_iter = cfg.num_samples, cfg.iterations
@@ -478,7 +485,7 @@ class MPPIPlanner(MPCPlannerBase):
                 eps = actions - mean[:, None]
                 ctrl = (mean[:, None] * eps / std[:, None].pow(2).clamp_min(1e-12)).sum((-1, -2))
                 costs = costs + cfg.temperature * ctrl
-            w = mppi_weights(costs, cfg.temperature, cfg.top_k)  # [e, K]
+            w = self.weights(costs)  # [e, K]
             new_mean = torch.einsum("ek,ekha->eha", w, actions)
             var = torch.einsum("ek,ekha->eha", w, (actions - new_mean[:, None]).pow(2))
             mean = env.project_action(new_mean)
@@ -533,3 +540,40 @@ class MPPIPlanner(MPCPlannerBase):
         out.set(self.action_key, action)
         out.set(self.plan_key, plan)
         return out
+
+
+class CEMPlanner(MPPIPlanner):
+    """The cross-entropy method over a :class:`~torchrl_jepa.envs.latent.LatentGoalEnv`: each
+    iteration refits the Gaussian over action sequences to the ``num_elites`` lowest-cost
+    samples (equal weights), where MPPI softmax-weighs all of them.
+
+    Everything else is :class:`MPPIPlanner`'s: the config (``temperature``, ``top_k`` and
+    ``control_cost`` are unused), the sampling, warm start, chunking and the TorchRL policy API.
+    CEM is usually run with several iterations (``iterations=3`` or more).
+
+    Args:
+        env, config, seed, generator, action_key, plan_key, shift, **overrides: as
+            :class:`MPPIPlanner`.
+        num_elites: samples kept per iteration (default: 10 % of ``num_samples``, at least 1).
+    """
+
+    def __init__(self, env: LatentGoalEnv, config=None, *, num_elites: int | None = None, **kwargs):
+        super().__init__(env, config, **kwargs)
+        k = self.config.num_samples
+        num_elites = max(1, k // 10) if num_elites is None else num_elites
+        if (
+            isinstance(num_elites, bool)
+            or not isinstance(num_elites, int)
+            or not 1 <= num_elites <= k
+        ):
+            raise ValueError(
+                f"num_elites must be an int in [1, num_samples = {k}], got {num_elites!r}"
+            )
+        self.num_elites = num_elites
+
+    def weights(self, costs: torch.Tensor) -> torch.Tensor:
+        """``1 / num_elites`` on the ``num_elites`` lowest (non-NaN) costs of each row, else 0."""
+        c = torch.nan_to_num(costs.float(), nan=math.inf)
+        elites = c.topk(self.num_elites, dim=-1, largest=False).indices
+        w = torch.zeros_like(c).scatter_(-1, elites, 1.0 / self.num_elites)
+        return w
