@@ -36,3 +36,12 @@ def window(tiny_ws):
         batch_size=4, slice_len=17, generator=torch.Generator().manual_seed(0)
     )
     return rb.sample()
+
+
+@pytest.fixture
+def one_thread():
+    """Tiny tensors: on a shared 2-core machine a second intra-op thread only adds waits."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

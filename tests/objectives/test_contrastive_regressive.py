@@ -419,15 +419,6 @@ def _chain_windows(num_states: int, batch: int, frames: int, generator: torch.Ge
     )
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny tensors: on a shared 2-core machine a second intra-op thread only adds waits."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "name, kwargs",
