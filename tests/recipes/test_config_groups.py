@@ -130,3 +130,32 @@ def test_the_recipe_validates_before_touching_data(monkeypatch, tmp_path):
         with pytest.raises(ValueError, match=override.split("=")[0]):
             offline_vf_jepa.main(cfg)
     assert not (tmp_path / "run").exists()
+
+
+def test_planner_name_picks_mppi_or_cem():
+    from torchrl_jepa.experiment import load_config, make_models, make_planner
+    from torchrl_jepa.planners import CEMPlanner, MPPIPlanner
+
+    for name, cls in (("mppi", MPPIPlanner), ("cem", CEMPlanner)):
+        run = load_config(_compose("scale=smoke", f"planner.name={name}", "device=cpu"))
+        models = make_models(run)
+        planner = make_planner(run, models.predictor, models.planning_distance, seed=0)
+        assert type(planner) is cls
+    with pytest.raises(
+        ValueError, match=r"planner.name must be one of \['mppi', 'cem'\], got 'ilqr'"
+    ):
+        load_config(_compose("planner.name=ilqr"))
+
+
+def test_the_table_scale_gives_every_approach_the_same_updates():
+    """scale=table: E = 300 encoder updates and P = 3000 predictor updates for all ten."""
+    from torchrl_jepa.approaches import APPROACHES
+    from torchrl_jepa.experiment import load_config, make_models, make_trainer
+
+    for approach in APPROACHES:
+        run = load_config(_compose("scale=table", f"approach={approach}", "model.encoder=tiny",
+                                   "model.latent_dim=16", "device=cpu"))  # fmt: skip
+        trainer = make_trainer(run, make_models(run))
+        assert trainer.updates == {"encoder": 300, "predictor": 3000}, approach
+    with pytest.raises(ValueError, match="predictor_steps must be >= train.steps"):
+        load_config(_compose("approach=pred_VCReg", "train.predictor_steps=100"))

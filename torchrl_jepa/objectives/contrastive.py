@@ -25,6 +25,9 @@ SIMILARITIES = ("neg_sq_dist", "cosine")
 class ContrastiveLoss(WindowLoss):
     r"""InfoNCE on successive states: ``s_{t+1}`` is the positive of ``s_t``, the batch gives negatives.
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     For a window batch ``[B, T+1]`` with latents ``z = E(s)`` every state ``s_{b,t}`` with ``t < T``
     is an anchor ``a``; its positive is its successor ``p = s_{b,t+1}`` in the same window, and its
     candidates ``C(a)`` are all ``B * (T+1)`` frames of the batch minus

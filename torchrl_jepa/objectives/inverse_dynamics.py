@@ -30,6 +30,9 @@ WALL_IDM_COEFF = 1.072
 class InverseDynamicsLoss(WindowLoss):
     r"""``coeff * mean_t ||h([z_t, z_{t+1}]) - a_t / action_scale||^2`` on ``[B, T+1]`` windows.
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     ``h`` is an MLP ``2D -> hidden -> A`` (PLDM's Wall head: 1024 -> 512 -> 2); the latents are
     the online ones (``latent`` if the window carries it, else encoded from ``pixels``), so the
     gradient reaches the encoder. ``action[:, t]`` leads from frame ``t`` to ``t+1``; the last

@@ -23,6 +23,9 @@ __all__ = ["LatentMapLoss"]
 class LatentMapLoss(WindowLoss):
     """Regress ``h(E_1(s))`` onto ``E_2(s)`` with both encoders frozen (only ``h`` learns).
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     Args:
         source_encoder: E_1, the prediction-space encoder (its latents may come precomputed
             under ``latent``).

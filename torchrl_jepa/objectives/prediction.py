@@ -58,6 +58,9 @@ class _eval_mode:
 class JEPAPredictionLoss(WindowLoss):
     r"""Multi-step latent prediction loss L_pred of a JEPA world model.
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     .. math::
 
         \mathcal{L}_\text{pred} = \frac{1}{B\,T\,D} \sum_{b,t,d}

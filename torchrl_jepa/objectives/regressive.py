@@ -33,6 +33,9 @@ def safe_norm(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
 class RegressiveLoss(WindowLoss):
     r"""Regress the one-step latent distance to a target: ``(||E(s_t) - E(s_{t+1})|| - d)^2``.
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     For a window batch ``[B, T+1]`` with latents ``z = E(s)``, the per-pair loss is
 
     .. math::

@@ -44,6 +44,9 @@ def _at_least_float32(z: Tensor) -> Tensor:
 class ValueDistanceLoss(WindowLoss):
     r"""IQL value loss :math:`\mathcal{L}_\text{VF}` of the paper (eq. 1) on ``[B, T+1]`` windows.
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     The value is :math:`V_\theta(s, g) = -d(\mathcal{E}_\theta(s), \mathcal{E}_\theta(g))`, always
     with the argument order ``V(state, goal)`` (``d(x=state, y=goal)``). For each window
     :math:`s_0..s_T` and each goal :math:`g_n`:

@@ -110,6 +110,9 @@ def _check_coeff(name: str, value: float) -> float:
 class VCRegLoss(WindowLoss):
     r"""Variance-covariance regularisation (VCReg) of the encoder's latents.
 
+    Windows are ``[B, T+1]`` TensorDicts; a TorchRL ``SliceSampler`` batch is flat: sample with
+    ``SliceSampler(..., output_layout="batch_time")`` or ``batch.reshape(-1, slice_len)``.
+
     .. math::
 
         \mathcal{L}_\text{std} = \lambda_\text{std}\,\frac1D \sum_d
