@@ -593,3 +593,26 @@ def test_a_plain_function_is_a_fixed_encoder():
         TypeError, match="encoder must be an nn.Module or a function of the frames, got str"
     ):
         JEPAPredictionLoss("encoder", toy_predictor())
+
+
+def test_a_flat_slice_sampler_batch_is_refused_with_the_reshape():
+    """A stock SliceSampler batch ([B * T], output_layout="flat") names the one-line fix."""
+    from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+
+    window = toy_window(batch=4, frames=6)
+    data = window.reshape(-1)
+    data["episode"] = data["episode"].clone()
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(24), sampler=SliceSampler(slice_len=6, traj_key="episode"),
+        batch_size=12,
+    )  # fmt: skip
+    buffer.extend(data)
+    flat = buffer.sample()
+    assert flat.batch_dims == 1
+    loss = make_loss("detach")
+    with pytest.raises(
+        ValueError, match=r"flat SliceSampler batch: reshape it with batch.reshape\(-1, slice_len\)"
+    ):
+        loss(flat)
+    out = loss(flat.reshape(-1, 6))  # the fix
+    assert torch.isfinite(out["loss_pred"])
