@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+import scipy.integrate
 import scipy.special
 import scipy.stats
 import torch
@@ -35,8 +36,8 @@ def _clipped_normal_moments(mean, std, lo, hi):
     x = np.linspace(lo, hi, 200001)
     pdf = scipy.stats.norm.pdf(x, mean, std)
     p_lo, p_hi = scipy.stats.norm.cdf(lo, mean, std), scipy.stats.norm.sf(hi, mean, std)
-    m1 = np.trapezoid(x * pdf, x) + lo * p_lo + hi * p_hi
-    m2 = np.trapezoid(x**2 * pdf, x) + lo**2 * p_lo + hi**2 * p_hi
+    m1 = scipy.integrate.trapezoid(x * pdf, x) + lo * p_lo + hi * p_hi
+    m2 = scipy.integrate.trapezoid(x**2 * pdf, x) + lo**2 * p_lo + hi**2 * p_hi
     return m1, math.sqrt(m2 - m1**2), p_lo, p_hi
 
 
