@@ -138,9 +138,11 @@ def run_metrics(
             "num_trajectories": run.data.num_trajectories,
             "encoder": run.model.encoder,
             "train_steps": trainer.total_steps,
+            "updates": trainer.updates,  # encoder and predictor updates (Table 2 holds them equal)
             "batch_size": run.train.batch_size,
             "planner": f"K={p.num_samples} H={p.horizon} I={p.iterations}"
-            f" replan every {run.eval.replan_every}",
+            f" replan every {run.eval.replan_every}"
+            + (f" ({run.planner.name.upper()})" if run.planner.name != "mppi" else ""),
         },
         "seconds": seconds,
         "config": config,
