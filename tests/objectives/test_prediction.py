@@ -476,15 +476,6 @@ class LinearToySystem:
         return td, states
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny models run faster on one thread (less sync overhead) and leave a core to others."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def train_toy(target, vcreg, steps, weight_decay, seed=0):
     torch.manual_seed(seed)
     system = LinearToySystem(seed=seed)

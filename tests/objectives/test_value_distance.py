@@ -596,15 +596,6 @@ def test_bad_inputs() -> None:
 # ----------------------------------------------------------------------------- learning
 
 
-@pytest.fixture
-def single_thread():
-    """Tiny tensors: intra-op threads only add overhead (about 10x on a loaded 2-core box)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _grid_graph(size: int = 7, wall_col: int = 3, gap_row: int = 3) -> torch.Tensor:
     """Neighbour table [n, 5] (stay, down, up, right, left) of a grid with a one-gap wall."""
     free = [(r, c) for r in range(size) for c in range(size) if c != wall_col or r == gap_row]
@@ -682,7 +673,7 @@ def _fit_spearman(table, make_loss, *, steps, batch, lr, ema_tau, seed=0, frames
 
 
 @pytest.mark.slow
-@pytest.mark.usefixtures("single_thread")
+@pytest.mark.usefixtures("one_thread")
 def test_learns_grid_shortest_paths_euclidean() -> None:
     table = _grid_graph()
     n = table.shape[0]
@@ -705,7 +696,7 @@ def test_learns_grid_shortest_paths_euclidean() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.usefixtures("single_thread")
+@pytest.mark.usefixtures("one_thread")
 def test_iqe_fits_directed_cycle_better_than_euclidean() -> None:
     """On a one-way cycle d(i, j) = (j - i) mod n is asymmetric; any symmetric d has Spearman 0."""
     table = _cycle_graph(12)

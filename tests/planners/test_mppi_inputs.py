@@ -149,6 +149,7 @@ def test_a_predictor_of_the_wrong_output_size_is_named():
     env = LatentGoalEnv(WrongSize(), EuclideanDistance(), D, action_bound=1.8)
     planner = MPPIPlanner(env, seed=0, num_samples=8, horizon=4)
     with pytest.raises(
-        ValueError, match=r"the predictor WrongSize\(state \[.*\]\) must return the state's shape"
+        ValueError,
+        match=r"the predictor WrongSize\(state \[1, 8\], action\) must return the state.s shape \[1, 8\].*got \[1, 7\]",
     ):
         planner.plan(torch.randn(2, D), torch.randn(2, D))

@@ -263,14 +263,17 @@ class LatentGoalEnv(ModelBasedEnvBase):
         dtype = self._predictor_dtype
         if dtype is not None:
             state, action = state.to(dtype), action.to(dtype)  # no-ops when already cast
-        out = self.planning_predictor(state, action)
+        return self.planning_predictor(state, action).float()
+
+    def _check_prediction(self, state: torch.Tensor, out: torch.Tensor) -> None:
+        """Name the predictor when its output is not a state (checked once per call, off the
+        per-step path)."""
         if out.shape != state.shape:
             raise ValueError(
-                f"the predictor {type(self.predictor).__name__}(state {_shape(state)}, action"
-                f" {_shape(action)}) must return the state's shape {_shape(state)}"
-                f" (latent_dim {self.latent_dim} + proprio_dim {self.proprio_dim}), got {_shape(out)}"
+                f"the predictor {type(self.predictor).__name__}(state {_shape(state)}, action)"
+                f" must return the state's shape {_shape(state)} (latent_dim {self.latent_dim}"
+                f" + proprio_dim {self.proprio_dim}), got {_shape(out)}"
             )
-        return out.float()
 
     def project_action(self, action: torch.Tensor) -> torch.Tensor:
         """Project ``action [..., A]`` onto the env's action set (norm ball or box)."""
@@ -333,6 +336,7 @@ class LatentGoalEnv(ModelBasedEnvBase):
         action = tensordict.get("action")
         self._check_last("action", action, self.action_dim)
         nxt = self._predict(state, self.project_action(action))
+        self._check_prediction(state, nxt)
         z = nxt[..., : self.latent_dim]
         reward = -self.distance(z, goal).float().unsqueeze(-1)
         flag = torch.zeros((*tensordict.batch_size, 1), dtype=torch.bool, device=self.device)
@@ -412,6 +416,8 @@ class LatentGoalEnv(ModelBasedEnvBase):
         # fast distances: per step, on the freshly predicted (cache-hot) latents, written into a
         # time-major buffer; other distances: once per block of steps (few large calls)
         costs_t = torch.empty(horizon, n, dtype=torch.float32, device=z0.device)
+        if n and horizon:  # one row, one step: the predictor returns states (named if not)
+            self._check_prediction(z0[:1], self._predict(z0[:1], actions[:1, 0]))
         for s in range(0, n, chunk):
             z = z0[s : s + chunk]
             rows = z.shape[0]
