@@ -12,6 +12,7 @@ from pathlib import Path
 from torchrl_jepa.data.dataset import (
     DatasetError,
     OfflineDataset,
+    check_replaceable,
     check_writable,
     load_dataset,
     remove_stale_writes,
@@ -44,7 +45,8 @@ def generate_dataset(
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
-    check_writable(out)  # before minutes of generation
+    check_replaceable(out)  # before minutes of generation
+    check_writable(out, task.dataset_bytes(num_trajectories, length or task.data_length))
     removed = remove_stale_writes(out)
     start = time.perf_counter()
     data, meta = task.generate(num_trajectories, seed, length, progress=progress, workers=workers)

@@ -26,7 +26,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
-from torchrl_jepa.data.dataset import DatasetError
+from torchrl_jepa.data.dataset import DatasetError, DatasetSettingsError
 from torchrl_jepa.envs import maze, wall
 from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import wall_value_quality
@@ -147,9 +147,26 @@ class Task:
         """Task-specific summary lines of a generated dataset's ``meta`` (the CLI prints them)."""
         return ""
 
-    def check_meta(self, meta: dict[str, Any], path: str | os.PathLike) -> None:
-        """Raise :class:`~torchrl_jepa.data.DatasetError` if a dataset's ``meta`` was not
-        generated for this task."""
+    def dataset_bytes(self, num_trajectories: int, length: int) -> int:
+        """About the bytes a generated dataset takes on disk (checked against free space before
+        generating): ``uint8`` pixels plus a few float fields per frame."""
+        return num_trajectories * (length + 1) * (self.in_channels * 64 * 64 + 64)
+
+    def check_meta(
+        self,
+        meta: dict[str, Any],
+        path: str | os.PathLike,
+        num_trajectories: int | None = None,
+        length: int | None = None,
+        seed: int | None = None,
+    ) -> None:
+        """Check that a dataset's ``meta`` was generated for this task and, for each setting
+        given, with it.
+
+        Raises:
+            DatasetError: another task or layout mode.
+            DatasetSettingsError: the task's, with other settings (the message names each).
+        """
         found = (meta.get("preset"), meta.get("layout_mode", ""))
         want = (self.name, self.mode)
         if found != want:
@@ -158,6 +175,16 @@ class Task:
                 f" but the run asks for {want[0]!r} with {want[1] or None!r}; delete it or point"
                 " data.root elsewhere to regenerate"
             )
+        frames = meta.get("frames_per_trajectory")
+        held = {
+            "num_trajectories": meta.get("num_trajectories"),
+            "length": None if frames is None else int(frames) - 1,
+            "seed": meta.get("seed"),
+        }
+        asked = {"num_trajectories": num_trajectories, "length": length, "seed": seed}
+        differing = [f"{k} {held[k]} (want {v})" for k, v in asked.items() if v is not None and held[k] != v]
+        if differing:
+            raise DatasetSettingsError(path, differing)
 
     # ---- evaluation
     def evaluation_problems(self, episodes: int, seed: int) -> Problems:

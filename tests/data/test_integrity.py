@@ -191,7 +191,7 @@ def test_an_unwritable_destination_fails_before_generating(tmp_path, monkeypatch
 
 def test_overwriting_leaves_nothing_behind_and_a_failed_swap_keeps_the_old(tmp_path, monkeypatch):
     target = tmp_path / "d"
-    target.write_text("a regular file")
+    generate_dataset("ws", target, num_trajectories=2, seed=3, progress=False)
     generate_dataset("ws", target, num_trajectories=2, seed=0, overwrite=True, progress=False)
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
 

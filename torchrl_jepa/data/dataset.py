@@ -16,6 +16,7 @@ against ``meta.json``; ``verify="full"`` hashes every byte.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -62,6 +63,15 @@ def trajectory_fields(n: int, frames: int) -> dict:
 
 class DatasetError(ValueError):
     """A dataset directory is missing, incomplete, corrupt or of another format or task."""
+
+
+class DatasetSettingsError(DatasetError):
+    """A dataset of the right task generated with other settings (trajectory count, length,
+    seed) than asked for; ``differing``: ``"seed 5 (want 0)"`` per setting."""
+
+    def __init__(self, path: str | os.PathLike, differing: list[str]):
+        super().__init__(f"dataset {path} was generated with other settings: {', '.join(differing)}")
+        self.differing = differing
 
 
 class DatasetFormatError(DatasetError):
@@ -190,8 +200,9 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-def check_writable(path: str | os.PathLike) -> None:
-    """Raise ``PermissionError`` naming ``path`` if a dataset cannot be written there (checked
+def check_writable(path: str | os.PathLike, need_bytes: int = 0) -> None:
+    """Raise ``PermissionError`` naming ``path`` if a dataset cannot be written there, and
+    ``OSError`` (``ENOSPC``) if its file system has less than ``need_bytes`` free (checked
     before generating, which can take minutes)."""
     path = Path(path)
     parent = path.parent
@@ -209,6 +220,53 @@ def check_writable(path: str | os.PathLike) -> None:
         raise PermissionError(
             f"cannot write a dataset to {path}: {parent} is not writable ({err.strerror or err})"
         ) from None
+    check_free_space(parent, need_bytes, f"the dataset {path}")
+
+
+def check_free_space(folder: str | os.PathLike, need_bytes: int, what: str) -> None:
+    """Raise ``OSError`` (``ENOSPC``) naming ``what`` if ``folder``'s file system has less
+    than ``need_bytes`` (plus 5 % and 1 MiB of headroom) free."""
+    free = shutil.disk_usage(folder).free
+    if need_bytes and free < 1.05 * need_bytes + 2**20:
+        raise OSError(
+            errno.ENOSPC,
+            f"not enough free space for {what}: it needs about {need_bytes / 2**20:.1f} MiB,"
+            f" {free / 2**20:.1f} MiB are free on the file system of {folder}; free some space"
+            " or write elsewhere",
+        )
+
+
+def dataset_bytes(data: TensorDict) -> int:
+    """Bytes the arrays of ``data`` take on disk."""
+    return sum(t.numel() * t.element_size() for t in data.values(True, True))
+
+
+def check_replaceable(path: str | os.PathLike) -> None:
+    """Raise ``FileExistsError`` unless ``path`` is missing, an empty folder or a dataset this
+    library wrote (a folder holding only ``meta.json`` and ``data/``): ``overwrite`` never
+    deletes anything else."""
+    path = Path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise FileExistsError(
+            f"refusing to overwrite {path}: it is a file, not a dataset folder (remove it"
+            " yourself if it should go, or write the dataset elsewhere)"
+        )
+    entries = sorted(p.name + ("/" if p.is_dir() else "") for p in path.iterdir())
+    ours = {META_FILE, f"{DATA_DIR}/"}
+    listing = ", ".join(entries[:8]) + (f" and {len(entries) - 8} more" if len(entries) > 8 else "")
+    if entries and META_FILE not in entries:
+        raise FileExistsError(
+            f"refusing to overwrite {path}: it is not a dataset written by torchrl_jepa (no"
+            f" {META_FILE}); it holds {listing}. Write the dataset elsewhere"
+        )
+    foreign = [e for e in entries if e not in ours]
+    if foreign:
+        raise FileExistsError(
+            f"refusing to overwrite the dataset {path}: it also holds files that are not the"
+            f" dataset's: {', '.join(foreign)}. Move them out first"
+        )
 
 
 def save_dataset(
@@ -218,15 +276,19 @@ def save_dataset(
     integrity record of every array; removes leftovers of earlier interrupted writes (warns).
 
     Raises:
-        FileExistsError: ``path`` exists and ``overwrite`` is False.
+        FileExistsError: ``path`` exists and ``overwrite`` is False, or ``overwrite`` would
+            delete something that is not a dataset (:func:`check_replaceable`).
         PermissionError: ``path``'s folder is not writable.
+        OSError: ``ENOSPC``: too little free space (checked first), or a write failed (the
+            message names the dataset; nothing half-written is left).
     """
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(
             f"dataset directory {path} already exists (pass overwrite=True to replace it)"
         )
-    check_writable(path)
+    check_replaceable(path)
+    check_writable(path, dataset_bytes(data))
     removed = remove_stale_writes(path)
     if removed:
         names = ", ".join(p.name for p in removed)
@@ -254,6 +316,8 @@ def save_dataset(
             _remove(old)
         else:
             os.replace(tmp, path)
+    except OSError as err:
+        raise OSError(err.errno, f"cannot write the dataset {path}: {err.strerror or err}") from None
     finally:
         _remove(tmp)
     return path

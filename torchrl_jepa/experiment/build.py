@@ -14,7 +14,9 @@ from torch import nn
 from torchrl_jepa.data import (
     FORMAT_VERSION,
     DatasetFormatError,
+    DatasetSettingsError,
     OfflineDataset,
+    check_replaceable,
     check_writable,
     load_dataset,
     save_dataset,
@@ -33,27 +35,36 @@ def dataset_path(run: RunConfig) -> Path:
 
 
 def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
-    """Load the task's dataset, generating and caching it first if it is missing or written by
-    an older version of the library (an older format); a corrupt cache, or one of another task
-    or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`)."""
+    """Load the task's dataset, generating and caching it first if it is missing, written by an
+    older version of the library (an older format) or generated with other settings than the
+    run's (trajectory count, length, seed: it says which); a corrupt cache, or one of another
+    task or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`)."""
     task, d, path = run.task, run.data, dataset_path(run)
+    settings = {"num_trajectories": d.num_trajectories, "length": d.length, "seed": d.seed}
 
-    def generate(overwrite: bool) -> None:
-        check_writable(path)  # before minutes of generation
+    def generate(overwrite: bool) -> OfflineDataset:
+        if overwrite:
+            check_replaceable(path)
+        check_writable(path, task.dataset_bytes(d.num_trajectories, d.length))  # before minutes
         data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
         save_dataset(data, meta, path, overwrite=overwrite)
+        return load_dataset(path)
 
     if not path.exists():
-        generate(overwrite=False)
+        return generate(overwrite=False)
     try:
         dataset = load_dataset(path)
     except DatasetFormatError as err:
         if not (isinstance(err.version, int) and err.version < FORMAT_VERSION):
             raise
         print(f"regenerating {path}: written in format {err.version}, read {FORMAT_VERSION}")
-        generate(overwrite=True)
-        dataset = load_dataset(path)
-    task.check_meta(dataset.meta, path)
+        dataset = generate(overwrite=True)
+    try:
+        task.check_meta(dataset.meta, path, **settings)
+    except DatasetSettingsError as err:  # the cache's name stands for the run's settings
+        print(f"regenerating {path}: it holds {', '.join(err.differing)}")
+        dataset = generate(overwrite=True)
+        task.check_meta(dataset.meta, path, **settings)
     return dataset
 
 
