@@ -9,7 +9,9 @@ Pipeline: config -> task -> data (generated and cached if missing) -> models -> 
 or joint, per the approach) -> closed-loop MPC evaluation -> value quality, latent probes ->
 plots and ``metrics.json``. Re-running the same command resumes from the last checkpoint of its
 run directory (``resume=true``), also after ``kill -9``; a finished run is reported, not redone
-(``force=true`` redoes it). The building blocks live in :mod:`torchrl_jepa.experiment`.
+(``force=true`` redoes it). One process writes a run directory at a time, and a refused run
+(another configuration, a bad setting, a busy directory) prints why, changes nothing there, and
+exits with code 2. The building blocks live in :mod:`torchrl_jepa.experiment`.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from torchrl_jepa.experiment import (
     Stopwatch,
     TrainingLoop,
     curve_point,
+    expected_errors_exit,
     latent_probe,
     load_config,
     make_dataset,
@@ -46,14 +49,24 @@ register_config_resolvers()  # ${task_attr:...} in the yaml reads the task's def
 
 
 @hydra.main(config_path="config", config_name="offline_vf_jepa", version_base="1.3")
+@expected_errors_exit
 def main(cfg: DictConfig) -> dict:
+    return train_and_evaluate(cfg)
+
+
+def train_and_evaluate(cfg: DictConfig) -> dict:
+    """The recipe on a composed config: returns the run's metrics."""
     # ---- config: every group validated before any work
     run = load_config(cfg)
+    config = stored_config(cfg, run)
+    with RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config) as run_dir:
+        return _run(cfg, run, config, run_dir)
+
+
+def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
     task, seconds = run.task, Stopwatch()
     torch.set_num_threads(run.train.threads)
     configure_device(run.device)
-    config = stored_config(cfg, run)
-    run_dir = RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config)
     if (finished := run_dir.finished_metrics()) is not None:
         print(f"finished run found (force=true to redo it)\n{summary(finished, run_dir.path)}")
         return finished

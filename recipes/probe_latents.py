@@ -2,7 +2,7 @@
 
     python recipes/probe_latents.py outputs/wb/pred_VCReg/cpu-seed0 outputs/wb/VF_quasi/cpu-seed0
 
-For each run directory: the recipe's config with the run's overrides (``hydra/overrides.yaml``)
+For each run directory: the run's own settings (``config.full.json``)
 and the run's last checkpoint are loaded, and
 the held-out R² of ridge probes from the latents of ``eval.probe_frames`` training frames to the
 agent position and (Wall) the layout is printed, as the recipe stores it under ``latent_probe``

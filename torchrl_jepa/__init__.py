@@ -21,6 +21,7 @@ from torchrl_jepa.models import (
 )
 from torchrl_jepa.objectives import (
     ContrastiveLoss,
+    InverseDynamicsLoss,
     JEPAPredictionLoss,
     LatentMapLoss,
     RegressiveLoss,
@@ -39,6 +40,7 @@ __all__ = [
     "ContrastiveLoss",
     "DatasetError",
     "EuclideanDistance",
+    "InverseDynamicsLoss",
     "JEPAPredictionLoss",
     "LatentGoalEnv",
     "LatentMapLoss",

@@ -182,7 +182,9 @@ class Task:
             "seed": meta.get("seed"),
         }
         asked = {"num_trajectories": num_trajectories, "length": length, "seed": seed}
-        differing = [f"{k} {held[k]} (want {v})" for k, v in asked.items() if v is not None and held[k] != v]
+        differing = [
+            f"{k} {held[k]} (want {v})" for k, v in asked.items() if v is not None and held[k] != v
+        ]
         if differing:
             raise DatasetSettingsError(path, differing)
 

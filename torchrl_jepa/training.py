@@ -611,6 +611,7 @@ class WorldModelTrainer:
             "planning_encoder": _state(self.planning_encoder),
             "latent_map": _state(self.latent_map),
             "losses": [p.losses.state_dict() for p in self.phases],
+            "phase_steps": [p.steps for p in self.phases],
             "phase_index": self.phase_index,
             "step_in_phase": self.step_in_phase,
             "optimizer": None if self.done else self.optimizer.state_dict(),
@@ -623,10 +624,27 @@ class WorldModelTrainer:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Resume from :meth:`state_dict`.
+
+        Raises:
+            ValueError: the state is of another approach or other phase lengths (it would
+                resume at a wrong step, or as finished); RuntimeError: of other model shapes.
+        """
         if state["approach"] != self.approach.name:
             raise ValueError(
                 f"checkpoint is for approach {state['approach']!r}, not {self.approach.name!r}"
             )
+        saved = state.get("config", {})
+        differing = [
+            f"train.{k} {saved[k]} (this run: {getattr(self.config, k)})"
+            for k in ("steps", "predictor_steps")
+            if k in saved and saved[k] != getattr(self.config, k)
+        ]
+        phases = [p.steps for p in self.phases]
+        if not differing and state.get("phase_steps", phases) != phases:
+            differing = [f"phase lengths {state['phase_steps']} (this run: {phases})"]
+        if differing:
+            raise ValueError(f"the checkpoint was written with {', '.join(differing)}")
         self.encoder.load_state_dict(state["encoder"])
         self.predictor.load_state_dict(state["predictor"])
         if self.distance is not None and state["distance"] is not None:

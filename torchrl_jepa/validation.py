@@ -59,6 +59,8 @@ def check_types(config: Any) -> None:
         value, hint = getattr(config, field.name), hints[field.name]
         if not _accepts(value, hint):
             raise ValueError(f"{field.name} must be {_describe(hint)}, got {value!r}")
+        if isinstance(value, float) and math.isinf(value):  # no setting is infinite
+            raise ValueError(f"{field.name} must be finite, got {value!r}")
 
 
 def check_range(

@@ -6,6 +6,7 @@ defaults:
   - approach: VF_quasi
   - scale: default
   - logger: wandb
+  - override hydra/job_logging: stdout  # no log file: the run directory holds the run's files only
 
 seed: 0
 device: auto  # auto (CUDA when available, else CPU) | cpu | cuda | cuda:N; data and MuJoCo stay on the CPU
@@ -99,4 +100,6 @@ hydra:
     dir: ${run_dir}
   job:
     chdir: false
-  output_subdir: hydra
+  # hydra writes nothing into the run directory: a refused run leaves it as it was, and the
+  # run's settings are its config.full.json (written once the directory accepts the run)
+  output_subdir: null

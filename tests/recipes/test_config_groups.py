@@ -128,7 +128,7 @@ def test_the_recipe_validates_before_touching_data(monkeypatch, tmp_path):
     for override in ("planner.num_samples=0", "eval.chunk=0", "train.threads=0", "eval.seed=x"):
         cfg = _compose("scale=smoke", "logger=none", f"run_dir={tmp_path / 'run'}", override)
         with pytest.raises(ValueError, match=override.split("=")[0]):
-            offline_vf_jepa.main(cfg)
+            offline_vf_jepa.train_and_evaluate(cfg)
     assert not (tmp_path / "run").exists()
 
 

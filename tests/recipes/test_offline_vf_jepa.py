@@ -29,7 +29,7 @@ def _compose(*overrides):
 def _run_in_process(overrides):
     import offline_vf_jepa
 
-    return offline_vf_jepa.main(_compose(*overrides))
+    return offline_vf_jepa.train_and_evaluate(_compose(*overrides))
 
 
 @pytest.fixture(scope="module")

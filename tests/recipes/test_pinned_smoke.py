@@ -39,7 +39,9 @@ def test_smoke_run_numbers_are_pinned(approach, tmp_path):
         "eval.plots=false",
     ]
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        offline_vf_jepa.main(compose(config_name="offline_vf_jepa", overrides=overrides))
+        offline_vf_jepa.train_and_evaluate(
+            compose(config_name="offline_vf_jepa", overrides=overrides)
+        )
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     success, final, spearman, loss, probe = PINNED[approach]
     assert m["mpc"]["success_rate"] == success

@@ -63,7 +63,7 @@ def test_changed_evaluation_settings_re_evaluate_and_keep_the_earlier_numbers(tm
     again = RunDir(tmp_path / "run", config=_changed(planner__num_samples=50))
     assert again.finished_metrics() is None, "the run is evaluated again"
     assert "re-evaluating" in capsys.readouterr().out
-    earlier = json.loads(again.previous_metrics_path.read_text())
+    (earlier,) = json.loads(again.previous_metrics_path.read_text())
     assert earlier["mpc"]["success_rate"] == 0.5
     assert json.loads(again.config_path.read_text())["planner.num_samples"] == 50
 

@@ -70,7 +70,9 @@ class DatasetSettingsError(DatasetError):
     seed) than asked for; ``differing``: ``"seed 5 (want 0)"`` per setting."""
 
     def __init__(self, path: str | os.PathLike, differing: list[str]):
-        super().__init__(f"dataset {path} was generated with other settings: {', '.join(differing)}")
+        super().__init__(
+            f"dataset {path} was generated with other settings: {', '.join(differing)}"
+        )
         self.differing = differing
 
 
@@ -317,7 +319,9 @@ def save_dataset(
         else:
             os.replace(tmp, path)
     except OSError as err:
-        raise OSError(err.errno, f"cannot write the dataset {path}: {err.strerror or err}") from None
+        raise OSError(
+            err.errno, f"cannot write the dataset {path}: {err.strerror or err}"
+        ) from None
     finally:
         _remove(tmp)
     return path

@@ -11,7 +11,9 @@ from torchrl_jepa.experiment.build import (
     make_sampler,
     make_trainer,
 )
+from torchrl_jepa.experiment.cli import EXPECTED_ERRORS, expected_errors_exit
 from torchrl_jepa.experiment.config import (
+    ConfigError,
     DataConfig,
     EvalConfig,
     ModelConfig,
@@ -32,6 +34,7 @@ from torchrl_jepa.experiment.report import (
 from torchrl_jepa.experiment.run import (
     CheckpointError,
     RunDir,
+    RunDirBusy,
     RunDirConflict,
     Stopwatch,
     TrainingLoop,
@@ -39,6 +42,8 @@ from torchrl_jepa.experiment.run import (
 )
 
 __all__ = [
+    "EXPECTED_ERRORS",
+    "ConfigError",
     "DataConfig",
     "EvalConfig",
     "ModelConfig",
@@ -47,11 +52,13 @@ __all__ = [
     "RunConfig",
     "CheckpointError",
     "RunDir",
+    "RunDirBusy",
     "RunDirConflict",
     "Stopwatch",
     "TrainingLoop",
     "curve_point",
     "dataset_path",
+    "expected_errors_exit",
     "latent_probe",
     "load_config",
     "stored_config",

@@ -9,6 +9,7 @@ Each yaml group of ``recipes/config/offline_vf_jepa.yaml`` maps 1:1 onto one dat
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass
 from typing import Any
 
@@ -139,20 +140,54 @@ class RunConfig:
     device: torch.device = dataclasses.field(default_factory=lambda: torch.device("cpu"))
 
 
+# the recipe config's top-level keys: its groups, and the run's switches
+GROUPS = ("task", "approach", "data", "model", "train", "planner", "eval", "logger")
+TOP_LEVEL_KEYS = (*GROUPS, "seed", "device", "resume", "force", "run_dir", "scale_name")
+LOGGER_KEYS = ("backend", "mode", "project")
+LOGGER_BACKENDS = ("wandb", "csv", "none")
+
+
+def _unknown(where: str, unknown: list[str], valid: list[str]) -> ValueError:
+    """``train has no key 'stpes' (did you mean 'steps'?); valid: [...]``."""
+    hints = [difflib.get_close_matches(k, valid, n=1) for k in unknown]
+    named = ", ".join(
+        f"{k!r}" + (f" (did you mean {h[0]!r}?)" if h else "")
+        for k, h in zip(unknown, hints, strict=True)
+    )
+    return ValueError(f"{where} {named}; valid: {sorted(valid)}")
+
+
 def _group(name: str, cls: type, values: dict[str, Any]):
     """``cls(**values)``, with errors naming the full key ``name.field``."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - known)
+    known = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(values) - set(known))
     if unknown:
-        raise ValueError(f"{name} has no key(s) {unknown}; valid: {sorted(known)}")
+        raise _unknown(f"{name} has no key", unknown, known)
     try:
         return cls(**values)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name}.{err}") from None
 
 
+class ConfigError(ValueError):
+    """A recipe setting is unknown or invalid (the message names the full key)."""
+
+
 def load_config(cfg: Any) -> RunConfig:
-    """Build and validate every group of a recipe config (a DictConfig or a plain dict)."""
+    """Build and validate every group of a recipe config (a DictConfig or a plain dict).
+
+    Raises:
+        ConfigError: a key is unknown (naming the nearest valid one) or a value invalid.
+    """
+    try:
+        return _load_config(cfg)
+    except ConfigError:
+        raise
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
+def _load_config(cfg: Any) -> RunConfig:
     from omegaconf import DictConfig, OmegaConf
 
     try:  # first: the other groups' ${task_attr:...} interpolations read the task
@@ -161,6 +196,7 @@ def load_config(cfg: Any) -> RunConfig:
         field = str(err).split(" ", 1)[0]
         raise ValueError(f"task.{err}" if field in cfg["task"] else f"task: {err}") from None
     raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    _check_run_keys(raw)
     device = resolve_device(raw.get("device", "auto"))
     for group in ("train", "planner"):  # bf16: auto -> what is fast on the device
         if "bf16" in raw[group]:
@@ -184,6 +220,16 @@ def load_config(cfg: Any) -> RunConfig:
         raise ValueError(
             f"train.predictor_steps must be >= train.steps ({train.steps}) for the joint approach"
             f" {approach.name} (its joint steps update the predictor too), got {train.predictor_steps}"
+        )
+    batch_losses = sorted({"vcreg", "contrastive"} & set(approach.encoder_losses))
+    if (
+        batch_losses
+        and train.batch_size < 2
+        and (train.vcreg_over == "batch" or "contrastive" in batch_losses)
+    ):
+        raise ValueError(
+            f"train.batch_size must be >= 2 for {approach.name} (its {' and '.join(batch_losses)}"
+            f" loss takes statistics over the windows of a batch), got {train.batch_size}"
         )
     if not 2 <= train.slice_len <= data.length + 1:
         raise ValueError(
@@ -212,6 +258,27 @@ def stored_config(cfg: Any, run: RunConfig | None = None) -> dict[str, Any]:
     for group in ("train", "planner"):
         config[group] = {**config[group], "bf16": getattr(run, group).bf16}
     return config
+
+
+def _check_run_keys(raw: dict[str, Any]) -> None:
+    """Top-level keys, the switches, ``run_dir`` and the ``logger`` group (the rest have
+    dataclasses)."""
+    unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS))
+    if unknown:
+        raise _unknown("unknown key", unknown, list(TOP_LEVEL_KEYS))
+    for switch in ("resume", "force"):
+        if switch in raw and not isinstance(raw[switch], bool):
+            raise ValueError(f"{switch} must be true or false, got {raw[switch]!r}")
+    if "run_dir" in raw and not (isinstance(raw["run_dir"], str) and raw["run_dir"].strip()):
+        raise ValueError(f"run_dir must name a directory, got {raw['run_dir']!r}")
+    logger = raw.get("logger", {})
+    unknown = sorted(set(logger) - set(LOGGER_KEYS))
+    if unknown:
+        raise _unknown("logger has no key", unknown, list(LOGGER_KEYS))
+    if logger.get("backend", "none") not in LOGGER_BACKENDS:
+        raise ValueError(
+            f"logger.backend must be one of {list(LOGGER_BACKENDS)}, got {logger['backend']!r}"
+        )
 
 
 def _seed(value: Any) -> int:

@@ -149,6 +149,15 @@ def run_metrics(
     }
 
 
+def _plots(run_dir: Path) -> str:
+    plots = sorted(p.relative_to(run_dir).as_posix() for p in run_dir.glob("plots/*.png"))
+    return (
+        ", ".join(plots)
+        if plots
+        else "no plots (made with eval.plots=false; force=true redoes the run with them)"
+    )
+
+
 def summary(metrics: dict, run_dir: Path) -> str:
     """The printed report of a finished run."""
     m, b = metrics["mpc"], metrics["budget"]
@@ -176,7 +185,8 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder;"
         f" {b['train_steps']} steps x {b['batch_size']} windows; MPPI {b['planner']}",
         "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
-        f"  outputs        {run_dir}/ (metrics.json, plots/*.png, checkpoints/)",
+        f"  outputs        {run_dir}/ (metrics.json, checkpoints/)",
+        "  plots          " + _plots(Path(run_dir)),
     ]
     for point in metrics.get("curve", []):
         mpc, vq_point = point.get("mpc"), point["value_quality"]

@@ -4,9 +4,11 @@ logging and the training-length curve points taken during training.
 Layout of a run directory::
 
     RUN_DIR/
-      config.json           # the resolved config of the run that owns the directory
+      .lock                 # host and PID of the process writing the run (one writer)
+      config.json           # the settings of the run that owns the directory (its identity)
+      config.full.json      # every setting, as resolved (the run's tools rebuild it from here)
       metrics.json          # written last: its presence marks a finished run
-      metrics.previous.json # the numbers before a re-evaluation (other evaluation settings)
+      metrics.previous.json # a list: the numbers of each earlier evaluation (re-evaluations)
       checkpoints/last.pt   # trainer + sampler RNG + training seconds + curve points
       checkpoints/prev.pt   # the checkpoint before it (the fallback of a corrupt last.pt)
       logs/                 # torchrl CSV logger (and wandb, offline by default)
@@ -15,13 +17,15 @@ Layout of a run directory::
 A run directory belongs to one configuration: re-entering it with settings that change results
 is refused, listing the differing keys (:data:`IGNORED_KEYS` cannot change results), except
 that a change of evaluation settings only (:data:`EVALUATION_KEYS`) re-evaluates the trained
-model from its checkpoint (the earlier ``metrics.json`` becomes ``metrics.previous.json``).
+model from its checkpoint (the earlier ``metrics.json`` joins ``metrics.previous.json``).
+Of the ignored keys, :data:`NOT_BIT_EXACT_KEYS` change the numbers in the last digits: a run
+that continues with other values of them is warned about.
 """
 
 from __future__ import annotations
 
 import json
-import os
+import shutil
 import time
 import warnings
 from collections.abc import Callable
@@ -30,7 +34,8 @@ from typing import Any
 
 import torch
 
-from torchrl_jepa.io import atomic_torch_save, atomic_write_json
+from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
+from torchrl_jepa.io import atomic_torch_save, atomic_write_bytes, atomic_write_json
 from torchrl_jepa.training import WorldModelTrainer
 
 # settings that cannot change a run's numbers (where it logs, how fast it runs, progress)
@@ -50,6 +55,11 @@ IGNORED_KEYS = (
 )
 
 
+# ignored keys with which float results are reproducible only bit for bit at the same value
+# (thread count and compilation change the order of float reductions; so does another device)
+NOT_BIT_EXACT_KEYS = ("train.threads", "train.compile", "device")
+
+
 # settings that change only the evaluation of a trained model: a finished run whose directory is
 # re-entered with other values of these is re-evaluated from its final checkpoint, not retrained
 EVALUATION_KEYS = (
@@ -67,8 +77,17 @@ class RunDirConflict(ValueError):
     """A run directory holds a run of another configuration."""
 
 
+RunDirBusy = DirectoryBusy  # another live process is writing the run directory
+
+
 class CheckpointError(RuntimeError):
     """No checkpoint of a run directory can be loaded."""
+
+
+# files a run writes (all a ``resume=false`` discards; anything else in the directory is left)
+RUN_FILES = ("metrics.json", "metrics.previous.json", "checkpoints/last.pt", "checkpoints/prev.pt")
+RUN_FOLDERS = ("logs", "wandb", "hydra")  # hydra: written by runs made before 2026-12
+RUN_GLOBS = ("plots/*.png", "*.log")
 
 
 def _under(key: str, prefixes: tuple[str, ...]) -> bool:
@@ -92,6 +111,8 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
             flat[prefix] = list(value) if isinstance(value, tuple) else value
 
     walk("", config)
+    if not flat.get("eval.curve_steps", True):  # no curve: its episode count is unused
+        flat.pop("eval.curve_episodes", None)
     return flat
 
 
@@ -105,23 +126,50 @@ def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 
 def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """``"key: old -> new"`` for every :func:`differing_keys` key."""
-    return [f"{key}: {old[key]!r} -> {new[key]!r}" for key in differing_keys(old, new)]
+    """``"key: old -> new"`` for every :func:`differing_keys` key (a ``bf16`` one says that
+    ``bf16=auto`` resolves per machine)."""
+    lines = []
+    for key in differing_keys(old, new):
+        line = f"{key}: {old[key]!r} -> {new[key]!r}"
+        if key.endswith(".bf16"):
+            line += (
+                f" (bf16=auto picks per CPU/GPU and picked {new[key]} here: pass"
+                f" {key}={str(old[key]).lower()} to continue the run as it was made)"
+            )
+        lines.append(line)
+    return lines
+
+
+def _switch(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
+    return value
+
+
+def _flat(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}.{key}" if prefix else str(key)
+        out.update(_flat(value, name) if isinstance(value, dict) else {name: value})
+    return out
 
 
 class RunDir:
-    """One run's directory (see the module doc).
+    """One run's directory (see the module doc), locked for this process while it lives.
 
     Args:
         path: the run directory (created).
         resume: continue from ``checkpoints/last.pt`` and report a finished run instead of
-            redoing it; False discards an earlier run in ``path`` and starts over.
+            redoing it; False discards an earlier run in ``path`` (its files only) and starts
+            over.
         force: redo a finished run (its checkpoint still resumes training when ``resume``).
         config: the run's resolved config; when given, it is compared with the stored one
             (:class:`RunDirConflict` on a difference that changes results) and stored.
 
     Raises:
-        RunDirConflict: ``path`` holds a run of another configuration (and ``resume``).
+        RunDirBusy: another live process writes ``path`` (the message names it).
+        RunDirConflict: ``path`` holds a run of another configuration, or one whose
+            ``config.json`` is unreadable (and ``resume``).
     """
 
     def __init__(
@@ -132,19 +180,37 @@ class RunDir:
         config: dict[str, Any] | None = None,
     ) -> None:
         self.path = Path(path)
-        self.resume, self.force = bool(resume), bool(force)
+        self.resume, self.force = _switch("resume", resume), _switch("force", force)
         self.metrics_path = self.path / "metrics.json"
         self.previous_metrics_path = self.path / "metrics.previous.json"
         self.config_path = self.path / "config.json"
+        self.full_config_path = self.path / "config.full.json"
         self.checkpoint_path = self.path / "checkpoints" / "last.pt"
         self.previous_checkpoint_path = self.path / "checkpoints" / "prev.pt"
         self.curve: list[dict] = []  # training-length curve points, kept in the checkpoint
         self.train_seconds_before = 0.0  # training time of earlier processes (resumed runs)
-        if config is not None:
-            self._claim(result_config(config))
-        (self.path / "checkpoints").mkdir(parents=True, exist_ok=True)
-        for leftover in (self.path / "checkpoints").glob(".*.tmp"):  # a write killed midway
-            leftover.unlink(missing_ok=True)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._lock = DirectoryLock(self.path / ".lock", f"run directory {self.path}")
+        self._lock.acquire()
+        try:
+            if config is not None:
+                self._claim(config)
+            (self.path / "checkpoints").mkdir(exist_ok=True)
+            for leftover in (self.path / "checkpoints").glob(".*.tmp"):  # a write killed midway
+                leftover.unlink(missing_ok=True)
+        except BaseException:
+            self.release()
+            raise
+
+    def release(self) -> None:
+        """Release the directory (done at exit too): another process may then write it."""
+        self._lock.release()
+
+    def __enter__(self) -> RunDir:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
     # ---- which configuration owns the directory
     def _has_run(self) -> bool:
@@ -154,33 +220,42 @@ class RunDir:
 
     def stored_config(self) -> dict[str, Any] | None:
         """The owner's :func:`result_config`: ``config.json``, else (directories written before
-        it existed) the ``config`` a finished run's ``metrics.json`` holds; None if neither."""
-        for file, field in ((self.config_path, None), (self.metrics_path, "config")):
+        it existed) the ``config`` a finished run's ``metrics.json`` holds; None if neither.
+
+        Raises:
+            RunDirConflict: ``config.json`` exists but is unreadable, and the directory holds
+                a run (the message names the file and the remedy).
+        """
+        if self.config_path.exists():
             try:
-                stored = json.loads(file.read_text())
-            except (OSError, json.JSONDecodeError):
-                continue
-            stored = stored.get(field) if field else stored
-            if isinstance(stored, dict):
-                return stored if field is None else result_config(stored)
-        return None
+                stored = json.loads(self.config_path.read_text())
+                if not isinstance(stored, dict):
+                    raise ValueError("not a JSON object")
+            except (OSError, ValueError) as err:
+                if not self._has_run():
+                    return None  # nothing to protect: the new run's config replaces it
+                raise RunDirConflict(
+                    f"{self.config_path} is not readable ({err}): the run in {self.path} cannot"
+                    " be checked against this run's settings. Pass resume=false to discard"
+                    f" that run and start over, or pass run_dir=<another directory>"
+                ) from None
+            return stored
+        try:
+            stored = json.loads(self.metrics_path.read_text()).get("config")
+        except (OSError, ValueError, AttributeError):
+            return None
+        return result_config(stored) if isinstance(stored, dict) else None
 
     def _claim(self, config: dict[str, Any]) -> None:
+        identity = result_config(config)
         if not self.resume:
             if self._has_run():
                 print(f"resume=false: discarding the earlier run in {self.path}")
-            for file in (self.metrics_path, self.checkpoint_path, self.previous_checkpoint_path):
-                file.unlink(missing_ok=True)
+            self._discard()
         elif (stored := self.stored_config()) is not None:
-            diffs = config_differences(stored, config)
-            if diffs and all(_under(k, EVALUATION_KEYS) for k in differing_keys(stored, config)):
-                print(
-                    f"re-evaluating {self.path} (training is kept): {'; '.join(diffs)}"
-                    + (f"; the earlier numbers move to {self.previous_metrics_path.name}"
-                       if self.metrics_path.exists() else "")
-                )  # fmt: skip
-                if self.metrics_path.exists():
-                    os.replace(self.metrics_path, self.previous_metrics_path)
+            diffs = config_differences(stored, identity)
+            if diffs and all(_under(k, EVALUATION_KEYS) for k in differing_keys(stored, identity)):
+                self._re_evaluate(diffs)
             elif diffs:
                 raise RunDirConflict(
                     f"run directory {self.path} holds a run of another configuration:\n  "
@@ -188,13 +263,72 @@ class RunDir:
                     + f"\nits numbers are not this run's: pass run_dir=<another directory>, or"
                     f" resume=false to discard that run and start over (or delete {self.path})"
                 )
+            self._warn_not_bit_exact(config, reported=not diffs)
         elif self._has_run():
             warnings.warn(
                 f"{self.path} was written without its config (an older version): it cannot be"
                 " checked against this run's settings and is adopted as it is",
                 stacklevel=3,
             )
-        atomic_write_json(self.config_path, config)
+        atomic_write_json(self.config_path, identity)
+        atomic_write_json(self.full_config_path, config)
+
+    def _discard(self) -> None:
+        """Remove the files of an earlier run (:data:`RUN_FILES` ...), nothing else."""
+        for name in RUN_FILES:
+            (self.path / name).unlink(missing_ok=True)
+        for name in RUN_FOLDERS:
+            if (self.path / name).is_dir():
+                shutil.rmtree(self.path / name)
+        for pattern in RUN_GLOBS:
+            for file in self.path.glob(pattern):
+                file.unlink()
+
+    def _re_evaluate(self, diffs: list[str]) -> None:
+        if not self.metrics_path.exists():  # interrupted: training has not finished
+            print(
+                f"{self.path}: the evaluation settings changed ({'; '.join(diffs)}); training"
+                " resumes from its checkpoint, then the new settings evaluate it"
+            )
+            return
+        print(
+            f"re-evaluating {self.path} (training is kept): {'; '.join(diffs)}; the earlier"
+            f" numbers join {self.previous_metrics_path.name}"
+        )
+        history = self.previous_metrics()
+        history.append(json.loads(self.metrics_path.read_text()))
+        atomic_write_bytes(self.previous_metrics_path, json.dumps(history, indent=2).encode())
+        self.metrics_path.unlink()
+
+    def previous_metrics(self) -> list[dict]:
+        """The metrics of each earlier evaluation, oldest first (``metrics.previous.json``; a
+        directory written before it was a list holds one)."""
+        try:
+            history = json.loads(self.previous_metrics_path.read_text())
+        except (OSError, ValueError):
+            return []
+        return history if isinstance(history, list) else [history]
+
+    def _warn_not_bit_exact(self, config: dict[str, Any], reported: bool) -> None:
+        if not self._has_run() or (reported and self.metrics_path.exists() and not self.force):
+            return  # nothing computed yet, or a finished run only reported
+        try:
+            before = _flat(json.loads(self.full_config_path.read_text()))
+        except (OSError, ValueError):
+            return
+        now = _flat(config)
+        changed = [
+            f"{k} {before[k]} -> {now[k]}"
+            for k in NOT_BIT_EXACT_KEYS
+            if k in before and k in now and before[k] != now[k]
+        ]
+        if changed:
+            warnings.warn(
+                f"{self.path} continues with {', '.join(changed)}: its numbers will match an"
+                " uninterrupted run's only closely, not bit-exact (these settings change the"
+                " order of float reductions)",
+                stacklevel=4,
+            )
 
     # ---- finished runs
     def finished_metrics(self) -> dict | None:
@@ -212,9 +346,17 @@ class RunDir:
         return None
 
     # ---- checkpoints
-    def _load_checkpoint(self) -> tuple[Path, dict] | None:
-        """The newest loadable checkpoint and its path (``last.pt``, else ``prev.pt`` with a
-        warning)."""
+    def restore(self, trainer: WorldModelTrainer, sampler_rng: torch.Generator) -> None:
+        """Load the newest checkpoint that fits ``trainer`` (``last.pt``, else ``prev.pt`` with
+        a warning) into it and ``sampler_rng`` (if resuming). A checkpoint fits when it loads,
+        was written by the recipe, and its models and phase lengths are the trainer's.
+
+        Raises:
+            CheckpointError: checkpoints exist but none fits (names each file, why, and the
+                remedy).
+        """
+        if not self.resume:
+            return
         errors = []
         for path in (self.checkpoint_path, self.previous_checkpoint_path):
             if not path.exists():
@@ -223,40 +365,27 @@ class RunDir:
                 state = torch.load(path, weights_only=False, map_location="cpu")
                 if not isinstance(state, dict) or not {"trainer", "sampler_rng"} <= state.keys():
                     raise ValueError("not a checkpoint of this recipe")
-            except Exception as err:  # noqa: BLE001 - any unreadable file: try the previous one
-                errors.append(f"{path}: {type(err).__name__}: {err}")
+                trainer.load_state_dict(state["trainer"])
+                sampler_rng.set_state(state["sampler_rng"])
+            except Exception as err:  # noqa: BLE001 - any file that does not fit: try the next
+                errors.append((path, f"{type(err).__name__}: {_reason(err)}"))
                 continue
             if errors:
                 warnings.warn(
-                    f"{self.checkpoint_path} cannot be loaded ({errors[0]}); resuming from the"
+                    f"{errors[0][0]} cannot be loaded ({errors[0][1]}); resuming from the"
                     f" previous checkpoint {path}",
-                    stacklevel=3,
+                    stacklevel=2,
                 )
-            return path, state
+            self.train_seconds_before = state["train_seconds"]
+            self.curve = state.get("curve", [])
+            print(f"resuming from {path} at step {trainer.global_step}/{trainer.total_steps}")
+            return
         if errors:
             raise CheckpointError(
-                "no checkpoint of "
-                + str(self.path)
-                + " can be loaded:\n  "
-                + "\n  ".join(errors)
+                f"no checkpoint of {self.path} fits this run:\n  "
+                + "\n  ".join(f"{path}: {why}" for path, why in errors)
                 + f"\npass resume=false to start the run over, or delete {self.path}"
             )
-        return None
-
-    def restore(self, trainer: WorldModelTrainer, sampler_rng: torch.Generator) -> None:
-        """Load the last checkpoint into ``trainer`` and ``sampler_rng`` (if resuming).
-
-        Raises:
-            CheckpointError: checkpoints exist but none loads (names the files and the remedy).
-        """
-        if not self.resume or (loaded := self._load_checkpoint()) is None:
-            return
-        path, state = loaded
-        trainer.load_state_dict(state["trainer"])
-        sampler_rng.set_state(state["sampler_rng"])
-        self.train_seconds_before = state["train_seconds"]
-        self.curve = state.get("curve", [])
-        print(f"resuming from {path} at step {trainer.global_step}/{trainer.total_steps}")
 
     def save_checkpoint(
         self, trainer: WorldModelTrainer, sampler_rng: torch.Generator, train_seconds: float
@@ -272,6 +401,12 @@ class RunDir:
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         atomic_write_json(self.metrics_path, metrics)
+
+
+def _reason(err: BaseException) -> str:
+    """The first two lines of an error (torch's state-dict errors put the cause second)."""
+    lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+    return " ".join(lines[:2])[:400] or type(err).__name__
 
 
 class TrainingLoop:
@@ -331,9 +466,31 @@ class TrainingLoop:
 def load_run_config(
     run_dir: str | Path, config_dir: str | Path | None = None, device: str | None = None
 ):
-    """The :class:`~torchrl_jepa.experiment.config.RunConfig` of an existing run directory: the
-    recipe's config (``recipes/config`` beside the package, or ``config_dir``) composed with the
-    run's overrides (``hydra/overrides.yaml``), computing on ``device`` if given."""
+    """The :class:`~torchrl_jepa.experiment.config.RunConfig` of an existing run directory, from
+    the run's own ``config.full.json`` (computing on ``device`` if given): the settings the run
+    was made with, whatever the checkout's yaml says now.
+
+    Directories written before ``config.full.json`` existed are rebuilt from the recipe's config
+    (``recipes/config`` beside the package, or ``config_dir``) and the run's hydra overrides.
+    """
+    from torchrl_jepa.experiment.config import load_config
+
+    run_dir = Path(run_dir)
+    full = run_dir / "config.full.json"
+    if full.exists():
+        try:
+            config = json.loads(full.read_text())
+        except (OSError, ValueError) as err:
+            raise RunDirConflict(f"{full} is not readable ({err})") from None
+        if device is not None:
+            config["device"] = device
+        return load_config(config)
+    return _load_hydra_run_config(run_dir, config_dir, device)
+
+
+def _load_hydra_run_config(run_dir: Path, config_dir: str | Path | None, device: str | None):
+    """Compatibility with run directories written before 2026-12-16 (no ``config.full.json``;
+    remove once none is in use)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -341,7 +498,6 @@ def load_run_config(
     from torchrl_jepa.tasks import register_config_resolvers
 
     register_config_resolvers()
-    run_dir = Path(run_dir)
     config_dir = Path(config_dir or Path(__file__).resolve().parents[2] / "recipes" / "config")
     overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
     if device is not None:

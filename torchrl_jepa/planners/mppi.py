@@ -429,6 +429,10 @@ class MPPIPlanner(MPCPlannerBase):
         gen = self.generator if generator is None else generator
         z, goal = z.float(), goal.float()
 
+        if e == 0:  # no problems: an empty plan (sampling would have nothing to concatenate)
+            empty = z.new_zeros(0)
+            info = {"std": mean0.clone(), "min_cost": empty, "expected_cost": empty, "ess": empty}
+            return (mean0, info) if return_info else mean0
         per_chunk = max(1, self.chunk_rows // cfg.num_samples)
         plans, infos = [], []
         for s in range(0, e, per_chunk):

@@ -1,0 +1,349 @@
+"""The recipe refuses what it cannot run correctly, with a message naming the problem, and a
+refused run changes nothing: switches and groups checked, damaged run directories and
+mismatched caches refused or regenerated, one writer per run directory."""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "recipes" / "offline_vf_jepa.py"
+CONFIG_DIR = str(ROOT / "recipes" / "config")
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from torchrl_jepa.experiment import (  # noqa: E402
+    CheckpointError,
+    RunDir,
+    RunDirBusy,
+    RunDirConflict,
+    dataset_path,
+    load_config,
+    make_dataset,
+    make_models,
+    make_trainer,
+)
+from torchrl_jepa.tasks import register_config_resolvers  # noqa: E402
+
+register_config_resolvers()
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name="offline_vf_jepa", overrides=list(overrides))
+
+
+def _run(overrides):
+    import offline_vf_jepa
+
+    return offline_vf_jepa.train_and_evaluate(_compose(*overrides))
+
+
+def _cli(*overrides, timeout=300, wait=True, **env):
+    command = [sys.executable, str(RECIPE), *overrides]
+    environ = {**os.environ, "MUJOCO_GL": "egl", "WANDB_MODE": "offline", **env}
+    if not wait:
+        return subprocess.Popen(command, env=environ, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=ROOT)  # fmt: skip
+    return subprocess.run(command, env=environ, capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("reliability-data")
+
+
+@pytest.fixture(scope="module")
+def finished(data_root, tmp_path_factory):
+    """A finished smoke run (CSV logs, plots) and the overrides that made it."""
+    overrides = ["scale=smoke", "logger=csv", "train.threads=1", f"data.root={data_root}",
+                 f"run_dir={tmp_path_factory.mktemp('finished') / 'run'}"]  # fmt: skip
+    _run(overrides)
+    return overrides
+
+
+def _run_dir(overrides) -> Path:
+    return Path(next(o for o in overrides if o.startswith("run_dir=")).split("=", 1)[1])
+
+
+def _snapshot(path: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(path.rglob("*"))
+        if p.is_file()
+    }
+
+
+# ---- 2. a cached dataset of other generation settings is regenerated, saying why
+
+
+def test_a_cache_of_other_generation_settings_is_regenerated(tmp_path, capsys):
+    from torchrl_jepa.generate import generate_dataset
+
+    run = load_config(_compose("scale=smoke", f"data.root={tmp_path}"))
+    generate_dataset("wb", dataset_path(run), num_trajectories=2, seed=5, progress=False)
+    dataset = make_dataset(run, progress=False)
+    out = capsys.readouterr().out
+    assert dataset.num_trajectories == 16 and dataset.meta["seed"] == 0
+    assert (
+        "regenerating" in out and "num_trajectories 2 (want 16)" in out and "seed 5 (want 0)" in out
+    )
+
+
+# ---- 3. switches accept true/false only; 4. unknown keys are refused with the nearest valid one
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("force=off", "force must be true or false, got 'off'"),
+        ("resume=yes", "resume must be true or false, got 'yes'"),
+        ("eval.plots=no", "eval.plots must be true/false, got 'no'"),
+        ("+evl.episodes=5", "unknown key 'evl'.*did you mean 'eval'"),
+        ("+train.stpes=5", r"train has no key 'stpes'.*did you mean 'steps'"),
+        ("+logger.projet=x", r"logger has no key 'projet'.*did you mean 'project'"),
+        ("train.lr=inf", "train.lr must be finite, got inf"),
+        ("train.weight_decay=-inf", "train.weight_decay must be finite"),
+        ("run_dir=", "run_dir must name a directory"),
+    ],
+)
+def test_bad_switches_keys_and_values_are_refused_before_any_work(override, message, tmp_path):
+    cfg = _compose("scale=smoke", override, f"data.root={tmp_path / 'data'}")
+    with pytest.raises(ValueError, match=message):
+        load_config(cfg)
+    assert not (tmp_path / "data").exists()
+
+
+def test_vcreg_with_one_window_per_batch_is_refused_naming_the_key():
+    cfg = _compose("scale=smoke", "approach=pred_VCReg", "train.batch_size=1")
+    with pytest.raises(ValueError, match=r"train.batch_size must be >= 2 for pred_VCReg"):
+        load_config(cfg)
+
+
+def test_run_dir_switches_are_checked(tmp_path):
+    with pytest.raises(ValueError, match="force must be true or false, got 'off'"):
+        RunDir(tmp_path / "run", force="off")
+
+
+# ---- 5. a damaged run directory is refused, not adopted; checkpoints checked against the config
+
+
+def test_an_unreadable_config_json_is_refused(finished, tmp_path):
+    run = _run_dir(finished)
+    damaged = tmp_path / "damaged"
+    (damaged / "checkpoints").mkdir(parents=True)
+    (damaged / "checkpoints" / "last.pt").write_bytes(
+        (run / "checkpoints" / "last.pt").read_bytes()
+    )
+    (damaged / "config.json").write_text((run / "config.json").read_text()[:40])  # truncated
+    before = _snapshot(damaged)
+    with pytest.raises(RunDirConflict, match=r"config\.json is not readable.*resume=false"):
+        RunDir(damaged, config=json.loads((run / "config.full.json").read_text()))
+    assert _snapshot(damaged) == before
+
+
+def _trainer(*overrides):
+    run = load_config(_compose("scale=smoke", *overrides))
+    return make_trainer(run, make_models(run))
+
+
+def _save(trainer, path: Path) -> None:
+    state = {"trainer": trainer.state_dict(), "sampler_rng": torch.Generator().get_state(),
+             "train_seconds": 1.0, "curve": []}  # fmt: skip
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(state, path)
+
+
+def test_a_checkpoint_of_other_phase_lengths_is_not_resumed_as_finished(tmp_path):
+    short = _trainer("train.steps=2")
+    short.phase_index = len(short.phases)  # a finished run of 2 + 2 steps
+    run_dir = RunDir(tmp_path / "run")
+    _save(short, run_dir.checkpoint_path)
+    with pytest.raises(CheckpointError, match=r"last\.pt.*train\.steps 2 \(this run: 4\)"):
+        run_dir.restore(_trainer(), torch.Generator())
+
+
+def test_a_checkpoint_of_another_model_falls_back_to_prev_pt_naming_the_file(tmp_path):
+    run_dir = RunDir(tmp_path / "run")
+    _save(_trainer("model.latent_dim=32"), run_dir.checkpoint_path)
+    good = _trainer()
+    good.step_in_phase = 3
+    _save(good, run_dir.previous_checkpoint_path)
+    trainer = _trainer()
+    with pytest.warns(UserWarning, match=r"last\.pt cannot be loaded.*size mismatch.*prev\.pt"):
+        run_dir.restore(trainer, torch.Generator())
+    assert trainer.global_step == 3
+    run_dir.previous_checkpoint_path.unlink()
+    with pytest.raises(CheckpointError, match=r"(?s)last\.pt.*size mismatch.*resume=false"):
+        run_dir.restore(_trainer(), torch.Generator())
+
+
+# ---- 6. one writer per run directory
+
+
+def test_a_second_writer_is_refused_naming_the_holder_until_it_dies(tmp_path):
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from torchrl_jepa.experiment import RunDir;"
+         f" RunDir({str(tmp_path / 'run')!r}); print('locked', flush=True); time.sleep(600)"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(RunDirBusy, match=rf"in use by process {holder.pid} on"):
+            RunDir(tmp_path / "run")
+    finally:
+        holder.kill()
+        holder.wait()
+    with pytest.warns(UserWarning, match=rf"stale lock.*process {holder.pid}"):  # killed: stale
+        RunDir(tmp_path / "run").release()
+    assert not (tmp_path / "run" / ".lock").exists()
+
+
+def test_a_stale_lock_of_a_dead_process_is_removed_with_a_warning(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()  # fmt: skip
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / ".lock").write_text(json.dumps({"host": os.uname().nodename,
+                                                         "pid": int(dead)}))  # fmt: skip
+    with pytest.warns(UserWarning, match=rf"stale lock.*process {dead}"):
+        run = RunDir(tmp_path / "run")
+    run.release()
+    assert not (tmp_path / "run" / ".lock").exists()
+
+
+def test_two_concurrent_runs_on_one_directory_give_one_run_and_one_refusal(data_root, tmp_path):
+    make_dataset(load_config(_compose("scale=smoke", f"data.root={data_root}")), progress=False)
+    common = ["scale=smoke", "logger=none", "train.threads=1", f"data.root={data_root}",
+              f"run_dir={tmp_path / 'run'}"]  # fmt: skip
+    first = _cli(*common, "train.steps=40", wait=False)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "run" / ".lock").exists():
+        assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+        time.sleep(0.2)
+    second = _cli(*common, "train.steps=40")
+    out, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    assert second.returncode == 2 and "in use by process" in second.stderr, second.stderr
+    assert "Traceback" not in second.stderr
+    assert (
+        json.loads((tmp_path / "run" / "metrics.json").read_text())["budget"]["train_steps"] == 80
+    )
+    assert not (tmp_path / "run" / ".lock").exists()
+
+
+# ---- 7. a refused run changes nothing; the tools build a run from its own stored config
+
+
+def test_a_refused_run_changes_nothing_and_tools_read_the_run_s_own_config(finished):
+    from torchrl_jepa.experiment.run import load_run_config
+
+    run = _run_dir(finished)
+    before = _snapshot(run)
+    result = _cli(*finished, "train.steps=6")
+    assert result.returncode == 2, result.stderr
+    assert "train.steps: 4 -> 6" in result.stderr and "Traceback" not in result.stderr
+    assert _snapshot(run) == before
+    assert load_run_config(run).train.steps == 4
+
+
+def test_expected_errors_show_a_traceback_only_with_hydra_full_error(finished):
+    result = _cli(*finished, "train.steps=6", HYDRA_FULL_ERROR="1")
+    assert result.returncode != 0 and "Traceback" in result.stderr
+    assert "RunDirConflict" in result.stderr
+
+
+# ---- 8. settings that are not bit-exact: a resume that changes them is warned about
+
+
+def test_a_resume_with_another_thread_count_warns(tmp_path):
+    config = json.loads(json.dumps({"seed": 0, "train": {"threads": 2, "compile": False}}))
+    RunDir(tmp_path / "run", config=config).release()
+    (tmp_path / "run" / "checkpoints" / "last.pt").write_bytes(b"a checkpoint")
+    config["train"]["threads"] = 1
+    with pytest.warns(UserWarning, match=r"train\.threads 2 -> 1.*not bit-exact"):
+        RunDir(tmp_path / "run", config=config).release()
+
+
+# ---- weak spots
+
+
+def test_re_evaluations_keep_every_earlier_result(tmp_path):
+    config = {"seed": 0, "planner": {"num_samples": 8}}
+    for k, rate in ((8, 0.1), (16, 0.2), (32, 0.3)):
+        config["planner"]["num_samples"] = k
+        run = RunDir(tmp_path / "run", config=config)
+        run.write_metrics({"mpc": {"success_rate": rate}, "budget": {}, "seconds": {}})
+        run.release()
+    history = json.loads(run.previous_metrics_path.read_text())
+    assert [m["mpc"]["success_rate"] for m in history] == [0.1, 0.2]
+
+
+def test_re_evaluating_an_interrupted_run_says_training_resumes(tmp_path, capsys):
+    config = {"seed": 0, "planner": {"num_samples": 8}}
+    RunDir(tmp_path / "run", config=config).release()
+    (tmp_path / "run" / "checkpoints" / "last.pt").write_bytes(b"a checkpoint")
+    config["planner"]["num_samples"] = 16
+    RunDir(tmp_path / "run", config=config).release()
+    out = capsys.readouterr().out
+    assert "training is kept" not in out and "training resumes from its checkpoint" in out
+
+
+def test_curve_episodes_do_not_matter_without_curve_steps(tmp_path):
+    config = {"seed": 0, "eval": {"curve_steps": [], "curve_episodes": 50}}
+    RunDir(tmp_path / "run", config=config).write_metrics({"mpc": {}, "budget": {}, "seconds": {}})
+    config["eval"]["curve_episodes"] = 10
+    assert RunDir(tmp_path / "run", config=config).finished_metrics() is not None
+
+
+def test_a_bf16_difference_names_auto_as_the_cause(tmp_path):
+    config = {"seed": 0, "train": {"bf16": True, "steps": 4}}
+    RunDir(tmp_path / "run", config=config).write_metrics({"mpc": {}, "budget": {}, "seconds": {}})
+    config["train"]["bf16"] = False
+    with pytest.raises(
+        RunDirConflict, match=r"train\.bf16: True -> False.*bf16=auto.*train\.bf16=true"
+    ):
+        RunDir(tmp_path / "run", config=config)
+
+
+def test_resume_false_discards_every_file_of_the_earlier_run_and_only_those(finished, tmp_path):
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(_run_dir(finished), copy)
+    (copy / "metrics.previous.json").write_text("[]")
+    (copy / "my-notes.md").write_text("mine")
+    RunDir(copy, resume=False, config={"seed": 1}).release()
+    left = sorted(str(p.relative_to(copy)) for p in copy.rglob("*") if p.is_file())
+    assert left == ["config.full.json", "config.json", "my-notes.md"], left
+
+
+def test_summary_lists_the_plots_that_exist(finished, capsys):
+    result = _cli(*finished, "eval.plots=false")
+    assert result.returncode == 0 and "plots/trajectories.png" in result.stdout
+    from torchrl_jepa.experiment.report import summary
+
+    metrics = json.loads((_run_dir(finished) / "metrics.json").read_text())
+    assert "no plots" in summary(metrics, _run_dir(finished) / "nowhere")
+
+
+def test_planning_an_empty_batch_gives_an_empty_plan():
+    from torchrl_jepa import EuclideanDistance, LatentGoalEnv, MPPIPlanner, Predictor
+
+    env = LatentGoalEnv(Predictor(3, 2, hidden_dims=(8,)), EuclideanDistance(), 3, action_bound=1.0)
+    planner = MPPIPlanner(env, num_samples=8, horizon=4, seed=0)
+    assert planner.plan(torch.zeros(0, 3), torch.zeros(0, 3)).shape == (0, 4, 2)
+
+
+def test_every_loss_the_readme_lists_imports_from_the_top_level():
+    import torchrl_jepa
+
+    for name in ("InverseDynamicsLoss", "VCRegLoss", "JEPAPredictionLoss", "ValueDistanceLoss"):
+        assert hasattr(torchrl_jepa, name) and name in torchrl_jepa.__all__, name

@@ -1,0 +1,43 @@
+"""Command-line behaviour shared by the recipes: an expected error (a refused run, a bad
+setting, a damaged file, a full disk) is printed as its message alone with exit code 2; the
+traceback is for bugs, or shown with ``HYDRA_FULL_ERROR=1``."""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from torchrl_jepa.data import DatasetError
+from torchrl_jepa.experiment.config import ConfigError
+from torchrl_jepa.experiment.run import CheckpointError, RunDirBusy, RunDirConflict
+
+EXPECTED_ERRORS = (ConfigError, DatasetError, RunDirConflict, RunDirBusy, CheckpointError, OSError)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def expected_errors_exit(task: F) -> F:
+    """Wrap a hydra task function: an :data:`EXPECTED_ERRORS` error prints ``error: MESSAGE``
+    on stderr and exits with code 2 (single runs; a multirun's launcher reports its jobs)."""
+
+    @functools.wraps(task)
+    def wrapper(*args, **kwargs):
+        try:
+            return task(*args, **kwargs)
+        except EXPECTED_ERRORS as err:
+            if os.environ.get("HYDRA_FULL_ERROR") == "1" or _multirun():
+                raise
+            print(f"error: {err}", file=sys.stderr)
+            raise SystemExit(2) from None
+
+    return wrapper  # type: ignore[return-value]
