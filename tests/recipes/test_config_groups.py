@@ -142,9 +142,37 @@ def test_planner_name_picks_mppi_or_cem():
         planner = make_planner(run, models.predictor, models.planning_distance, seed=0)
         assert type(planner) is cls
     with pytest.raises(
-        ValueError, match=r"planner.name must be one of \['mppi', 'cem'\], got 'ilqr'"
+        ValueError, match=r"planner.name must be one of \['cem', 'mppi'\], got 'ilqr'"
     ):
         load_config(_compose("planner.name=ilqr"))
+
+
+def test_a_registered_planner_plugs_in_without_editing_the_builder():
+    """A toy planner (random shooting: the best of K sampled plans) registered by name is
+    built by the recipe's builder and plans."""
+    import torch
+
+    from torchrl_jepa.experiment import load_config, make_models, make_planner
+    from torchrl_jepa.planners import PLANNERS, MPPIPlanner, register_planner
+
+    class RandomShooting(MPPIPlanner):
+        def weights(self, costs):
+            return torch.nn.functional.one_hot(costs.argmin(-1), costs.shape[-1]).to(costs)
+
+    register_planner("shooting", RandomShooting)
+    try:
+        run = load_config(_compose("scale=smoke", "planner.name=shooting", "device=cpu"))
+        models = make_models(run)
+        planner = make_planner(run, models.predictor, models.planning_distance, seed=0)
+    finally:
+        del PLANNERS["shooting"]
+    assert type(planner) is RandomShooting
+    z = torch.zeros(3, run.model.latent_dim)
+    assert planner.plan(z, z).shape == (3, planner.config.horizon, 2)
+    with pytest.raises(TypeError, match="MPCPlannerBase subclass"):
+        register_planner("bad", object)
+    with pytest.raises(ValueError, match="taken by MPPIPlanner"):
+        register_planner("mppi", RandomShooting)
 
 
 def test_the_table_scale_gives_every_approach_the_same_updates():

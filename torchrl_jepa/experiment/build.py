@@ -25,7 +25,8 @@ from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
-from torchrl_jepa.planners.mppi import CEMPlanner, MPPIPlanner
+from torchrl_jepa.planners.mppi import MPPIPlanner
+from torchrl_jepa.planners.registry import get_planner
 from torchrl_jepa.training import WindowSampler, WorldModelTrainer
 
 
@@ -159,8 +160,9 @@ def make_encode(encoder: nn.Module, bf16: bool):
 def make_planner(
     run: RunConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int
 ) -> MPPIPlanner:
-    """MPPI (or CEM, ``planner.name=cem``) over the learned model wrapped as a
-    :class:`LatentGoalEnv` (the task's action bound; bf16 imagined states if ``planner.bf16``)."""
+    """The ``planner.name`` planner (:data:`~torchrl_jepa.planners.PLANNERS`: MPPI, CEM, or one
+    registered) over the learned model wrapped as a :class:`LatentGoalEnv` (the task's action
+    bound; bf16 imagined states if ``planner.bf16``)."""
     predictor.eval()
     env = LatentGoalEnv(
         predictor,
@@ -171,5 +173,5 @@ def make_planner(
         device=run.device,
         predictor_dtype=torch.bfloat16 if run.planner.bf16 else None,
     )
-    planner = CEMPlanner if run.planner.name == "cem" else MPPIPlanner
+    planner = get_planner(run.planner.name)
     return planner(env, run.planner.preset, seed=seed, **run.planner.overrides())

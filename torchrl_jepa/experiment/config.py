@@ -19,6 +19,7 @@ from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.device import resolve_bf16, resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
+from torchrl_jepa.planners.registry import PLANNERS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
 from torchrl_jepa.validation import check_range, check_types
@@ -66,12 +67,10 @@ class ModelConfig:
             check_range("predictor_hidden", width, 1)  # each width
 
 
-PLANNERS = ("mppi", "cem")
-
-
 @dataclass(frozen=True)
 class PlannerConfig:
-    """``planner``: which planner (``name``: ``"mppi"`` or ``"cem"``), the MPPI preset of its
+    """``planner``: which planner (``name``: a :data:`~torchrl_jepa.planners.PLANNERS` entry,
+    ``"mppi"`` or ``"cem"`` built in), the MPPI preset of its
     sampling settings and the fields that override it (None: the preset's)."""
 
     name: str = "mppi"
@@ -84,7 +83,7 @@ class PlannerConfig:
     def __post_init__(self):
         check_types(self)
         if self.name not in PLANNERS:
-            raise ValueError(f"name must be one of {list(PLANNERS)}, got {self.name!r}")
+            raise ValueError(f"name must be one of {sorted(PLANNERS)}, got {self.name!r}")
         if self.preset is not None and self.preset not in PLANNER_PRESETS:
             raise ValueError(
                 f"preset must be one of {sorted(PLANNER_PRESETS)}, got {self.preset!r}"

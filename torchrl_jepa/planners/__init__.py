@@ -12,9 +12,11 @@ from torchrl_jepa.planners.mppi import (
     get_config,
     shift_plan,
 )
+from torchrl_jepa.planners.registry import PLANNERS, get_planner, register_planner
 
 __all__ = [
     "MAZE",
+    "PLANNERS",
     "PRESETS",
     "WALL_WB",
     "WALL_WS",
@@ -24,5 +26,7 @@ __all__ = [
     "MPPIPlanner",
     "evaluate",
     "get_config",
+    "get_planner",
+    "register_planner",
     "shift_plan",
 ]
