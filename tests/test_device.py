@@ -182,10 +182,12 @@ def test_a_training_step_reads_the_device_twice_at_most(approach, tiny_ws, monke
         monkeypatch.undo()
         assert len(calls) <= 2, calls
         assert sorted(calls) == sorted(
-            ["training.py:train_step:tolist"]
-            + (["training.py:train_step:item"] if "grad_norm" in metrics else [])
+            ["trainer.py:train_step:tolist"]
+            + (["trainer.py:train_step:item"] if "grad_norm" in metrics else [])
         )
-        assert all(isinstance(v, float) for k, v in metrics.items() if k != "step")
+        assert all(
+            isinstance(v, float) for k, v in metrics.items() if k not in ("step", "phase_step")
+        )
 
 
 @pytest.mark.gpu

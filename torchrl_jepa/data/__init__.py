@@ -18,6 +18,7 @@ from torchrl_jepa.data.dataset import (
 )
 from torchrl_jepa.data.goals import TrajectoryGoals
 from torchrl_jepa.data.storage import FrameStorage, gather
+from torchrl_jepa.data.windows import WindowSampler
 
 __all__ = [
     "FORMAT_VERSION",
@@ -28,6 +29,7 @@ __all__ = [
     "FrameStorage",
     "OfflineDataset",
     "TrajectoryGoals",
+    "WindowSampler",
     "check_free_space",
     "check_replaceable",
     "check_writable",

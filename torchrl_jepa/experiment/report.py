@@ -71,8 +71,7 @@ def curve_point(run: RunConfig, trainer: WorldModelTrainer, distance, step_metri
     a run with a curve trains exactly like one without.
     """
     phase = trainer.phases[int(step_metrics["phase"])]
-    phase_start = sum(p.steps for p in trainer.phases[: int(step_metrics["phase"])])
-    point = {"phase": phase.name, "step": trainer.global_step - phase_start}
+    point = {"phase": phase.name, "step": int(step_metrics["phase_step"])}
     tic = time.perf_counter()
     cuda = [run.device.index or 0] if run.device.type == "cuda" else []
     with torch.random.fork_rng(devices=cuda):

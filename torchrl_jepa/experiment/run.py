@@ -453,8 +453,7 @@ class TrainingLoop:
         if step % 10 == 0 or trainer.done:
             for logger in self.loggers:
                 logger.log_metrics({f"train/{k}": v for k, v in step_metrics.items()}, step)
-        phase_start = sum(p.steps for p in trainer.phases[: int(step_metrics["phase"])])
-        if step - phase_start in self.curve_steps and not trainer.done and self.snapshot:
+        if step_metrics["phase_step"] in self.curve_steps and not trainer.done and self.snapshot:
             point = self.snapshot(trainer, step_metrics)
             self.run_dir.curve.append(point)
             self._curve_seconds += point["seconds"]

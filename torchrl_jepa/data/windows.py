@@ -1,0 +1,79 @@
+"""The window sampler of :meth:`~torchrl_jepa.training.WorldModelTrainer.fit`: frames, or the
+frozen encoder's latents, from an offline dataset's replay buffers."""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_jepa.data.dataset import OfflineDataset
+
+if TYPE_CHECKING:
+    from torchrl_jepa.training import WorldModelTrainer
+
+
+class WindowSampler:
+    """``sample()`` for :meth:`WorldModelTrainer.fit`: windows of frames from ``dataset``, or,
+    in phases with ``latent_inputs``, windows of latents encoded once by the frozen encoder.
+
+    The latents are computed when such a phase is first sampled (also after a resume) with the
+    trainer's encoder as it is then; both replay buffers share ``generator``, so the windows are
+    those the frame buffer would have drawn.
+
+    Args:
+        trainer: the trainer whose current phase decides.
+        dataset: the offline trajectories.
+        batch_size, slice_len: windows per batch and frames per window.
+        generator: the sampling generator (its state is what a checkpoint stores).
+        bf16: encode under bf16 autocast.
+        progress: show the encoding progress.
+    """
+
+    def __init__(
+        self,
+        trainer: WorldModelTrainer,
+        dataset: OfflineDataset,
+        batch_size: int,
+        slice_len: int = 17,
+        generator: torch.Generator | None = None,
+        bf16: bool = False,
+        progress: bool = True,
+    ) -> None:
+        self.trainer, self.dataset = trainer, dataset
+        self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
+        self.bf16, self.progress = bf16, progress
+        config = trainer.config
+        if config.goals == "trajectory" and trainer.value_gamma is None:
+            raise ValueError(
+                f"train.goals='trajectory' relabels the goals of the value loss, but"
+                f" {trainer.approach.name} has none"
+            )
+        self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
+        if config.goals == "trajectory":
+            self.frames.append_transform(
+                dataset.trajectory_goals(
+                    trainer.value_gamma, config.p_trajgoal, config.p_futuregoal, generator
+                )
+            )
+        self.latents = None  # the latent replay buffer of the current frozen-encoder phase
+        self._latent_phase = None
+        self.encode_seconds = 0.0  # one-off: encoding the dataset for frozen-encoder phases
+
+    def __call__(self) -> TensorDictBase:
+        phase = self.trainer.phase
+        if not phase.latent_inputs:
+            return self.frames.sample()
+        if self._latent_phase is not phase:
+            tic = time.perf_counter()
+            encoded = self.dataset.encode_latents(
+                phase.encoder, bf16=self.bf16, progress=self.progress
+            )
+            self.encode_seconds += time.perf_counter() - tic
+            self.latents = encoded.replay_buffer(
+                self.batch_size, self.slice_len, generator=self.generator
+            )
+            self._latent_phase = phase
+        return self.latents.sample()
