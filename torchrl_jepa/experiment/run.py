@@ -34,6 +34,7 @@ from typing import Any
 
 import torch
 
+from torchrl_jepa import compat
 from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
 from torchrl_jepa.io import atomic_torch_save, atomic_write_bytes, atomic_write_json
 from torchrl_jepa.training import WorldModelTrainer
@@ -86,8 +87,8 @@ class CheckpointError(RuntimeError):
 
 # files a run writes (all a ``resume=false`` discards; anything else in the directory is left)
 RUN_FILES = ("metrics.json", "metrics.previous.json", "checkpoints/last.pt", "checkpoints/prev.pt")
-RUN_FOLDERS = ("logs", "wandb", "hydra")  # hydra: written by runs made before 2026-12
-RUN_GLOBS = ("plots/*.png", "*.log")
+RUN_FOLDERS = ("logs", "wandb", *compat.LEGACY_RUN_FOLDERS)
+RUN_GLOBS = ("plots/*.png", *compat.LEGACY_RUN_GLOBS)
 
 
 def _under(key: str, prefixes: tuple[str, ...]) -> bool:
@@ -240,11 +241,8 @@ class RunDir:
                     f" that run and start over, or pass run_dir=<another directory>"
                 ) from None
             return stored
-        try:
-            stored = json.loads(self.metrics_path.read_text()).get("config")
-        except (OSError, ValueError, AttributeError):
-            return None
-        return result_config(stored) if isinstance(stored, dict) else None
+        stored = compat.config_from_metrics(self.metrics_path)
+        return None if stored is None else result_config(stored)
 
     def _claim(self, config: dict[str, Any]) -> None:
         identity = result_config(config)
@@ -304,10 +302,9 @@ class RunDir:
         """The metrics of each earlier evaluation, oldest first (``metrics.previous.json``; a
         directory written before it was a list holds one)."""
         try:
-            history = json.loads(self.previous_metrics_path.read_text())
+            return compat.metrics_history(json.loads(self.previous_metrics_path.read_text()))
         except (OSError, ValueError):
             return []
-        return history if isinstance(history, list) else [history]
 
     def _warn_not_bit_exact(self, config: dict[str, Any], reported: bool) -> None:
         if not self._has_run() or (reported and self.metrics_path.exists() and not self.force):
@@ -484,25 +481,7 @@ def load_run_config(
         if device is not None:
             config["device"] = device
         return load_config(config)
-    return _load_hydra_run_config(run_dir, config_dir, device)
-
-
-def _load_hydra_run_config(run_dir: Path, config_dir: str | Path | None, device: str | None):
-    """Compatibility with run directories written before 2026-12-16 (no ``config.full.json``;
-    remove once none is in use)."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from torchrl_jepa.experiment.config import load_config
-    from torchrl_jepa.tasks import register_config_resolvers
-
-    register_config_resolvers()
-    config_dir = Path(config_dir or Path(__file__).resolve().parents[2] / "recipes" / "config")
-    overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
-    if device is not None:
-        overrides = [o for o in overrides if not o.startswith("device=")] + [f"device={device}"]
-    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-        return load_config(compose("offline_vf_jepa", overrides=overrides))
+    return compat.load_hydra_run_config(run_dir, config_dir, device)
 
 
 class Stopwatch(dict):

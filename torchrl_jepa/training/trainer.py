@@ -13,6 +13,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
+from torchrl_jepa import compat
 from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.device import autocast, module_device, to_device
 from torchrl_jepa.training.config import TrainConfig
@@ -298,7 +299,9 @@ class WorldModelTrainer:
         self.history = list(state["history"])
         self._start_phase()  # before loading targets: SoftUpdate's constructor re-initialises them
         for phase, losses in zip(self.phases, state["losses"], strict=True):
-            phase.losses.load_state_dict(_without_unused_targets(losses, phase.losses))
+            phase.losses.load_state_dict(
+                compat.without_unused_targets(losses, phase.losses.state_dict().keys())
+            )
         if not self.done:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
@@ -309,10 +312,3 @@ class WorldModelTrainer:
 
 def _state(module: nn.Module | None) -> dict | None:
     return None if module is None else module.state_dict()
-
-
-def _without_unused_targets(state: dict[str, Any], losses: nn.Module) -> dict[str, Any]:
-    """Drop target-encoder entries that ``losses`` does not have: checkpoints written before
-    the value loss took its tau = 1 target as a stop-gradient (the same values) still load."""
-    own = losses.state_dict().keys()
-    return {k: v for k, v in state.items() if k in own or ".target_encoder_params." not in f".{k}"}
