@@ -7,10 +7,13 @@
 
 The sweeps are hydra configs (``recipes/config/sweep/{gamma,tau_vf,tau_vf_quasi}.yaml``): WS data
 of ``data.seed=7`` (not the main dataset), gamma in {0.5 ... 0.99} with tau = 0.7, and tau in
-{0.5 ... 0.95} with the paper's gamma (VF 0.98, VF_quasi 0.93). Each is one
+{0.5 ... 0.95}. The appendix's procedure: the tau curve of each approach is run at the best gamma
+of its gamma curve (:func:`chosen_gammas`: highest mean success, then Spearman; the paper's gamma,
+VF 0.98 and VF_quasi 0.93, until the gamma curve has runs), and the best tau of that curve
+completes the choice (:func:`selection`, listed in the markdown). Each sweep is one
 ``offline_vf_jepa.py -m +sweep=NAME`` multirun; finished runs are skipped by the recipe itself.
 All sweeps share one run directory per (approach, gamma, tau, scale, seed), so the point where
-the gamma and tau curves meet (tau = 0.7 at the paper's gamma) is trained once.
+the gamma and tau curves meet (tau = 0.7 at the chosen gamma) is trained once.
 The figure (``results/tau_gamma.png``) has the appendix's two panels (success against gamma and
 tau) and below them the value quality of the same runs; ``results/tau_gamma.md`` lists the numbers.
 """
@@ -68,9 +71,18 @@ def prepare_dataset(name: str, scale: str) -> Path:
     return dataset_path(run)
 
 
-def multirun_command(name: str, args: argparse.Namespace) -> list[str]:
+TAU_SWEEPS = {"tau_vf": "VF", "tau_vf_quasi": "VF_quasi"}
+
+
+def multirun_command(
+    name: str, args: argparse.Namespace, gammas: dict[str, float] | None = None
+) -> list[str]:
+    """The multirun of sweep ``name``; a tau sweep runs at ``gammas[approach]`` if given (the
+    gamma curve's choice), else at its config's gamma (the paper's)."""
     cmd = [sys.executable, str(ROOT / "offline_vf_jepa.py"), "-m", f"+sweep={name}"]
     cmd += [f"scale={args.scale}", f"seed={','.join(str(s) for s in range(args.seeds))}"]
+    if name in TAU_SWEEPS and gammas and TAU_SWEEPS[name] in gammas:
+        cmd += [f"train.gamma={gammas[TAU_SWEEPS[name]]}"]
     cmd += ["logger=csv", "eval.plots=false"]
     if args.launcher == "joblib":
         threads = max(1, 2 // args.jobs)
@@ -104,25 +116,58 @@ def collect(outputs: Path, scale: str | None = None) -> list[dict]:
     return [r for r in records if scale is None or r["scale"] == scale]
 
 
-def on_curve(record: dict, sweep: str) -> bool:
-    """Whether a run is a point of the gamma curve (tau = 0.7) or of the tau curve (the paper's
-    gamma of its approach); the run at (paper's gamma, 0.7) is a point of both."""
+def on_curve(record: dict, sweep: str, tau_gammas: dict[str, float] | None = None) -> bool:
+    """Whether a run is a point of the gamma curve (tau = 0.7) or of the tau curve (at
+    ``tau_gammas[approach]``, default the paper's gamma); the run at (that gamma, 0.7) is a
+    point of both."""
     if sweep == "gamma":
         return record["tau"] == GAMMA_SWEEP_TAU
-    distance = get_approach(record["approach"]).value_distance
-    return record["gamma"] == VALUE_DEFAULTS[distance]["gamma"]
+    gamma = (tau_gammas or {}).get(record["approach"])
+    if gamma is None:
+        gamma = VALUE_DEFAULTS[get_approach(record["approach"]).value_distance]["gamma"]
+    return record["gamma"] == gamma
 
 
-CURVES = (("gamma", "gamma (tau = 0.7)"), ("tau", "tau (VF: gamma 0.98, VF_quasi: 0.93)"))
-
-
-def curve_points(records: list[dict], sweep: str, key: str) -> dict[str, dict[float, list]]:
-    """``{approach: {x: [values of key over seeds]}}`` of one curve (x = gamma or tau)."""
+def curve_points(
+    records: list[dict], sweep: str, key: str, tau_gammas: dict[str, float] | None = None
+) -> dict[str, dict[float, list]]:
+    """``{approach: {x: [runs]}}`` of one curve (x = gamma or tau) with ``key`` measured."""
     groups: dict[str, dict[float, list]] = defaultdict(lambda: defaultdict(list))
     for r in records:
-        if on_curve(r, sweep) and r.get(key) is not None:
+        if on_curve(r, sweep, tau_gammas) and r.get(key) is not None:
             groups[r["approach"]][float(r[sweep])].append(r)
     return groups
+
+
+def _best(by_x: dict[float, list]) -> float:
+    """The x of the highest mean success (ties: the higher mean Spearman)."""
+
+    def score(x):
+        runs = by_x[x]
+        rho = [r["spearman"] for r in runs if r.get("spearman") is not None]
+        return (sum(r["success"] for r in runs) / len(runs), sum(rho) / len(rho) if rho else 0.0)
+
+    return max(by_x, key=score)
+
+
+def chosen_gammas(records: list[dict]) -> dict[str, float]:
+    """Per approach, the best gamma of its gamma curve (approaches without one are left out)."""
+    return {a: _best(by_x) for a, by_x in curve_points(records, "gamma", "success").items()}
+
+
+def selection(records: list[dict]) -> dict[str, dict[str, float]]:
+    """Per approach, the appendix's choice: the gamma curve's best gamma and the best tau of the
+    tau curve at it (tau = 0.7 while that curve has no other point)."""
+    gammas = chosen_gammas(records)
+    taus = curve_points(records, "tau", "success", gammas)
+    return {a: {"gamma": g, "expectile": _best(taus[a])} for a, g in gammas.items() if a in taus}
+
+
+def curves(records: list[dict]) -> tuple[tuple[str, str, dict[str, float]], ...]:
+    """``(sweep, title, tau_gammas)`` of the two panels."""
+    gammas = chosen_gammas(records)
+    at = ", ".join(f"{a}: gamma {g:g}" for a, g in sorted(gammas.items())) or "the paper's gamma"
+    return (("gamma", "gamma (tau = 0.7)", gammas), ("tau", f"tau ({at})", gammas))
 
 
 def plot(records: list[dict], path: Path) -> Path:
@@ -139,10 +184,10 @@ def plot(records: list[dict], path: Path) -> Path:
     from torchrl_jepa.metrics import wilson_interval
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex="col", sharey="row")
-    for col, (sweep, title) in enumerate(CURVES):
+    for col, (sweep, title, gammas) in enumerate(curves(records)):
         for row, key in enumerate(("success", "spearman")):
             ax = axes[row, col]
-            groups = curve_points(records, sweep, key)
+            groups = curve_points(records, sweep, key, gammas)
             for approach, by_x in sorted(groups.items()):
                 xs = sorted(by_x)
                 values = [[r[key] for r in by_x[x]] for x in xs]
@@ -188,16 +233,22 @@ def plot(records: list[dict], path: Path) -> Path:
 def write_markdown(records: list[dict], path: Path) -> Path:
     """The sweep's numbers as markdown tables, one per curve (mean over seeds)."""
     lines = ["# tau/gamma sweep (WS, data.seed=7)", ""]
-    for sweep, title in CURVES:
+    for sweep, title, gammas in curves(records):
         lines += [f"## {title}", "", f"| approach | {sweep} | seeds | success | Spearman |"]
         lines.append("|---|---|---|---|---|")
-        for approach, by_x in sorted(curve_points(records, sweep, "success").items()):
+        for approach, by_x in sorted(curve_points(records, sweep, "success", gammas).items()):
             for x in sorted(by_x):
                 runs = by_x[x]
                 success = sum(r["success"] for r in runs) / len(runs)
                 rho = [r["spearman"] for r in runs if r.get("spearman") is not None]
                 rho_text = f"{sum(rho) / len(rho):.3f}" if rho else "n/a"
                 lines.append(f"| {approach} | {x:g} | {len(runs)} | {success:.2f} | {rho_text} |")
+        lines.append("")
+    chosen = selection(records)
+    if chosen:
+        lines += ["## selected (train.value_defaults)", ""]
+        lines += [f"- {a}: gamma {c['gamma']:g}, expectile {c['expectile']:g}"
+                  for a, c in sorted(chosen.items())]  # fmt: skip
         lines.append("")
     scales = sorted({r["scale"] for r in records})
     lines.append(f"scale={','.join(scales) or '-'}; success over each run's evaluation episodes.")
@@ -226,8 +277,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
     if not args.plot_only:
-        for name in args.sweeps:
-            cmd = multirun_command(name, args)
+        for name in args.sweeps:  # the gamma sweep first: the tau sweeps run at its choice
+            cmd = multirun_command(name, args, chosen_gammas(collect(args.outputs, args.scale)))
             jobs = sweep_jobs(name, args.seeds)
             print(f"{name}: {len(jobs)} jobs\n  {' '.join(cmd)}")
             if args.dry_run:

@@ -90,3 +90,31 @@ def test_runs_are_shared_between_the_curves_they_lie_on():
     assert not sweep_tau_gamma.on_curve({**rec, "gamma": 0.9}, "tau")
     quasi = {"approach": "VF_quasi", "gamma": 0.93, "tau": 0.6}
     assert sweep_tau_gamma.on_curve(quasi, "tau") and not sweep_tau_gamma.on_curve(quasi, "gamma")
+
+
+def test_the_tau_curve_follows_the_gamma_curve_s_best_gamma():
+    """The appendix's procedure: gamma first (tau 0.7), then tau at the chosen gamma; the
+    selection is the best point of each (ties in success broken by Spearman)."""
+    import argparse
+
+    import sweep_tau_gamma as s
+
+    def run(approach, gamma, tau, success, rho):
+        return {"approach": approach, "gamma": gamma, "tau": tau, "seed": 0, "success": success,
+                "spearman": rho, "episodes": 50, "scale": "table"}  # fmt: skip
+
+    records = [
+        run("VF", 0.98, 0.7, 0.70, 0.6), run("VF", 0.99, 0.7, 0.84, 0.8),
+        run("VF", 0.99, 0.8, 0.90, 0.8), run("VF", 0.98, 0.8, 0.95, 0.9),  # off the tau curve
+        run("VF_quasi", 0.95, 0.7, 0.58, 0.5), run("VF_quasi", 0.98, 0.7, 0.58, 0.7),
+    ]  # fmt: skip
+    assert s.chosen_gammas(records) == {"VF": 0.99, "VF_quasi": 0.98}
+    assert s.selection(records) == {
+        "VF": {"gamma": 0.99, "expectile": 0.8},
+        "VF_quasi": {"gamma": 0.98, "expectile": 0.7},
+    }
+    taus = s.curve_points(records, "tau", "success", s.chosen_gammas(records))
+    assert sorted(taus["VF"]) == [0.7, 0.8]
+    args = argparse.Namespace(scale="table", seeds=1, launcher="basic", jobs=1, extra=[])
+    assert "train.gamma=0.99" in s.multirun_command("tau_vf", args, s.chosen_gammas(records))
+    assert not any(o.startswith("train.gamma") for o in s.multirun_command("tau_vf", args, {}))
