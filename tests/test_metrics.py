@@ -5,7 +5,8 @@ import scipy.stats
 import torch
 
 from torchrl_jepa.envs import wall
-from torchrl_jepa.metrics import pearson, spearman, wall_value_quality, wilson_interval
+from torchrl_jepa.metrics import pearson, spearman, wilson_interval
+from torchrl_jepa.tasks.wall import wall_value_quality
 
 
 def test_wilson_interval_known_values():

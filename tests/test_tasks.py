@@ -107,3 +107,64 @@ def test_random_policy_floor_and_problems_are_deterministic():
     assert a[2:5].start.shape == (3, 2) and len(a[2:5]) == 3
     rate = task.random_policy_success(20, seed=4)
     assert rate == task.random_policy_success(20, seed=4) and 0.0 <= rate <= 0.2
+
+
+def test_a_new_task_is_one_module_and_one_registry_entry(tmp_path):
+    """A toy task — a Wall variant with its own action statistics, episode length, MPPI preset
+    and table label, written the way a task module is — registered with one call, runs the
+    recipe end to end at smoke scale (``task.name=toy``), and nothing else was edited."""
+    import json
+    import sys
+    from dataclasses import dataclass
+    from pathlib import Path
+    from typing import ClassVar
+
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_jepa.envs.wall import WallPreset
+    from torchrl_jepa.planners.mppi import PRESETS, MPPIConfig, register_preset
+    from torchrl_jepa.tasks import TASKS, WallTask, get_task, register_task
+
+    # ---- the toy task's module
+    arena = WallPreset("toy", max_norm=2.7, norm_mean=1.5, norm_std=0.6, norm_min=0.3,
+                       episode_length=40)  # fmt: skip
+    planner = register_preset(MPPIConfig(name="toy", num_samples=64, horizon=16,
+                                         temperature=0.005, noise_sigma=12.0, action_scale=1.1))  # fmt: skip
+
+    @dataclass(frozen=True)
+    class ToyTask(WallTask):
+        table_label: ClassVar[str] = "Toy"
+
+    def toy(**options) -> ToyTask:
+        task = ToyTask(name="toy", in_channels=2, proprio_dim=0, action_bound=arena.max_norm,
+                       episode_length=arena.episode_length, data_length=32,
+                       planner_preset=planner.name, vcreg_over="batch", paper_eval_episodes=20,
+                       paper_replan_every=1, cpu_replan_every=2, arena=arena)  # fmt: skip
+        return task.with_options(**options)
+
+    register_task("toy", toy)
+    # ----
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "recipes"))
+    import offline_vf_jepa
+
+    try:
+        assert (
+            get_task("toy").column == "Toy"
+            and get_task("toy", layout="random").label == "toy-random"
+        )
+        overrides = ["scale=smoke", "logger=none", "task.name=toy", "approach=VF",
+                     f"data.root={tmp_path / 'data'}", f"run_dir={tmp_path / 'run'}"]  # fmt: skip
+        with initialize_config_dir(config_dir=str(root / "recipes" / "config"), version_base="1.3"):
+            metrics = offline_vf_jepa.train_and_evaluate(
+                compose("offline_vf_jepa", overrides=overrides)
+            )
+    finally:
+        del TASKS["toy"], PRESETS["toy"]
+    assert metrics["task"] == "toy" and metrics["config"]["planner"]["preset"] == "toy"
+    assert metrics["config"]["data"]["length"] == 32 and metrics["mpc"]["episodes"] == 2
+    meta = json.loads(
+        next((tmp_path / "data").glob("toy-fixed-n16-len32-seed0/meta.json")).read_text()
+    )
+    assert meta["preset"] == "toy" and meta["action_max_norm"] == 2.7
+    assert 1.3 < meta["action_norm_mean"] < 1.8  # the toy's N(1.5, 0.6), not WS's 1.0 or WB's 2.0

@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import torch
-
-from torchrl_jepa.envs import wall
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -41,54 +38,6 @@ def _ranks(x: torch.Tensor) -> torch.Tensor:
 def spearman(x: torch.Tensor, y: torch.Tensor) -> float:
     """Spearman rank correlation of two 1-D tensors."""
     return pearson(_ranks(x), _ranks(y))
-
-
-@torch.no_grad()
-def wall_value_quality(
-    encode: Callable[[torch.Tensor], torch.Tensor],
-    distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-    num_pairs: int = 2000,
-    seed: int = 12345,
-    batch_size: int = 500,
-    layouts: torch.Tensor | None = None,
-) -> dict[str, float]:
-    """Correlation between the planning distance d(E(s), E(g)) = −V(s, g) and the true
-    shortest-path distance, on random held-out (state, goal) pairs.
-
-    Args:
-        encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``.
-        distance: ``(z_s [N, D], z_g [N, D]) -> d [N]``.
-        num_pairs: number of pairs; half of them are forced onto opposite sides of the wall.
-        seed: seed of the pairs (keep it apart from the training data seed).
-        layouts: ``long [P, 2]``, the layouts the pairs are drawn on (the task's evaluation
-            layouts, :func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
-
-    Returns:
-        ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
-        the pairs on opposite sides of the wall, plus ``num_pairs``.
-    """
-    g = torch.Generator().manual_seed(seed)
-    layouts = wall.sample_layouts(num_pairs, g, layouts)
-    s = wall.sample_free_positions(layouts, g)
-    goal = wall.sample_free_positions(layouts, g)
-    half = num_pairs // 2  # the second half: start/goal in opposite rooms
-    s[half:], goal[half:] = wall.sample_start_goal(layouts[half:], g, margin=0.5)
-    true = wall.geodesic_distance(s, goal, layouts)
-    learned = []
-    for i in range(0, num_pairs, batch_size):
-        sl = slice(i, i + batch_size)
-        zs = encode(wall.render(s[sl], layouts[sl]))
-        zg = encode(wall.render(goal[sl], layouts[sl]))
-        learned.append(distance(zs, zg).float().cpu())
-    learned = torch.cat(learned)
-    cross = wall.side_of_wall(s, layouts) != wall.side_of_wall(goal, layouts)
-    return {
-        "spearman": spearman(learned, true),
-        "pearson": pearson(learned, true),
-        "spearman_cross": spearman(learned[cross], true[cross]),
-        "pearson_cross": pearson(learned[cross], true[cross]),
-        "num_pairs": num_pairs,
-    }
 
 
 def linear_probe_r2(

@@ -130,6 +130,7 @@ def make_trainer(run: RunConfig, models: Models) -> WorldModelTrainer:
         run.train,
         planning_encoder=models.planning_encoder,
         latent_map=models.latent_map,
+        input_keys=run.task.encoder_inputs(),
     )
 
 

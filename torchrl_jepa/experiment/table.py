@@ -12,7 +12,6 @@ filled in from elsewhere: the paper's numbers are shown beside the measured ones
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import math
@@ -44,7 +43,16 @@ APPROACH_ORDER: tuple[str, ...] = (
     "VF_VCReg_pred",
 )
 TASK_ORDER: tuple[str, ...] = ("ws", "wb", "maze")
-TASK_LABELS = {"ws": "WS", "wb": "WB", "maze": "Maze"}
+
+
+def _label(task: str) -> str:
+    """A task's column label (``WS``, ``WB``, ``Maze``; the name itself if not registered)."""
+    try:
+        return get_task(task).column
+    except ValueError:
+        return task
+
+
 WALL_TASKS = ("ws", "wb")  # tasks with ground-truth distances, hence a value-quality metric
 
 # The paper's Table 2: MPC success rates.
@@ -71,10 +79,7 @@ HYDRA_RUN_DIR = "{outputs}/${{task_attr:label}}/${{approach.name}}/${{scale_name
 def task_of(name: str, layout: str | None = None) -> Task:
     """The task ``name`` with the Wall layout mode ``layout`` (None: the task's default; tasks
     without layout modes ignore it)."""
-    task = get_task(name)
-    if layout is not None and "layout" in {f.name for f in dataclasses.fields(task)}:
-        task = task.with_options(layout=layout)
-    return task
+    return get_task(name).with_layout(layout)
 
 
 def run_dir_for(
@@ -274,7 +279,7 @@ def layout_of(metrics: dict) -> str:
     before layout modes existed — a random layout per trajectory, evaluated on random layouts."""
     if "layout" in metrics:
         return metrics["layout"] or "-"
-    has_modes = "layout" in {f.name for f in dataclasses.fields(task_of(metrics.get("task", "wb")))}
+    has_modes = bool(task_of(metrics.get("task", "wb")).layout_modes)
     return "random (all layouts, before modes)" if has_modes else "-"
 
 
@@ -284,7 +289,7 @@ def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> lis
     for task in tasks:
         runs = [m for (_, t), cell in cells.items() if t == task for m in cell.runs.values()]
         if not runs:
-            rows.append([TASK_LABELS.get(task, task), "0", *["-"] * 9])
+            rows.append([_label(task), "0", *["-"] * 9])
             continue
         budgets = [m.get("budget", {}) for m in runs]
         total = [
@@ -293,7 +298,7 @@ def budget_rows(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> lis
         ]
         rows.append(
             [
-                TASK_LABELS.get(task, task),
+                _label(task),
                 str(len(runs)),
                 _distinct(layout_of(m) for m in runs),
                 _distinct(m.get("scale", "?") for m in runs),
@@ -351,7 +356,7 @@ def render_markdown(
     command: str | None = None,
 ) -> str:
     """Table 2 as Markdown: rows = approaches, columns = tasks, then the budget and the machine."""
-    labels = [TASK_LABELS.get(t, t) for t in tasks]
+    labels = [_label(t) for t in tasks]
     rows = [[a, *(format_cell(cells[a, t]) for t in tasks)] for a in approaches]
     done = sum(c.n for c in cells.values())
     asked = len(tasks) * len(approaches) * len(seeds)
@@ -420,7 +425,7 @@ def ordering_section(
             tau = f"{kendall_tau(paper, measured):+.2f}"
         except ValueError:  # one side constant
             tau = "undefined (constant)"
-        rows.append([TASK_LABELS.get(task, task), str(len(pairs)), tau])
+        rows.append([_label(task), str(len(pairs)), tau])
     if not rows:
         return []
     return [
@@ -486,7 +491,7 @@ def claims_section(cells: dict[tuple[str, str], Cell], tasks: Sequence[str]) -> 
             else:
                 row.append(f"{'holds' if all(verdicts) else 'fails'}: {'; '.join(evidence)}")
         rows.append(row)
-    labels = [TASK_LABELS.get(t, t) for t in tasks]
+    labels = [_label(t) for t in tasks]
     return [
         "## The paper's claims, checked",
         "",
@@ -572,7 +577,7 @@ def render_png(
         ax.set_xlim(-0.6, len(approaches) - 0.4)
         ax.set_ylim(0, 1.12)
         ax.set_ylabel("success rate")
-        ax.set_title(f"{TASK_LABELS.get(task, task)} (scale {scale_name})", fontsize=10)
+        ax.set_title(f"{_label(task)} (scale {scale_name})", fontsize=10)
         ax.grid(axis="y", alpha=0.3)
     handles = [
         matplotlib.patches.Patch(color="tab:blue", label=measured_label),

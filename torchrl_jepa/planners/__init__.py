@@ -2,24 +2,19 @@
 
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
 from torchrl_jepa.planners.mppi import (
-    MAZE,
     PRESETS,
-    WALL_WB,
-    WALL_WS,
     CEMPlanner,
     MPPIConfig,
     MPPIPlanner,
     get_config,
+    register_preset,
     shift_plan,
 )
 from torchrl_jepa.planners.registry import PLANNERS, get_planner, register_planner
 
 __all__ = [
-    "MAZE",
     "PLANNERS",
     "PRESETS",
-    "WALL_WB",
-    "WALL_WS",
     "CEMPlanner",
     "MPCResult",
     "MPPIConfig",
@@ -28,5 +23,14 @@ __all__ = [
     "get_config",
     "get_planner",
     "register_planner",
+    "register_preset",
     "shift_plan",
 ]
+
+
+def __getattr__(name: str):
+    if name in ("WALL_WS", "WALL_WB", "MAZE"):  # the tasks own their presets now
+        import torchrl_jepa.tasks
+
+        return getattr(torchrl_jepa.tasks, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

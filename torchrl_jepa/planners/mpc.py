@@ -1,7 +1,7 @@
 """Closed-loop MPC evaluation of a world model on a task's real (batched) environment.
 
-Each replanning step encodes the current observations of E episodes at once (with the velocity
-for the Maze; goals with zero velocity), plans with
+Each replanning step encodes the current observations of E episodes at once (the task's encoder
+inputs: with the velocity for the Maze, a goal's at rest), plans with
 :meth:`MPPIPlanner.plan` (horizon ``min(H, steps left)``, warm-started from the previous plan
 shifted by the executed steps), executes the first ``replan_every`` actions, and repeats until
 success or the time limit.
@@ -68,18 +68,10 @@ class MPCResult:
         }
 
 
-def _encode(encode: Callable, td, key: str = "pixels") -> torch.Tensor:
-    """Encode ``td[key]`` (with the velocity when the task has one; zero for goals)."""
-    if "velocity" not in td.keys():
-        return encode(td[key])
-    velocity = td["velocity"] if key == "pixels" else torch.zeros_like(td["velocity"])
-    return encode(td[key], velocity)
-
-
-def _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar) -> dict:
+def _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar) -> dict:
     """The closed loop over one chunk of episodes of a batched env, from its reset ``td``."""
     e = td.batch_size[0]
-    z_goal = _encode(encode, td, "goal_pixels")
+    z_goal = encode(*task.encoder_args(td, "goal_pixels"))
     done = torch.zeros(e, dtype=torch.bool, device=td["position"].device)
     first = torch.full((e,), -1, dtype=torch.long, device=done.device)
     positions = [td["position"].clone()]
@@ -87,7 +79,7 @@ def _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar) -> d
     for t in range(steps):
         if t % replan_every == 0:
             tic = time.perf_counter()
-            z = _encode(encode, td)
+            z = encode(*task.encoder_args(td))
             plan = planner.plan(
                 z,
                 z_goal,
@@ -165,7 +157,7 @@ def evaluate(
         env = task.make_env(part_problems, steps, device=device)
         td = task.reset(env, part_problems)
         goal = part_problems.goal.to(td["position"].device)
-        part = _run_episodes(env, td, goal, encode, planner, steps, replan_every, bar)
+        part = _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar)
         env.close()
         for key in out:
             out[key].append(part.pop(key).cpu())

@@ -58,13 +58,11 @@ from torchrl_jepa.envs.latent import (
 __all__ = [
     "CEMPlanner",
     "COST_MODES",
-    "MAZE",
     "MPPIConfig",
     "MPPIPlanner",
     "PAD_MODES",
     "PRESETS",
-    "WALL_WB",
-    "WALL_WS",
+    "register_preset",
     "get_config",
     "shift_plan",
 ]
@@ -180,27 +178,25 @@ class MPPIConfig:
         return dataclasses.replace(self, **changes)
 
 
-#: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
-WALL_WS = MPPIConfig(
-    name="wall_ws",
-    num_samples=2000,
-    horizon=96,
-    temperature=0.005,
-    noise_sigma=12.0,
-    action_scale=0.75,
-)
-#: Paper, Wall-WB: as WS with horizon 64; actions twice as large (scale 1.5 px).
-WALL_WB = WALL_WS.replace(name="wall_wb", horizon=64, action_scale=1.5)
-#: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100.
-MAZE = MPPIConfig(
-    name="maze",
-    num_samples=500,
-    horizon=100,
-    temperature=0.0025,
-    noise_sigma=5.0,
-    action_scale=1.0,
-)
-PRESETS: dict[str, MPPIConfig] = {c.name: c for c in (WALL_WS, WALL_WB, MAZE)}
+#: The named presets (``planner.preset``), registered by the tasks that own them
+#: (:mod:`torchrl_jepa.tasks.wall`: ``wall_ws``, ``wall_wb``; :mod:`torchrl_jepa.tasks.maze`: ``maze``).
+PRESETS: dict[str, MPPIConfig] = {}
+
+
+def register_preset(config: MPPIConfig) -> MPPIConfig:
+    """Make ``config`` the preset ``config.name``; returns it."""
+    if PRESETS.get(config.name, config) != config:
+        raise ValueError(f"MPPI preset name {config.name!r} is taken")
+    PRESETS[config.name] = config
+    return config
+
+
+def __getattr__(name: str):
+    if name in ("WALL_WS", "WALL_WB", "MAZE"):  # the tasks' presets, where they used to live
+        import torchrl_jepa.tasks
+
+        return getattr(torchrl_jepa.tasks, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def get_config(config: MPPIConfig | str | None = None, **overrides) -> MPPIConfig:

@@ -20,6 +20,8 @@ from torchrl_jepa.training.config import TrainConfig
 from torchrl_jepa.training.optim import make_optimizer
 from torchrl_jepa.training.phases import Phase, build_phases, predictor_updates
 
+DEFAULT_INPUT_KEYS = ("pixels", "velocity")  # frames, then proprioception (if the encoder has it)
+
 
 class WorldModelTrainer:
     """Trains ``encoder``, ``predictor`` (and a learnable distance) with an approach's losses.
@@ -33,6 +35,9 @@ class WorldModelTrainer:
         planning_encoder: two-level approaches only: E_2, trained with the planning level's
             losses (L_VF) after the prediction space.
         latent_map: two-level approaches only: h, regressed from E(s) onto E_2(s) last.
+        input_keys: the window keys the encoders read, in their argument order (default:
+            ``("pixels",)``, plus ``"velocity"`` for an encoder with ``proprio_dim``; a task's
+            :meth:`~torchrl_jepa.tasks.Task.encoder_inputs`).
 
     Example:
         >>> trainer = WorldModelTrainer("VF_quasi", encoder, predictor, IQE(), TrainConfig(steps=10))
@@ -53,8 +58,10 @@ class WorldModelTrainer:
         config: TrainConfig | None = None,
         planning_encoder: nn.Module | None = None,
         latent_map: nn.Module | None = None,
+        input_keys: tuple[str, ...] | None = None,
     ):
         self.approach = get_approach(approach)
+        self.input_keys = input_keys
         self.config = config or TrainConfig()
         if self.approach.uses_value and distance is None:
             raise ValueError(f"approach {self.approach.name} needs a value distance module")
@@ -133,8 +140,8 @@ class WorldModelTrainer:
 
     # ---------------------------------------------------------------- training
     def _encode(self, encoder: nn.Module, batch: TensorDictBase, grad: bool) -> torch.Tensor:
-        proprio_dim = getattr(encoder, "proprio_dim", 0)
-        args = (batch["pixels"],) + ((batch["velocity"],) if proprio_dim else ())
+        keys = self.input_keys or DEFAULT_INPUT_KEYS[: 1 + bool(getattr(encoder, "proprio_dim", 0))]
+        args = tuple(batch[key] for key in keys)
         if grad and self.config.compile:  # the same module and parameters, compiled once
             if id(encoder) not in self._compiled:
                 self._compiled[id(encoder)] = torch.compile(encoder)

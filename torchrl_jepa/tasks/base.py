@@ -1,0 +1,252 @@
+"""The task interface: everything that differs between goal-reaching tasks, in one object.
+
+A :class:`Task` owns the observation layout (which frame keys the encoder reads, what a goal
+observation looks like), the action bound, the episode and data lengths, dataset generation, the
+fixed evaluation problems, the batched env that MPC runs on, the random-policy floor, the
+ground-truth value quality, its plots and the name of its planner preset. Code above the tasks
+(recipes, the MPC loop, the table) never branches on a task's name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs import EnvBase
+
+from torchrl_jepa.data.dataset import DatasetError, DatasetSettingsError
+from torchrl_jepa.validation import check_range, check_types
+
+DeviceLike = torch.device | str
+
+Encode = Callable[..., torch.Tensor]
+Distance = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Problems:
+    """Goal-reaching problems: ``layouts`` (Wall long [E, 2], Maze bool [E, 4, 4] open cells),
+    ``start`` and ``goal`` float [E, 2]."""
+
+    layouts: torch.Tensor
+    start: torch.Tensor
+    goal: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.goal)
+
+    def __getitem__(self, index: slice) -> Problems:
+        return Problems(self.layouts[index], self.start[index], self.goal[index])
+
+
+@dataclass(frozen=True)
+class Task:
+    """A goal-reaching task of the paper (base class; see :class:`WallTask`, :class:`MazeTask`).
+
+    Attributes:
+        name: registry name (``"ws"``, ``"wb"``, ``"maze"``).
+        in_channels: image channels of an observation (``pixels uint8 [C, 64, 64]``).
+        proprio_dim: size of the proprioceptive input of the encoder (0: none).
+        action_bound: L2 bound of an action (Wall px per step, Maze target speed).
+        episode_length: time limit of an evaluation episode.
+        data_length: actions per offline trajectory.
+        planner_preset: the :data:`~torchrl_jepa.planners.mppi.PRESETS` entry.
+        vcreg_over: the dimensions VCReg's statistics run over (``batch`` or ``batch_time``).
+        paper_eval_episodes, paper_replan_every: the paper's evaluation protocol.
+        cpu_replan_every: replanning period of the ``scale=cpu`` budget.
+    """
+
+    name: str
+    in_channels: int
+    proprio_dim: int
+    action_bound: float
+    episode_length: int
+    data_length: int
+    planner_preset: str
+    vcreg_over: str
+    paper_eval_episodes: int
+    paper_replan_every: int
+    cpu_replan_every: int
+    action_dim: int = 2
+    distance_unit: ClassVar[str] = ""
+
+    def __post_init__(self):
+        check_types(self)
+        for name in ("in_channels", "episode_length", "data_length", "action_dim"):
+            check_range(name, getattr(self, name), 1)
+        for name in ("paper_eval_episodes", "paper_replan_every", "cpu_replan_every"):
+            check_range(name, getattr(self, name), 1)
+        check_range("proprio_dim", self.proprio_dim, 0)
+        check_range("action_bound", self.action_bound, 0, low_open=True)
+
+    # ---- identity
+    @property
+    def mode(self) -> str:
+        """A label of the task's variant (the Wall layout mode; ``""`` when there is none)."""
+        return ""
+
+    @property
+    def label(self) -> str:
+        """``name`` plus the variant, e.g. ``wb-fixed`` (dataset caches and run directories)."""
+        return f"{self.name}-{self.mode}" if self.mode else self.name
+
+    def with_options(self, **options: Any) -> Task:
+        """A copy with some fields replaced (e.g. ``episode_length``); unknown names raise."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(options) - names)
+        if unknown:
+            raise ValueError(
+                f"task {self.name!r} has no option(s) {unknown}; valid: {sorted(names)}"
+            )
+        return dataclasses.replace(self, **options)
+
+    # ---- data
+    def dataset_name(self, num_trajectories: int, length: int, seed: int) -> str:
+        return f"{self.label}-n{num_trajectories}-len{length}-seed{seed}"
+
+    def generate(
+        self,
+        num_trajectories: int,
+        seed: int,
+        length: int | None = None,
+        progress: bool = True,
+        workers: int = 2,
+    ) -> tuple[TensorDict, dict[str, Any]]:
+        """Offline trajectories (a flat TensorDict) and their ``meta.json`` fields."""
+        raise NotImplementedError
+
+    def _meta(self, data, stats: dict, seed: int, generator: str, **fields: Any) -> dict:
+        """The ``meta.json`` fields of a generated dataset."""
+        return {
+            **fields,
+            "preset": self.name,
+            "seed": seed,
+            **stats,
+            "action_max_norm": self.action_bound,
+            "action_dim": self.action_dim,
+            "pixel_shape": list(data["pixels"].shape[1:]),
+            "generator": generator,
+        }
+
+    def describe_dataset(self, meta: dict[str, Any]) -> str:
+        """Task-specific summary lines of a generated dataset's ``meta`` (the CLI prints them)."""
+        return ""
+
+    def dataset_bytes(self, num_trajectories: int, length: int) -> int:
+        """About the bytes a generated dataset takes on disk (checked against free space before
+        generating): ``uint8`` pixels plus a few float fields per frame."""
+        return num_trajectories * (length + 1) * (self.in_channels * 64 * 64 + 64)
+
+    def check_meta(
+        self,
+        meta: dict[str, Any],
+        path: str | os.PathLike,
+        num_trajectories: int | None = None,
+        length: int | None = None,
+        seed: int | None = None,
+    ) -> None:
+        """Check that a dataset's ``meta`` was generated for this task and, for each setting
+        given, with it.
+
+        Raises:
+            DatasetError: another task or layout mode.
+            DatasetSettingsError: the task's, with other settings (the message names each).
+        """
+        found = (meta.get("preset"), meta.get("layout_mode", ""))
+        want = (self.name, self.mode)
+        if found != want:
+            raise DatasetError(
+                f"dataset {path} is of task {found[0]!r} with layout mode {found[1] or None!r},"
+                f" but the run asks for {want[0]!r} with {want[1] or None!r}; delete it or point"
+                " data.root elsewhere to regenerate"
+            )
+        frames = meta.get("frames_per_trajectory")
+        held = {
+            "num_trajectories": meta.get("num_trajectories"),
+            "length": None if frames is None else int(frames) - 1,
+            "seed": meta.get("seed"),
+        }
+        asked = {"num_trajectories": num_trajectories, "length": length, "seed": seed}
+        differing = [
+            f"{k} {held[k]} (want {v})" for k, v in asked.items() if v is not None and held[k] != v
+        ]
+        if differing:
+            raise DatasetSettingsError(path, differing)
+
+    # ---- evaluation
+    def evaluation_problems(self, episodes: int, seed: int) -> Problems:
+        raise NotImplementedError
+
+    def make_env(
+        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+    ) -> EnvBase:
+        """A batched env with one episode per problem (:meth:`reset` starts them), simulated on
+        ``device`` where the simulator is torch (Wall); MuJoCo (Maze) stays on the CPU."""
+        raise NotImplementedError
+
+    def reset(self, env: EnvBase, problems: Problems) -> TensorDict:
+        raise NotImplementedError
+
+    def random_policy_success(
+        self, episodes: int, seed: int, episode_length: int | None = None, policy_seed: int = 0
+    ) -> float:
+        """Success rate of uniformly random actions on the same problems (the floor)."""
+        raise NotImplementedError
+
+    def value_quality(self, encode: Encode, distance: Distance, num_pairs: int, seed: int) -> dict:
+        """Correlation of d(E(s), E(g)) with the true distance; ``{}`` without ground truth."""
+        return {}
+
+    def probe_targets(self) -> tuple[str, ...]:
+        """Frame keys the latent probes regress on."""
+        return ("position",)
+
+    # ---- observations
+    proprio_key: ClassVar[str | None] = None  # the frame key of the proprioception (None: none)
+    table_label: ClassVar[str] = (
+        ""  # the task's column label in Table 2 (default: NAME upper-cased)
+    )
+
+    def encoder_inputs(self) -> tuple[str, ...]:
+        """The frame keys the encoder reads, in its argument order."""
+        return ("pixels", *((self.proprio_key,) if self.proprio_dim else ()))
+
+    def encoder_args(self, td: TensorDict, key: str = "pixels") -> tuple[torch.Tensor, ...]:
+        """The encoder's arguments for the observation ``td[key]`` (``"pixels"``, or a goal's
+        frame key): the frame, and the proprioception where the task has one — a goal's is
+        :meth:`goal_proprio` of the current one."""
+        if not (self.proprio_dim and self.proprio_key in td.keys()):
+            return (td[key],)
+        proprio = td[self.proprio_key]
+        return (td[key], proprio if key == "pixels" else self.goal_proprio(proprio))
+
+    def goal_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
+        """The proprioception a goal observation carries (at rest: zeros)."""
+        return torch.zeros_like(proprio)
+
+    # ---- variants
+    layout_modes: ClassVar[
+        tuple[str, ...]
+    ] = ()  # the task's layout modes (``task.layout``), if any
+
+    def with_layout(self, layout: str | None) -> Task:
+        """This task in layout mode ``layout`` (None, or a task without layout modes: itself)."""
+        return self if layout is None or not self.layout_modes else self.with_options(layout=layout)
+
+    @property
+    def column(self) -> str:
+        """The task's label in tables (``WS``, ``WB``, ``Maze``)."""
+        return self.table_label or self.name.upper()
+
+    # ---- plots
+    def plot_trajectories(self, result, path: str | os.PathLike, title: str = "") -> str:
+        raise NotImplementedError
+
+    def plot_value(self, encode: Encode, distance: Distance, path: str | os.PathLike) -> str | None:
+        """A value-landscape figure, where the task has one (None otherwise)."""
+        return None

@@ -1,0 +1,141 @@
+"""PointMaze (gymnasium-robotics + MuJoCo, the paper's Maze): 5 training layouts, unseen
+evaluation layouts, target-velocity control with the velocity as proprioception; its MPPI preset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs import EnvBase
+
+from torchrl_jepa.envs import maze
+from torchrl_jepa.planners.mppi import MPPIConfig, register_preset
+from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
+from torchrl_jepa.validation import check_range
+
+#: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100.
+MAZE = register_preset(
+    MPPIConfig(
+        name="maze",
+        num_samples=500,
+        horizon=100,
+        temperature=0.0025,
+        noise_sigma=5.0,
+        action_scale=1.0,
+    )
+)
+
+
+@dataclass(frozen=True)
+class MazeTask(Task):
+    """PointMaze (gymnasium-robotics + MuJoCo): 5 training layouts, unseen evaluation layouts."""
+
+    num_eval_layouts: int = 40
+    distance_unit: ClassVar[str] = "cells"
+    proprio_key: ClassVar[str | None] = "velocity"
+    table_label: ClassVar[str] = "Maze"
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_range("num_eval_layouts", self.num_eval_layouts, 1)
+
+    def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
+        from torchrl_jepa.data.collect_maze import generate_maze_trajectories
+
+        data, stats = generate_maze_trajectories(
+            num_trajectories,
+            seed,
+            self.data_length if length is None else length,
+            workers=workers,
+            progress=progress,
+        )
+        generator = "i.i.d. target velocities, uniform angle, norm ~ U[0, 5), 5 train layouts"
+        return data, self._meta(data, stats, seed, generator, task="maze")
+
+    def describe_dataset(self, meta):
+        return (
+            f"  layouts           {len(meta['layouts'])}; cells visited per trajectory"
+            f" {meta['mean_cells_per_trajectory']:.2f}\n"
+            f"  action norm       mean {meta['action_norm_mean']:.3f}, max"
+            f" {meta['action_norm_max']:.3f}; mean speed {meta['speed_mean']:.3f}\n"
+        )
+
+    def evaluation_problems(self, episodes: int, seed: int) -> Problems:
+        """Episode ``i`` uses evaluation layout ``i mod num_eval_layouts`` (never a training
+        layout) and a start/goal pair from ``default_rng([seed, i])`` (>= 3 cells apart)."""
+        layouts = maze.eval_layouts(self.num_eval_layouts)
+        cells, start, goal = [], [], []
+        for i in range(episodes):
+            c = layouts[i % self.num_eval_layouts]
+            s, g = maze.sample_start_goal(c, np.random.default_rng([seed, i]))
+            cells.append(torch.from_numpy(c))
+            start.append(torch.from_numpy(s).float())
+            goal.append(torch.from_numpy(g).float())
+        return Problems(torch.stack(cells), torch.stack(start), torch.stack(goal))
+
+    def make_env(
+        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+    ) -> EnvBase:
+        from torchrl_jepa.envs.maze_env import MazeBatchEnv  # MuJoCo: on the CPU
+
+        return MazeBatchEnv(
+            list(problems.layouts.numpy()), episode_length=episode_length or self.episode_length
+        )
+
+    def reset(self, env, problems: Problems) -> TensorDict:
+        return env.reset_to(problems.start, problems.goal)
+
+    def random_policy_success(self, episodes, seed, episode_length=None, policy_seed=0):
+        from torchrl_jepa.envs.maze_env import MazeEnv
+
+        steps = episode_length or self.episode_length
+        problems = self.evaluation_problems(episodes, seed)
+        rng = np.random.default_rng(policy_seed)
+        envs: dict[bytes, MazeEnv] = {}
+        successes = 0
+        for i in range(episodes):
+            c = problems.layouts[i].numpy()
+            if c.tobytes() not in envs:
+                envs[c.tobytes()] = MazeEnv(c, steps)
+            env = envs[c.tobytes()]
+            env.set_state(problems.start[i].numpy())
+            g = problems.goal[i].numpy()
+            for _ in range(steps):  # physics only: the policy needs no frames
+                angle, norm = rng.uniform(0, 2 * np.pi), rng.uniform(0, self.action_bound)
+                env.move(norm * np.array([np.cos(angle), np.sin(angle)]))
+                if np.linalg.norm(env.position - g) < env.success_threshold:
+                    successes += 1
+                    break
+        for env in envs.values():
+            env.close()
+        return successes / episodes
+
+    def plot_trajectories(self, result, path, title=""):
+        from torchrl_jepa.viz import plot_maze_trajectories
+
+        return plot_maze_trajectories(
+            result.positions, result.layouts, result.goals, result.success, path, title=title
+        )
+
+
+def maze_task(**options: Any) -> Task:
+    """The PointMaze task, with ``options`` replacing its fields."""
+    from torchrl_jepa.envs.maze_env import EPISODE_LENGTH, MAX_SPEED
+
+    task = MazeTask(
+        name="maze",
+        in_channels=3,
+        proprio_dim=2,
+        action_bound=MAX_SPEED,
+        episode_length=EPISODE_LENGTH,
+        data_length=100,
+        planner_preset=MAZE.name,
+        vcreg_over="batch_time",
+        paper_eval_episodes=80,
+        paper_replan_every=4,
+        cpu_replan_every=4,
+    )
+    return task.with_options(**options)

@@ -1,0 +1,211 @@
+"""Wall WS / WB: a 64 x 64 arena split by a wall with a door (PLDM's task, the paper's WS and WB
+datasets), with its MPPI presets."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_jepa.envs import wall
+from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
+from torchrl_jepa.metrics import pearson, spearman
+from torchrl_jepa.planners.mppi import MPPIConfig, register_preset
+from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
+
+#: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
+WALL_WS = register_preset(
+    MPPIConfig(
+        name="wall_ws",
+        num_samples=2000,
+        horizon=96,
+        temperature=0.005,
+        noise_sigma=12.0,
+        action_scale=0.75,
+    )
+)
+#: Paper, Wall-WB: as WS with horizon 64; actions twice as large (scale 1.5 px).
+WALL_WB = register_preset(WALL_WS.replace(name="wall_wb", horizon=64, action_scale=1.5))
+
+
+@torch.no_grad()
+def wall_value_quality(
+    encode: Callable[[torch.Tensor], torch.Tensor],
+    distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    num_pairs: int = 2000,
+    seed: int = 12345,
+    batch_size: int = 500,
+    layouts: torch.Tensor | None = None,
+) -> dict[str, float]:
+    """Correlation between the planning distance d(E(s), E(g)) = −V(s, g) and the true
+    shortest-path distance, on random held-out (state, goal) pairs.
+
+    Args:
+        encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``.
+        distance: ``(z_s [N, D], z_g [N, D]) -> d [N]``.
+        num_pairs: number of pairs; half of them are forced onto opposite sides of the wall.
+        seed: seed of the pairs (keep it apart from the training data seed).
+        layouts: ``long [P, 2]``, the layouts the pairs are drawn on (the task's evaluation
+            layouts, :func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
+
+    Returns:
+        ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
+        the pairs on opposite sides of the wall, plus ``num_pairs``.
+    """
+    g = torch.Generator().manual_seed(seed)
+    layouts = wall.sample_layouts(num_pairs, g, layouts)
+    s = wall.sample_free_positions(layouts, g)
+    goal = wall.sample_free_positions(layouts, g)
+    half = num_pairs // 2  # the second half: start/goal in opposite rooms
+    s[half:], goal[half:] = wall.sample_start_goal(layouts[half:], g, margin=0.5)
+    true = wall.geodesic_distance(s, goal, layouts)
+    learned = []
+    for i in range(0, num_pairs, batch_size):
+        sl = slice(i, i + batch_size)
+        zs = encode(wall.render(s[sl], layouts[sl]))
+        zg = encode(wall.render(goal[sl], layouts[sl]))
+        learned.append(distance(zs, zg).float().cpu())
+    learned = torch.cat(learned)
+    cross = wall.side_of_wall(s, layouts) != wall.side_of_wall(goal, layouts)
+    return {
+        "spearman": spearman(learned, true),
+        "pearson": pearson(learned, true),
+        "spearman_cross": spearman(learned[cross], true[cross]),
+        "pearson_cross": pearson(learned[cross], true[cross]),
+        "num_pairs": num_pairs,
+    }
+
+
+@dataclass(frozen=True)
+class WallTask(Task):
+    """Wall WS / WB: a 64 x 64 arena split by a wall with a door (see :mod:`~torchrl_jepa.envs.wall`).
+
+    ``layout="fixed"`` uses PLDM's single layout everywhere; ``layout="random"`` gives every
+    trajectory its own layout from the train layouts and evaluates on held-out layouts
+    (:func:`~torchrl_jepa.envs.wall.layout_pool`).
+    """
+
+    layout: str = "fixed"
+    arena: wall.WallPreset | None = (
+        None  # the action statistics and episode settings (None: the name's)
+    )
+    distance_unit: ClassVar[str] = "px"
+    layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.layout not in wall.LAYOUT_MODES:
+            raise ValueError(
+                f"layout must be one of {list(wall.LAYOUT_MODES)}, got {self.layout!r}"
+            )
+
+    @property
+    def mode(self) -> str:
+        return self.layout
+
+    @property
+    def preset(self) -> wall.WallPreset:
+        return wall.get_preset(self.arena or self.name)
+
+    def layouts(self, split: str) -> torch.Tensor:
+        """``long [P, 2]``: the data (``"train"``) or evaluation (``"eval"``) layouts."""
+        return wall.layout_pool(self.layout, split)
+
+    def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
+        from torchrl_jepa.data.collect import generate_wall_trajectories
+
+        data, stats = generate_wall_trajectories(
+            self.preset,
+            num_trajectories,
+            seed,
+            self.data_length if length is None else length,
+            progress=progress,
+            layouts=self.layouts("train"),
+        )
+        generator = "heading random walk, von Mises kappa=5, door-anchored crossing half"
+        return data, self._meta(data, stats, seed, generator, task="wall", layout_mode=self.layout)
+
+    def describe_dataset(self, meta):
+        return (
+            f"  crossing the wall {meta['crossing_count']} ({meta['crossing_fraction']:.1%})\n"
+            f"  action norm       mean {meta['action_norm_mean']:.3f}, std"
+            f" {meta['action_norm_std']:.3f}, max {meta['action_max_norm']}\n"
+        )
+
+    def evaluation_problems(self, episodes: int, seed: int) -> Problems:
+        """Starts and goals in opposite rooms of the evaluation layouts, from ``seed``."""
+        gen = torch.Generator().manual_seed(seed)
+        return Problems(*sample_tasks(episodes, gen, self.layouts("eval")))
+
+    def make_env(
+        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+    ) -> WallBatchEnv:
+        steps = episode_length or self.episode_length
+        return WallBatchEnv(len(problems), preset=self.preset, episode_length=steps, device=device)
+
+    def reset(self, env: WallBatchEnv, problems: Problems) -> TensorDict:
+        return env.reset_to(problems.layouts, problems.start, problems.goal)
+
+    @torch.no_grad()
+    def random_policy_success(self, episodes, seed, episode_length=None, policy_seed=0):
+        steps = episode_length or self.episode_length
+        problems = self.evaluation_problems(episodes, seed)
+        env = self.make_env(problems, steps)
+        td = self.reset(env, problems)
+        gen = torch.Generator().manual_seed(policy_seed)
+        done = torch.zeros(episodes, dtype=torch.bool)
+        for _ in range(steps):
+            angle = torch.rand(episodes, generator=gen) * 2 * torch.pi
+            norm = torch.rand(episodes, generator=gen) * self.action_bound
+            action = torch.stack([norm * angle.cos(), norm * angle.sin()], -1)
+            action = torch.where(done[:, None], torch.zeros_like(action), action)
+            td = env.step(td.set("action", action))["next"]
+            done |= td["is_success"].reshape(-1)
+        return float(done.float().mean())
+
+    def value_quality(self, encode, distance, num_pairs, seed):
+        return wall_value_quality(encode, distance, num_pairs, seed, layouts=self.layouts("eval"))
+
+    def probe_targets(self) -> tuple[str, ...]:
+        return ("position", "layout") if self.layout == "random" else ("position",)
+
+    def plot_trajectories(self, result, path, title=""):
+        from torchrl_jepa.viz import plot_wall_trajectories
+
+        return plot_wall_trajectories(
+            result.positions, result.layouts, result.goals, result.success, path, title=title
+        )
+
+    def plot_value(self, encode, distance, path):
+        from torchrl_jepa.viz import plot_value_landscape
+
+        layout = self.layouts("eval")[0]
+        goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
+        return plot_value_landscape(encode, distance, layout, goals, path, step=2.0)
+
+
+def wall_task(name: str, planner: MPPIConfig, replan_every: int = 1) -> Callable[..., Task]:
+    """The factory of the Wall task ``name`` (a :data:`~torchrl_jepa.envs.wall.PRESETS` entry)
+    planned with ``planner``."""
+
+    def make(**options: Any) -> Task:
+        preset = wall.get_preset(name)
+        task = WallTask(
+            name=name,
+            in_channels=2,
+            proprio_dim=0,
+            action_bound=preset.max_norm,
+            episode_length=preset.episode_length,
+            data_length=64,
+            planner_preset=planner.name,
+            vcreg_over="batch",
+            paper_eval_episodes=200,
+            paper_replan_every=replan_every,
+            cpu_replan_every=2,
+        )
+        return task.with_options(**options)
+
+    return make
