@@ -250,7 +250,7 @@ def test_the_wall_simulator_and_the_mpc_loop_compute_only_on_the_device(device):
     goal = problems.goal.to(device)
     with DeviceAudit() as audit:
         td = task.reset(env, problems)
-        part = _run_episodes(env, td, goal, encode, planner(), 4, 2, tqdm(disable=True))
+        part = _run_episodes(task, env, td, goal, encode, planner(), 4, 2, tqdm(disable=True))
     assert td["pixels"].device.type == part["positions"].device.type == device
     assert audit.seen and not audit.elsewhere(device), audit.elsewhere(device)
     result = evaluate(task, encode, planner(), 3, 0, 2, 4, progress=False, device=device)

@@ -138,8 +138,7 @@ def test_a_new_task_is_one_module_and_one_registry_entry(tmp_path):
     def toy(**options) -> ToyTask:
         task = ToyTask(name="toy", in_channels=2, proprio_dim=0, action_bound=arena.max_norm,
                        episode_length=arena.episode_length, data_length=32,
-                       planner_preset=planner.name, vcreg_over="batch", paper_eval_episodes=20,
-                       paper_replan_every=1, cpu_replan_every=2, arena=arena)  # fmt: skip
+                       planner_preset=planner.name, vcreg_over="batch", arena=arena)  # fmt: skip
         return task.with_options(**options)
 
     register_task("toy", toy)

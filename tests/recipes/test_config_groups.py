@@ -51,10 +51,19 @@ def test_every_scale_and_task_composes_into_a_valid_run(scale, task):
     run = load_config(_compose(f"scale={scale}", f"task={task}"))
     assert run.task.name == task and run.planner.preset == run.task.planner_preset
     assert run.data.length == run.task.data_length and run.train.vcreg_over == run.task.vcreg_over
+    paper = {"ws": (200, 1), "wb": (200, 1), "maze": (80, 4)}[task]  # the paper's protocol
     if scale in ("cpu", "paper"):
-        assert run.eval.episodes == run.task.paper_eval_episodes
+        assert run.eval.episodes == paper[0]
     if scale == "paper":
-        assert run.eval.replan_every == run.task.paper_replan_every
+        assert run.eval.replan_every == paper[1]
+
+
+def test_a_scale_budget_without_the_run_s_task_names_it():
+    from torchrl_jepa.tasks import per_task
+
+    assert per_task({"ws": 200, "maze": 80}, "maze") == 80
+    with pytest.raises(ValueError, match=r"no value for task 'toy' \(it has \['maze', 'ws'\]\)"):
+        per_task({"ws": 200, "maze": 80}, "toy")
 
 
 # ---- one validation pass: every numeric key refuses a bad value, naming the key

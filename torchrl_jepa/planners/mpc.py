@@ -118,9 +118,9 @@ def evaluate(
     task: Task,
     encode: Callable[..., torch.Tensor],
     planner: MPPIPlanner,
-    episodes: int | None = None,
+    episodes: int = 200,
     seed: int = 1_000_003,
-    replan_every: int | None = None,
+    replan_every: int = 1,
     episode_length: int | None = None,
     chunk: int = 50,
     progress: bool = True,
@@ -133,17 +133,15 @@ def evaluate(
         encode: ``pixels uint8 [E, C, 64, 64] (, velocity [E, 2]) -> z [E, D]`` (the trained
             encoder in eval mode; the velocity only for tasks with proprioception).
         planner: an :class:`MPPIPlanner` over the model's :class:`LatentGoalEnv`.
-        episodes: number of problems (None: the paper's, 200 Wall / 80 Maze).
+        episodes: number of problems (the paper's: 200 Wall, 80 Maze).
         seed: seed of the evaluation problems (keep it apart from the dataset seeds).
-        replan_every: actions executed per plan (None: the paper's, 1 Wall / 4 Maze).
+        replan_every: actions executed per plan (the paper's: 1 Wall, 4 Maze).
         episode_length: time limit (None: the task's, WS 200, WB 64, Maze 200).
         chunk: episodes simulated and planned together.
         device: where the task's simulator runs (Wall: torch, any device; Maze: the CPU).
             Encoding and planning run where ``encode`` and ``planner`` live; the results are
             returned on the CPU.
     """
-    episodes = task.paper_eval_episodes if episodes is None else episodes
-    replan_every = task.paper_replan_every if replan_every is None else replan_every
     for name, value in (("episodes", episodes), ("replan_every", replan_every), ("chunk", chunk)):
         if value < 1:
             raise ValueError(f"{name} must be >= 1, got {value}")

@@ -49,14 +49,29 @@ def task_from_config(cfg: Any) -> Task:
     return get_task(cfg["name"], **options)
 
 
+def per_task(table: Any, task_name: str, key: str = "per_task") -> Any:
+    """``table[task_name]`` (a scale's per-task budget), naming the task if it has no entry."""
+    if task_name not in table:
+        raise ValueError(
+            f"{key} has no value for task {task_name!r} (it has {sorted(table)}): add one to the"
+            " scale, or set the key on the command line"
+        )
+    return table[task_name]
+
+
 def register_config_resolvers() -> None:
-    """``${task_attr:FIELD}`` in the recipe's yaml reads a field of the run's task (so task
-    defaults are written once, here, and the yaml refers to them)."""
+    """The recipe yaml's resolvers: ``${task_attr:FIELD}`` reads a field of the run's task (so
+    task defaults are written once, in the task), ``${per_task:{ws: 200, maze: 80}}`` picks a
+    scale's budget for the run's task."""
     from omegaconf import OmegaConf
 
     if not OmegaConf.has_resolver("task_attr"):
         OmegaConf.register_new_resolver(
             "task_attr", lambda field, _root_: getattr(task_from_config(_root_.task), field)
+        )
+    if not OmegaConf.has_resolver("per_task"):
+        OmegaConf.register_new_resolver(
+            "per_task", lambda table, _root_: per_task(table, _root_.task.name)
         )
 
 
@@ -71,6 +86,7 @@ __all__ = [
     "WallTask",
     "get_task",
     "maze_task",
+    "per_task",
     "register_config_resolvers",
     "register_task",
     "task_from_config",

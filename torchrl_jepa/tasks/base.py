@@ -57,8 +57,6 @@ class Task:
         data_length: actions per offline trajectory.
         planner_preset: the :data:`~torchrl_jepa.planners.mppi.PRESETS` entry.
         vcreg_over: the dimensions VCReg's statistics run over (``batch`` or ``batch_time``).
-        paper_eval_episodes, paper_replan_every: the paper's evaluation protocol.
-        cpu_replan_every: replanning period of the ``scale=cpu`` budget.
     """
 
     name: str
@@ -69,17 +67,12 @@ class Task:
     data_length: int
     planner_preset: str
     vcreg_over: str
-    paper_eval_episodes: int
-    paper_replan_every: int
-    cpu_replan_every: int
     action_dim: int = 2
     distance_unit: ClassVar[str] = ""
 
     def __post_init__(self):
         check_types(self)
         for name in ("in_channels", "episode_length", "data_length", "action_dim"):
-            check_range(name, getattr(self, name), 1)
-        for name in ("paper_eval_episodes", "paper_replan_every", "cpu_replan_every"):
             check_range(name, getattr(self, name), 1)
         check_range("proprio_dim", self.proprio_dim, 0)
         check_range("action_bound", self.action_bound, 0, low_open=True)

@@ -134,8 +134,5 @@ def maze_task(**options: Any) -> Task:
         data_length=100,
         planner_preset=MAZE.name,
         vcreg_over="batch_time",
-        paper_eval_episodes=80,
-        paper_replan_every=4,
-        cpu_replan_every=4,
     )
     return task.with_options(**options)

@@ -187,7 +187,7 @@ class WallTask(Task):
         return plot_value_landscape(encode, distance, layout, goals, path, step=2.0)
 
 
-def wall_task(name: str, planner: MPPIConfig, replan_every: int = 1) -> Callable[..., Task]:
+def wall_task(name: str, planner: MPPIConfig) -> Callable[..., Task]:
     """The factory of the Wall task ``name`` (a :data:`~torchrl_jepa.envs.wall.PRESETS` entry)
     planned with ``planner``."""
 
@@ -202,9 +202,6 @@ def wall_task(name: str, planner: MPPIConfig, replan_every: int = 1) -> Callable
             data_length=64,
             planner_preset=planner.name,
             vcreg_over="batch",
-            paper_eval_episodes=200,
-            paper_replan_every=replan_every,
-            cpu_replan_every=2,
         )
         return task.with_options(**options)
 

@@ -17,10 +17,10 @@ train:
   num_random_goals: 4
   compile: true  # 1.15x per VF_quasi encoder step for ~40 s of compiling (bench_trainer_phases.py)
 eval:
-  episodes: ${task_attr:paper_eval_episodes}  # the paper's: 200 Wall, 80 Maze
+  episodes: "${per_task:{ws: 200, wb: 200, maze: 80}}"  # the paper's
   curve_steps: [100, 250, 500, 1000]
   curve_episodes: 50
-  replan_every: ${task_attr:cpu_replan_every}  # 2 Wall (paper: 1), 4 Maze (paper: 4)
+  replan_every: "${per_task:{ws: 2, wb: 2, maze: 4}}"  # paper: 1 Wall, 4 Maze
 planner:
   num_samples: 500
   horizon: null  # the task preset's (WB 64, WS 96)

@@ -15,8 +15,8 @@ train:
   batch_size: 64
   num_random_goals: 16
 eval:
-  episodes: ${task_attr:paper_eval_episodes}  # 200 Wall, 80 Maze
-  replan_every: ${task_attr:paper_replan_every}  # 1 Wall, 4 Maze
+  episodes: "${per_task:{ws: 200, wb: 200, maze: 80}}"  # the paper's protocol
+  replan_every: "${per_task:{ws: 1, wb: 1, maze: 4}}"
 planner:
   num_samples: null
   horizon: null
