@@ -40,6 +40,9 @@ def sweep_params(name: str) -> dict[str, list[str]]:
     """The ``hydra.sweeper.params`` of a sweep config, each value list split on commas."""
     from hydra import compose, initialize_config_dir
 
+    from torchrl_jepa.tasks import register_config_resolvers
+
+    register_config_resolvers()
     with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
         cfg = compose("offline_vf_jepa", overrides=[f"+sweep={name}"], return_hydra_config=True)
     return {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}

@@ -1,5 +1,5 @@
-"""Each yaml group of the recipe maps 1:1 onto its dataclass, every default is written once, and
-every scale composes into a valid run config."""
+"""Each config group of the recipe maps 1:1 onto its dataclass, every default is written once (in
+the dataclass; the yaml makes choices only), and every scale composes into a valid run config."""
 
 import dataclasses
 import re
@@ -29,13 +29,41 @@ def _compose(*overrides):
         return compose(config_name="offline_vf_jepa", overrides=list(overrides))
 
 
+# the yaml's choices over the dataclass defaults (the task's values, bf16: auto); nothing else
+CHOICES = {
+    "data": {"length"},
+    "train": {"vcreg_over", "idm_action_scale", "bf16"},
+    "planner": {"preset", "bf16"},
+}
+
+
 @pytest.mark.parametrize("group", sorted(GROUPS))
-def test_yaml_group_maps_one_to_one_onto_its_dataclass(group):
-    yaml_keys = set(OmegaConf.load(CONFIG_DIR / "offline_vf_jepa.yaml")[group])
-    fields = {f.name for f in dataclasses.fields(GROUPS[group])}
-    assert yaml_keys == fields, (
-        f"{group}: yaml only {yaml_keys - fields}, dataclass only {fields - yaml_keys}"
+def test_the_composed_group_holds_its_dataclass_defaults(group):
+    """Keys and values: the bare composed config equals the dataclass's defaults except where
+    the yaml makes a choice (and the default scale sets its budget)."""
+    cfg = OmegaConf.to_container(_compose("scale=smoke")[group], resolve=True)
+    bare = OmegaConf.load(CONFIG_DIR / "offline_vf_jepa.yaml")
+    smoke = OmegaConf.load(CONFIG_DIR / "scale" / "smoke.yaml").get(group, {})
+    fields = {f.name: f for f in dataclasses.fields(GROUPS[group])}
+    assert set(cfg) == set(fields), f"{group}: config only {set(cfg) - set(fields)}"
+    assert set(bare.get(group, {})) == CHOICES.get(group, set()), "the yaml only makes choices"
+    for name, field in fields.items():
+        if name in CHOICES.get(group, ()) or name in smoke:
+            continue
+        default = field.default_factory() if field.default is dataclasses.MISSING else field.default
+        default = list(default) if isinstance(default, tuple) else default
+        assert cfg[name] == default, (
+            f"{group}.{name}: composed {cfg[name]!r}, dataclass {default!r}"
+        )
+
+
+def test_the_yaml_s_choices_are_the_task_s_values():
+    run = load_config(_compose("task=maze"))
+    assert run.data.length == run.task.data_length == 100
+    assert (
+        run.train.vcreg_over == "batch_time" and run.train.idm_action_scale == run.task.action_bound
     )
+    assert run.planner.preset == "maze"
 
 
 @pytest.mark.parametrize("task", sorted(TASKS))

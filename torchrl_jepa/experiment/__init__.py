@@ -40,6 +40,7 @@ from torchrl_jepa.experiment.run import (
     TrainingLoop,
     make_loggers,
 )
+from torchrl_jepa.experiment.schema import recipe_defaults  # registers the recipe's defaults
 
 __all__ = [
     "EXPECTED_ERRORS",
@@ -61,6 +62,7 @@ __all__ = [
     "expected_errors_exit",
     "latent_probe",
     "load_config",
+    "recipe_defaults",
     "stored_config",
     "make_dataset",
     "make_encode",

@@ -60,10 +60,13 @@ def per_task(table: Any, task_name: str, key: str = "per_task") -> Any:
 
 
 def register_config_resolvers() -> None:
-    """The recipe yaml's resolvers: ``${task_attr:FIELD}`` reads a field of the run's task (so
+    """What composing the recipe's yaml needs: its defaults (``recipe_defaults``, from the
+    dataclasses) and its resolvers: ``${task_attr:FIELD}`` reads a field of the run's task (so
     task defaults are written once, in the task), ``${per_task:{ws: 200, maze: 80}}`` picks a
     scale's budget for the run's task."""
     from omegaconf import OmegaConf
+
+    import torchrl_jepa.experiment.schema  # noqa: F401 - registers recipe_defaults on import
 
     if not OmegaConf.has_resolver("task_attr"):
         OmegaConf.register_new_resolver(

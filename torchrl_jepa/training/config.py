@@ -23,22 +23,28 @@ class TrainConfig:
     three phases of E, E and P steps.
     """
 
-    steps: int = 1000
-    predictor_steps: int | None = None
-    batch_size: int = 64
-    slice_len: int = 17
+    steps: int = 1000  # E: encoder-updating steps (Sep: the encoder phase; joint: joint steps)
+    predictor_steps: int | None = None  # P: predictor updates (None: E)
+    batch_size: int = 64  # windows per step
+    slice_len: int = 17  # frames per window (16 transitions, the paper's segments)
+    # cosine: peak lr, warmup_steps, cosine to min_lr_fraction, weight_decay, grad_clip (ours);
+    # pldm: PLDM's optimiser, lr read as its base_lr (peak lr * batch / 256, 10 % warm-up, decay
+    # to 1e-3 of the peak, weight decay 1e-6, no clipping; the other four keys are ignored)
     schedule: str = "cosine"
     lr: float = 0.0028
     warmup_steps: int = 50
     min_lr_fraction: float = 0.0
     weight_decay: float = 0.0
     grad_clip: float | None = 1.0
+    # goals of L_VF: batch (the paper's: each window's last frame + num_random_goals batch
+    # frames) | trajectory (also one goal per state from its own trajectory: p_trajgoal geometric
+    # offsets of parameter 1 - gamma, p_futuregoal uniform later frames, the rest random frames)
     goals: str = "batch"
     p_trajgoal: float = 0.625
     p_futuregoal: float = 0.0
-    bf16: bool = False
-    value_target_tau: float = 1.0
-    prediction_target_tau: float = 0.01
+    bf16: bool = False  # bf16 autocast (the recipe's default: auto, where it beats fp32)
+    value_target_tau: float = 1.0  # 1.0: V_bar is a plain stop-gradient (the paper); HILP: 0.005
+    prediction_target_tau: float = 0.01  # the EMA target encoder of pred_EMA
     gamma: float | None = None  # the value loss's γ for every distance (None: value_defaults)
     expectile: float | None = None  # its expectile τ for every distance (None: value_defaults)
     # γ and τ per distance, e.g. {"iqe": {"gamma": 0.98, "expectile": 0.8}} (a distance or a
@@ -47,13 +53,13 @@ class TrainConfig:
     num_random_goals: int = 16
     vcreg_std_coeff: float | None = None  # None: VCRegLoss's defaults (PLDM's Wall values)
     vcreg_cov_coeff: float | None = None
-    vcreg_over: str = "batch"
+    vcreg_over: str = "batch"  # batch (Wall) | batch_time (Maze): VCReg's statistics
     vcreg_std_t_coeff: float = 0.0  # PLDM's std over time (Wall 0.24535); 0: off
     vcreg_sim_t_coeff: float = 0.0  # PLDM's temporal smoothness (Wall 0.74242); 0: off
     idm_coeff: float = 0.0  # PLDM's inverse-dynamics term (Wall 1.072), fixed random head; 0: off
     idm_action_scale: float = 1.0  # actions are divided by it for the IDM target
     contrastive_temperature: float = 1.0
-    teacher_forcing: bool = False
+    teacher_forcing: bool = False  # L_pred from the true latent at every step (default: rollout)
     checkpoint_every: int = 100  # the recipe's checkpoint period (steps)
     threads: int = 2  # the recipe's torch threads
     compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
