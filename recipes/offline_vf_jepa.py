@@ -23,8 +23,9 @@ from omegaconf import DictConfig
 from torchrl_jepa.device import configure_device
 from torchrl_jepa.experiment import (
     RunDir,
+    RunReport,
     Stopwatch,
-    TrainingLoop,
+    TrainingHook,
     curve_point,
     expected_errors_exit,
     latent_probe,
@@ -36,9 +37,7 @@ from torchrl_jepa.experiment import (
     make_planner,
     make_sampler,
     make_trainer,
-    run_metrics,
     run_mpc,
-    save_plots,
     stored_config,
     summary,
     value_quality,
@@ -83,10 +82,9 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
     run_dir.restore(trainer, sampler_rng)
     sampler = make_sampler(run, trainer, dataset, sampler_rng)
     name = f"{task.label}-{run.approach.name}-{cfg.scale_name}-seed{run.seed}"
-    hparams = config
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}
-    loggers = make_loggers(name, run_dir.path, cfg.logger.backend, hparams, wandb)
-    loop = TrainingLoop(
+    loggers = make_loggers(name, run_dir.path, cfg.logger.backend, config, wandb)
+    hook = TrainingHook(
         run_dir,
         sampler_rng,
         loggers,
@@ -94,8 +92,9 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
         run.eval.curve_steps,
         snapshot=lambda tr, step: curve_point(run, tr, models.planning_distance, step),
     )
-    trainer.fit(sampler, on_step=loop)
-    seconds["train"] = loop.checkpoint(trainer)
+    trainer.fit(sampler, on_step=hook)
+    hook.checkpoint(trainer)  # the finished state
+    seconds["train"] = hook.train_seconds()
     if sampler.encode_seconds:  # the one-off part of train (projections scale the rest)
         seconds["train_encode_latents"] = sampler.encode_seconds
     if run_dir.curve:
@@ -114,17 +113,15 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
         probe = latent_probe(run, encode, dataset)
 
     # ---- plots, metrics.json, summary
+    report = RunReport(
+        run, cfg.scale_name, result, random_rate, quality, probe, trainer, planner,
+        run_dir.curve, seconds, config,
+    )  # fmt: skip
     with seconds("plots"):
         (run_dir.path / "plots").mkdir(exist_ok=True)
         if run.eval.plots:
-            save_plots(
-                run, result, encode, models.planning_distance, trainer, run_dir.curve,
-                run_dir.path / "plots",
-            )  # fmt: skip
-    metrics = run_metrics(
-        run, cfg.scale_name, result, random_rate, quality, probe, trainer, planner,
-        run_dir.curve, dict(seconds), hparams,
-    )  # fmt: skip
+            report.save_plots(encode, models.planning_distance, run_dir.path / "plots")
+    metrics = report.metrics()
     for logger in loggers:
         scalars = {**result.metrics(), **quality}
         logger.log_metrics({f"eval/{k}": v for k, v in scalars.items() if v is not None},

@@ -184,7 +184,9 @@ def plot_training_curves(history: Sequence[dict[str, float]], path: str | os.Pat
     return _save(fig, path)
 
 
-def plot_saturation_curve(curve: Sequence[dict], path: str | os.PathLike, title: str = "") -> str:
+def plot_training_length_curve(
+    curve: Sequence[dict], path: str | os.PathLike, title: str = ""
+) -> str:
     """Training-length curve: value quality and MPC success against the step of each phase.
 
     ``curve`` holds points ``{"phase", "step", "value_quality": {...}, "mpc": {...} | absent}``

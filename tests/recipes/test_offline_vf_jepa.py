@@ -276,7 +276,7 @@ def test_training_length_curve(approach, data_root, tmp_path):
             assert point["mpc"]["episodes"] == 2
     assert with_curve["final_train"] == without["final_train"]
     assert with_curve["value_quality"] == without["value_quality"]
-    assert (tmp_path / "a" / "plots" / "saturation_curve.png").read_bytes()[:8] == PNG
+    assert (tmp_path / "a" / "plots" / "training_length_curve.png").read_bytes()[:8] == PNG
     assert "curve" in with_curve["seconds"] and "curve" not in without["seconds"]
 
 

@@ -23,11 +23,10 @@ from torchrl_jepa.experiment.config import (
     stored_config,
 )
 from torchrl_jepa.experiment.report import (
+    RunReport,
     curve_point,
     latent_probe,
-    run_metrics,
     run_mpc,
-    save_plots,
     summary,
     value_quality,
 )
@@ -37,7 +36,7 @@ from torchrl_jepa.experiment.run import (
     RunDirBusy,
     RunDirConflict,
     Stopwatch,
-    TrainingLoop,
+    TrainingHook,
     make_loggers,
 )
 from torchrl_jepa.experiment.schema import recipe_defaults  # registers the recipe's defaults
@@ -53,10 +52,11 @@ __all__ = [
     "RunConfig",
     "CheckpointError",
     "RunDir",
+    "RunReport",
     "RunDirBusy",
     "RunDirConflict",
     "Stopwatch",
-    "TrainingLoop",
+    "TrainingHook",
     "curve_point",
     "dataset_path",
     "expected_errors_exit",
@@ -71,9 +71,7 @@ __all__ = [
     "make_planner",
     "make_sampler",
     "make_trainer",
-    "run_metrics",
     "run_mpc",
-    "save_plots",
     "summary",
     "value_quality",
 ]

@@ -4,6 +4,7 @@ floor, curve points, plots, ``metrics.json`` and the printed summary."""
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +64,7 @@ def latent_probe(run: RunConfig, encode, dataset) -> dict:
 
 
 def curve_point(run: RunConfig, trainer: WorldModelTrainer, distance, step_metrics: dict) -> dict:
-    """One point of the training-length curve, taken in the middle of training.
+    """One point of the training-length curve (``eval.curve_steps``), taken during training.
 
     Value quality (except before the last phase of two-level approaches, whose planning cost
     needs the map h) and, in the last phase (joint; Sep's predictor phase; two-level's map
@@ -87,65 +88,70 @@ def curve_point(run: RunConfig, trainer: WorldModelTrainer, distance, step_metri
     return point
 
 
-def save_plots(run: RunConfig, result: MPCResult, encode, distance, trainer, curve, plots: Path):
-    """Trajectories, the value landscape (where the task has one), training curves, the curve."""
-    from torchrl_jepa.viz import plot_saturation_curve, plot_training_curves
+@dataclass
+class RunReport:
+    """Everything a finished run reports: :meth:`metrics` is its ``metrics.json``,
+    :meth:`save_plots` its ``plots/``."""
 
-    plots.mkdir(exist_ok=True)
-    title = f"{run.approach.name} {run.task.label.upper()}"
-    run.task.plot_trajectories(result, plots / "trajectories.png", title=title)
-    run.task.plot_value(encode, distance, plots / "value_landscape.png")
-    plot_training_curves(trainer.history, plots / "training_curves.png")
-    if curve:
-        plot_saturation_curve(curve, plots / "saturation_curve.png", title=title)
+    run: RunConfig
+    scale: str  # the scale's name (scale_name)
+    result: MPCResult  # closed-loop MPC on the evaluation problems
+    random_rate: float  # random actions on the same problems
+    quality: dict  # value quality (Wall: -V against the true distance)
+    probe: dict  # linear probes of the latents
+    trainer: WorldModelTrainer
+    planner: Any
+    curve: list[dict]  # the training-length curve's points
+    seconds: dict[str, float]
+    config: dict  # the resolved config
 
+    def metrics(self) -> dict[str, Any]:
+        """The ``metrics.json`` of the run."""
+        run, trainer, p = self.run, self.trainer, self.planner.config
+        final = {
+            "phase": trainer.phases[-1].name,
+            "step": trainer.phases[-1].steps,
+            "value_quality": self.quality,
+            "mpc": self.result.metrics(),
+            "final": True,
+        }
+        return {
+            "task": run.task.name,
+            "layout": run.task.mode or None,
+            "approach": run.approach.name,
+            "scale": self.scale,
+            "seed": run.seed,
+            "mpc": {**self.result.metrics(), "random_policy_success_rate": self.random_rate},
+            "value_quality": self.quality,
+            "latent_probe": self.probe,
+            "curve": [*self.curve, final],
+            "final_train": dict(trainer.history[-1]) if trainer.history else {},
+            "budget": {
+                "num_trajectories": run.data.num_trajectories,
+                "encoder": run.model.encoder,
+                "train_steps": trainer.total_steps,
+                "updates": trainer.updates,  # encoder and predictor updates (Table 2: equal)
+                "batch_size": run.train.batch_size,
+                "planner": f"K={p.num_samples} H={p.horizon} I={p.iterations}"
+                f" replan every {run.eval.replan_every}"
+                + (f" ({run.planner.name.upper()})" if run.planner.name != "mppi" else ""),
+            },
+            "seconds": dict(self.seconds),
+            "config": self.config,
+        }
 
-def run_metrics(
-    run: RunConfig,
-    scale: str,
-    result: MPCResult,
-    random_rate: float,
-    quality: dict,
-    probe: dict,
-    trainer: WorldModelTrainer,
-    planner,
-    curve: list[dict],
-    seconds: dict[str, float],
-    config: dict,
-) -> dict[str, Any]:
-    """The ``metrics.json`` of a finished run."""
-    p = planner.config
-    final = {
-        "phase": trainer.phases[-1].name,
-        "step": trainer.phases[-1].steps,
-        "value_quality": quality,
-        "mpc": result.metrics(),
-        "final": True,
-    }
-    return {
-        "task": run.task.name,
-        "layout": run.task.mode or None,
-        "approach": run.approach.name,
-        "scale": scale,
-        "seed": run.seed,
-        "mpc": {**result.metrics(), "random_policy_success_rate": random_rate},
-        "value_quality": quality,
-        "latent_probe": probe,
-        "curve": [*curve, final],
-        "final_train": dict(trainer.history[-1]) if trainer.history else {},
-        "budget": {
-            "num_trajectories": run.data.num_trajectories,
-            "encoder": run.model.encoder,
-            "train_steps": trainer.total_steps,
-            "updates": trainer.updates,  # encoder and predictor updates (Table 2 holds them equal)
-            "batch_size": run.train.batch_size,
-            "planner": f"K={p.num_samples} H={p.horizon} I={p.iterations}"
-            f" replan every {run.eval.replan_every}"
-            + (f" ({run.planner.name.upper()})" if run.planner.name != "mppi" else ""),
-        },
-        "seconds": seconds,
-        "config": config,
-    }
+    def save_plots(self, encode, distance, plots: Path) -> None:
+        """Trajectories, the value landscape (where the task has one), the training curves and
+        the training-length curve (if it has points)."""
+        from torchrl_jepa.viz import plot_training_curves, plot_training_length_curve
+
+        plots.mkdir(exist_ok=True)
+        task, title = self.run.task, f"{self.run.approach.name} {self.run.task.label.upper()}"
+        task.plot_trajectories(self.result, plots / "trajectories.png", title=title)
+        task.plot_value(encode, distance, plots / "value_landscape.png")
+        plot_training_curves(self.trainer.history, plots / "training_curves.png")
+        if self.curve:
+            plot_training_length_curve(self.curve, plots / "training_length_curve.png", title=title)
 
 
 def _plots(run_dir: Path) -> str:

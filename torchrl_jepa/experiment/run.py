@@ -406,7 +406,7 @@ def _reason(err: BaseException) -> str:
     return " ".join(lines[:2])[:400] or type(err).__name__
 
 
-class TrainingLoop:
+class TrainingHook:
     """``trainer.fit``'s ``on_step``: logs every 10 steps, checkpoints every
     ``checkpoint_every`` steps, takes curve points at ``curve_steps`` of each phase (with
     ``snapshot(trainer, step_metrics) -> point``), and keeps the training clock without them.
@@ -439,11 +439,9 @@ class TrainingLoop:
         elapsed = time.perf_counter() - self._start - self._curve_seconds
         return self.run_dir.train_seconds_before + elapsed
 
-    def checkpoint(self, trainer: WorldModelTrainer) -> float:
-        """Save a checkpoint; returns the training seconds so far."""
-        seconds = self.train_seconds()
-        self.run_dir.save_checkpoint(trainer, self.sampler_rng, seconds)
-        return seconds
+    def checkpoint(self, trainer: WorldModelTrainer) -> None:
+        """Save a checkpoint (with the training seconds so far)."""
+        self.run_dir.save_checkpoint(trainer, self.sampler_rng, self.train_seconds())
 
     def __call__(self, trainer: WorldModelTrainer, step_metrics: dict[str, float]) -> None:
         step = trainer.global_step
