@@ -22,6 +22,7 @@ from torchrl_jepa.experiment.config import (
     load_config,
     stored_config,
 )
+from torchrl_jepa.experiment.progress import Stopwatch, TrainingHook, make_loggers
 from torchrl_jepa.experiment.report import (
     RunReport,
     curve_point,
@@ -35,9 +36,6 @@ from torchrl_jepa.experiment.run import (
     RunDir,
     RunDirBusy,
     RunDirConflict,
-    Stopwatch,
-    TrainingHook,
-    make_loggers,
 )
 from torchrl_jepa.experiment.schema import recipe_defaults  # registers the recipe's defaults
 
