@@ -347,3 +347,12 @@ def test_every_loss_the_readme_lists_imports_from_the_top_level():
 
     for name in ("InverseDynamicsLoss", "VCRegLoss", "JEPAPredictionLoss", "ValueDistanceLoss"):
         assert hasattr(torchrl_jepa, name) and name in torchrl_jepa.__all__, name
+
+
+def test_reporting_a_finished_run_changes_nothing_in_its_directory(finished):
+    """Not even with settings outside its identity: config.full.json keeps how it was made."""
+    run = _run_dir(finished)
+    before = _snapshot(run)
+    made_with = json.loads((run / "config.full.json").read_text())["train"]["threads"]
+    _run([*finished, "train.threads=2", "logger=none"])
+    assert _snapshot(run) == before and made_with == 1

@@ -243,6 +243,8 @@ class RunDir:
         return None if stored is None else result_config(stored)
 
     def _claim(self, config: dict[str, Any]) -> None:
+        """Check ``config`` against the directory's owner, then record it (``config.json``,
+        ``config.full.json``) unless the process only reports a finished run of it."""
         identity = result_config(config)
         if not self.resume:
             if self._has_run():
@@ -259,7 +261,9 @@ class RunDir:
                     + f"\nits numbers are not this run's: pass run_dir=<another directory>, or"
                     f" resume=false to discard that run and start over (or delete {self.path})"
                 )
-            self._warn_not_bit_exact(config, reported=not diffs)
+            if not diffs and self.metrics_path.exists() and not self.force:
+                return  # a finished run, only reported: the directory stays as it is
+            self._warn_not_bit_exact(config)
         elif self._has_run():
             warnings.warn(
                 f"{self.path} was written without its config (an older version): it cannot be"
@@ -304,9 +308,9 @@ class RunDir:
         except (OSError, ValueError):
             return []
 
-    def _warn_not_bit_exact(self, config: dict[str, Any], reported: bool) -> None:
-        if not self._has_run() or (reported and self.metrics_path.exists() and not self.force):
-            return  # nothing computed yet, or a finished run only reported
+    def _warn_not_bit_exact(self, config: dict[str, Any]) -> None:
+        if not self._has_run():
+            return  # nothing computed yet
         try:
             before = _flat(json.loads(self.full_config_path.read_text()))
         except (OSError, ValueError):
