@@ -81,9 +81,8 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
     sampler_rng = torch.Generator().manual_seed(run.seed)
     run_dir.restore(trainer, sampler_rng)
     sampler = make_sampler(run, trainer, dataset, sampler_rng)
-    name = f"{task.label}-{run.approach.name}-{cfg.scale_name}-seed{run.seed}"
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}
-    loggers = make_loggers(name, run_dir.path, cfg.logger.backend, config, wandb)
+    loggers = make_loggers(run_dir.path, cfg.logger.backend, config, wandb)
     hook = TrainingHook(
         run_dir,
         sampler_rng,

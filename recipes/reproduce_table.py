@@ -45,9 +45,9 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_jepa.experiment.config import stored_config
 from torchrl_jepa.experiment.table import (
     APPROACH_ORDER,
-    HYDRA_RUN_DIR,
     TASK_ORDER,
     finished,
+    hydra_run_dir,
     run_dir_for,
     write_table,
 )
@@ -260,7 +260,7 @@ def build_command(
         f"scale={scale}",
         f"logger={logger}",
         f"train.threads={threads}",
-        "run_dir=" + override_value(HYDRA_RUN_DIR.format(outputs=outputs)),
+        "run_dir=" + override_value(hydra_run_dir(outputs)),
         "hydra.sweep.dir=" + override_value(str(sweep_dir)),
         "hydra.sweep.subdir=${task.name}/${approach.name}/seed${seed}",
         *launcher,

@@ -224,3 +224,11 @@ def test_the_table_scale_gives_every_approach_the_same_updates():
         assert trainer.updates == {"encoder": 300, "predictor": 3000}, approach
     with pytest.raises(ValueError, match="predictor_steps must be >= train.steps"):
         load_config(_compose("approach=pred_VCReg", "train.predictor_steps=100"))
+
+
+def test_the_run_directory_is_written_once():
+    """The recipe's run_dir is the table driver's template (so the driver finds every run)."""
+    from torchrl_jepa.experiment.table import hydra_run_dir
+
+    yaml = OmegaConf.load(CONFIG_DIR / "offline_vf_jepa.yaml")
+    assert OmegaConf.to_container(yaml)["run_dir"] == hydra_run_dir("outputs")

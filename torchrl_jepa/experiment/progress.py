@@ -80,10 +80,18 @@ class Stopwatch(dict):
         return _Lap()
 
 
-def make_loggers(name: str, run_dir: Path, backend: str, hparams: dict, wandb: dict) -> list:
-    """torchrl.record loggers: CSV (``backend`` csv or wandb) and wandb (offline by default)."""
+def run_name(run_dir: str | Path) -> str:
+    """A run's name for its loggers: the last three parts of its directory
+    (``wb-fixed-VF_quasi-default-seed0``), so that two directories never share a W&B id."""
+    return "-".join(Path(run_dir).resolve().parts[-3:])
+
+
+def make_loggers(run_dir: Path, backend: str, hparams: dict, wandb: dict) -> list:
+    """torchrl.record loggers, named by :func:`run_name`: CSV (``backend`` csv or wandb) and
+    wandb (offline by default)."""
     from torchrl.record.loggers import get_logger
 
+    name = run_name(run_dir)
     loggers = []
     if backend in ("wandb", "csv"):
         loggers.append(get_logger("csv", logger_name=str(run_dir / "logs"), experiment_name=name))

@@ -73,7 +73,17 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 # run_dir=<outputs>/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}, where the
 # task's label names its layout mode (wb-fixed, wb-random; maze).
 RUN_DIR_TEMPLATE = "{outputs}/{task}/{approach}/{scale_name}-seed{seed}"
-HYDRA_RUN_DIR = "{outputs}/${{task_attr:label}}/${{approach.name}}/${{scale_name}}-seed${{seed}}"
+
+
+def hydra_run_dir(outputs: str | os.PathLike) -> str:
+    """:data:`RUN_DIR_TEMPLATE` in the recipe's interpolations (the recipe's ``run_dir``)."""
+    return RUN_DIR_TEMPLATE.format(
+        outputs=outputs,
+        task="${task_attr:label}",
+        approach="${approach.name}",
+        scale_name="${scale_name}",
+        seed="${seed}",
+    )
 
 
 def task_of(name: str, layout: str | None = None) -> Task:
