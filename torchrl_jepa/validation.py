@@ -13,7 +13,16 @@ import types
 import typing
 from typing import Any
 
-__all__ = ["check_range", "check_types"]
+__all__ = ["FieldError", "check_range", "check_types"]
+
+
+class FieldError(ValueError):
+    """A config field's value is invalid; ``field`` names it (the message starts with it), so
+    a caller prefixes its group (``planner.num_samples must be >= 1``) without parsing text."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
 
 
 def _accepts(value: Any, hint: Any) -> bool:
@@ -58,9 +67,9 @@ def check_types(config: Any) -> None:
     for field in dataclasses.fields(config):
         value, hint = getattr(config, field.name), hints[field.name]
         if not _accepts(value, hint):
-            raise ValueError(f"{field.name} must be {_describe(hint)}, got {value!r}")
+            raise FieldError(field.name, f"{field.name} must be {_describe(hint)}, got {value!r}")
         if isinstance(value, float) and math.isinf(value):  # no setting is infinite
-            raise ValueError(f"{field.name} must be finite, got {value!r}")
+            raise FieldError(field.name, f"{field.name} must be finite, got {value!r}")
 
 
 def check_range(
@@ -81,8 +90,8 @@ def check_range(
     if not (below or above):
         return
     if high is None:
-        raise ValueError(f"{name} must be {'>' if low_open else '>='} {low}, got {value!r}")
+        raise FieldError(name, f"{name} must be {'>' if low_open else '>='} {low}, got {value!r}")
     if low is None:
-        raise ValueError(f"{name} must be {'<' if high_open else '<='} {high}, got {value!r}")
+        raise FieldError(name, f"{name} must be {'<' if high_open else '<='} {high}, got {value!r}")
     left, right = "(" if low_open else "[", ")" if high_open else "]"
-    raise ValueError(f"{name} must lie in {left}{low}, {high}{right}, got {value!r}")
+    raise FieldError(name, f"{name} must lie in {left}{low}, {high}{right}, got {value!r}")

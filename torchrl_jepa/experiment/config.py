@@ -22,7 +22,7 @@ from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.registry import PLANNERS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
-from torchrl_jepa.validation import check_range, check_types
+from torchrl_jepa.validation import FieldError, check_range, check_types
 
 
 @dataclass(frozen=True)
@@ -191,9 +191,10 @@ def _load_config(cfg: Any) -> RunConfig:
 
     try:  # first: the other groups' ${task_attr:...} interpolations read the task
         task = task_from_config(cfg["task"])
-    except ValueError as err:
-        field = str(err).split(" ", 1)[0]
-        raise ValueError(f"task.{err}" if field in cfg["task"] else f"task: {err}") from None
+    except FieldError as err:  # a field's value: name its full key
+        raise ValueError(f"task.{err}") from None
+    except ValueError as err:  # an unknown task or option
+        raise ValueError(f"task: {err}") from None
     raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     _check_run_keys(raw)
     device = resolve_device(raw.get("device", "auto"))

@@ -15,6 +15,7 @@ from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import pearson, spearman
 from torchrl_jepa.planners.mppi import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
+from torchrl_jepa.validation import FieldError
 
 #: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
 WALL_WS = register_preset(
@@ -98,8 +99,8 @@ class WallTask(Task):
     def __post_init__(self):
         super().__post_init__()
         if self.layout not in wall.LAYOUT_MODES:
-            raise ValueError(
-                f"layout must be one of {list(wall.LAYOUT_MODES)}, got {self.layout!r}"
+            raise FieldError(
+                "layout", f"layout must be one of {list(wall.LAYOUT_MODES)}, got {self.layout!r}"
             )
 
     @property
