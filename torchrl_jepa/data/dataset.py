@@ -517,12 +517,16 @@ class OfflineDataset:
         p_trajgoal: float = 0.625,
         p_futuregoal: float = 0.0,
         generator: torch.Generator | None = None,
+        keys: tuple[str, ...] | None = None,
     ) -> TrajectoryGoals:
         """A :class:`~torchrl_jepa.data.goals.TrajectoryGoals` transform over this dataset, for
         ``replay_buffer(...).append_transform(...)``: one goal per frame from its own trajectory
         (geometric offsets of parameter ``1 - gamma`` with probability ``p_trajgoal``, uniform
-        later frames with ``p_futuregoal``, random dataset frames otherwise)."""
-        keys = tuple(k for k in ("pixels", "velocity") if k in self.data.keys())
+        later frames with ``p_futuregoal``, random dataset frames otherwise). ``keys``: the
+        frame keys a goal carries (the task's encoder inputs; None: ``pixels`` and, where the
+        data has it, ``velocity``)."""
+        if keys is None:
+            keys = tuple(k for k in ("pixels", "velocity") if k in self.data.keys())
         return TrajectoryGoals(
             self.data,
             self.frames_per_trajectory,

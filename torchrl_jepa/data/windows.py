@@ -55,8 +55,12 @@ class WindowSampler:
         if config.goals == "trajectory":
             self.frames.append_transform(
                 dataset.trajectory_goals(
-                    trainer.value_gamma, config.p_trajgoal, config.p_futuregoal, generator
-                )
+                    trainer.value_gamma,
+                    config.p_trajgoal,
+                    config.p_futuregoal,
+                    generator,
+                    keys=trainer.input_keys,
+                )  # fmt: skip
             )
         self.latents = None  # the latent replay buffer of the current frozen-encoder phase
         self._latent_phase = None
@@ -68,8 +72,10 @@ class WindowSampler:
             return self.frames.sample()
         if self._latent_phase is not phase:
             tic = time.perf_counter()
+            keys = self.trainer.input_keys  # the task's encoder inputs (None: the defaults)
+            proprio = {"proprio_key": keys[1]} if keys and len(keys) > 1 else {}
             encoded = self.dataset.encode_latents(
-                phase.encoder, bf16=self.bf16, progress=self.progress
+                phase.encoder, bf16=self.bf16, progress=self.progress, **proprio
             )
             self.encode_seconds += time.perf_counter() - tic
             self.latents = encoded.replay_buffer(
