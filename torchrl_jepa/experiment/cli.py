@@ -37,7 +37,7 @@ def expected_errors_exit(task: F) -> F:
         except EXPECTED_ERRORS as err:
             if os.environ.get("HYDRA_FULL_ERROR") == "1" or _multirun():
                 raise
-            print(f"error: {err}", file=sys.stderr)
+            print(f"error: {err}\n(HYDRA_FULL_ERROR=1 shows the traceback)", file=sys.stderr)
             raise SystemExit(2) from None
 
     return wrapper  # type: ignore[return-value]

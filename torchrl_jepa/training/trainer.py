@@ -177,7 +177,8 @@ class WorldModelTrainer:
             k: name for name, out in outputs.items() for k in out.keys() if k.startswith("loss_")
         }
         terms = {k: outputs[name][k] for k, name in owner.items()}
-        total = sum(list(terms.values())[1:], next(iter(terms.values())))
+        first, *rest = terms.values()
+        total = sum(rest, first)
         scalars = {k: v.detach().float().reshape(()) for k, v in terms.items()}
         for name, out in outputs.items():  # the losses' diagnostics
             scalars.update({f"{name}/{k}": v.detach().float().mean() for k, v in out.items()
