@@ -28,6 +28,7 @@ time.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shlex
 import subprocess
@@ -42,16 +43,20 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_jepa.experiment.config import stored_config
+from torchrl_jepa.experiment.cli import expected_errors_exit
+from torchrl_jepa.experiment.config import ConfigError, stored_config
 from torchrl_jepa.experiment.table import (
     APPROACH_ORDER,
     TASK_ORDER,
+    Variant,
     finished,
     hydra_run_dir,
+    is_paper_protocol,
+    parse_column,
     run_dir_for,
     write_table,
 )
-from torchrl_jepa.tasks import register_config_resolvers
+from torchrl_jepa.tasks import get_task, register_config_resolvers
 
 register_config_resolvers()
 
@@ -71,29 +76,51 @@ RESERVED = (
     "hydra.sweep.subdir",
     "hydra/launcher",
     "hydra.launcher",
+    "task.layout",
 )
 
-__all__ = ["Group", "Job", "build_command", "finished", "group_jobs", "pending_jobs"]
+__all__ = [
+    "Group",
+    "Job",
+    "Plan",
+    "build_command",
+    "finished",
+    "group_jobs",
+    "pending_jobs",
+    "plan_of",
+]
 
 
 @dataclass(frozen=True, order=True)
 class Job:
+    """One run: ``task`` is a table column (``"wb"``, ``"wb-random"``); ``variant`` names the
+    variant whose run it is (None: a cell's run)."""
+
     task: str
     approach: str
     seed: int
+    variant: str | None = None
 
 
 @dataclass(frozen=True)
 class Group:
-    """The Cartesian product ``tasks x approaches x seeds``: one hydra multirun."""
+    """The Cartesian product ``tasks x approaches x seeds`` in one layout mode (None: the tasks'
+    default) and of one variant (None: the table's cells): one hydra multirun, with
+    ``overrides`` (the layout's and the variant's) on every run."""
 
     tasks: tuple[str, ...]
     approaches: tuple[str, ...]
     seeds: tuple[int, ...]
+    layout: str | None = None
+    variant: str | None = None
+    overrides: tuple[str, ...] = ()
 
     @property
     def jobs(self) -> list[Job]:
-        return [Job(t, a, s) for t in self.tasks for a in self.approaches for s in self.seeds]
+        columns = [t if self.layout is None else f"{t}-{self.layout}" for t in self.tasks]
+        return [
+            Job(c, a, s, self.variant) for c in columns for a in self.approaches for s in self.seeds
+        ]
 
 
 # ------------------------------------------------------------------------------------ jobs
@@ -120,35 +147,123 @@ def ordered(names: Iterable[str], order: Sequence[str], what: str) -> list[str]:
     return sorted(names, key=order.index)
 
 
+def ordered_columns(columns: Iterable[str], layout: str | None = None) -> list[str]:
+    """Table columns validated (:func:`parse_column`) and sorted by task (Table 2's order), the
+    default layout first; with ``layout``, a bare task with layout modes becomes
+    ``<task>-<layout>``."""
+    out = []
+    for column in dict.fromkeys(columns):
+        task, mode = parse_column(column)
+        if mode is None and layout is not None and get_task(task).layout_modes:
+            column = f"{task}-{layout}"
+            parse_column(column)  # an unknown layout mode names itself
+        out.append(column)
+    if not out:
+        raise ValueError("no tasks asked")
+
+    def key(column: str) -> tuple[int, bool, str]:
+        task, _ = parse_column(column)
+        rank = TASK_ORDER.index(task) if task in TASK_ORDER else len(TASK_ORDER)
+        return rank, not is_paper_protocol(column), column
+
+    return sorted(dict.fromkeys(out), key=key)
+
+
 def known_approaches() -> list[str]:
     """Table 1's approaches in its order, then any other approach config of the recipe."""
     others = sorted(p.stem for p in (CONFIG_DIR / "approach").glob("*.yaml"))
     return [*APPROACH_ORDER, *(a for a in others if a not in APPROACH_ORDER)]
 
 
-def all_jobs(tasks: Sequence[str], approaches: Sequence[str], seeds: Sequence[int]) -> list[Job]:
-    return [Job(t, a, s) for t in tasks for a in approaches for s in seeds]
-
-
-def pending_jobs(
-    tasks: Sequence[str],
+def all_jobs(
+    columns: Sequence[str],
     approaches: Sequence[str],
     seeds: Sequence[int],
-    outputs: str | os.PathLike,
-    scale_name: str,
-    layout: str | None = None,
+    variant: str | None = None,
 ) -> list[Job]:
+    return [Job(c, a, s, variant) for c in columns for a in approaches for s in seeds]
+
+
+def extra_columns_asked(
+    extra: dict[str, Sequence[str]], columns: Sequence[str], approaches: Sequence[str]
+) -> dict[str, list[str]]:
+    """The extra columns (``{"wb-random": [approaches]}``) on the tasks asked, each over the
+    approaches asked among its own (columns left with none are dropped)."""
+    tasks = {parse_column(c)[0] for c in columns}
+    out = {}
+    for column in ordered_columns(extra) if extra else []:
+        names = [a for a in approaches if a in set(extra[column])]
+        if parse_column(column)[0] in tasks and names and column not in columns:
+            out[column] = names
+    return out
+
+
+def variants_asked(
+    variants: dict[str, dict[str, Any]], columns: Sequence[str], approaches: Sequence[str]
+) -> list[Variant]:
+    """The configured variants (``{name: {approach, label, columns, seeds, overrides}}``) of an
+    approach asked, on the tasks asked (variants left with no column are dropped)."""
+    tasks = {parse_column(c)[0] for c in columns}
+    out = []
+    for name, spec in variants.items():
+        spec = dict(spec)
+        unknown = sorted(set(spec) - {"approach", "label", "columns", "seeds", "overrides"})
+        if unknown or "approach" not in spec:
+            raise ValueError(
+                f"variant {name!r} needs 'approach' and takes 'label', 'columns', 'seeds',"
+                f" 'overrides'; got {sorted(spec)}"
+            )
+        check_extra(spec.get("overrides", ()), f"variants.{name}.overrides")
+        variant = Variant(
+            name=name,
+            approach=spec["approach"],
+            label=spec.get("label") or f"{spec['approach']} ({name})",
+            columns=tuple(ordered_columns(spec.get("columns", ["wb"]))),
+            seeds=tuple(seed_list(spec.get("seeds", 1))),
+            overrides=tuple(map(str, spec.get("overrides", ()))),
+        )
+        kept = tuple(c for c in variant.columns if parse_column(c)[0] in tasks)
+        if variant.approach in approaches and kept:
+            out.append(dataclasses.replace(variant, columns=kept))
+    return out
+
+
+def table_jobs(
+    columns: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    extra_columns: dict[str, Sequence[str]] | None = None,
+    variants: Sequence[Variant] = (),
+) -> list[Job]:
+    """Every run of the table: its cells, the extra columns' and the variants'."""
+    jobs = all_jobs(columns, approaches, seeds)
+    for column, names in (extra_columns or {}).items():
+        jobs += all_jobs([column], names, seeds)
+    for v in variants:
+        jobs += all_jobs(v.columns, [v.approach], v.seeds, v.name)
+    return jobs
+
+
+def job_run_dir(outputs: str | os.PathLike, job: Job, scale_name: str) -> Path:
+    return run_dir_for(outputs, job.task, job.approach, scale_name, job.seed, job.variant)
+
+
+def pending_jobs(jobs: Sequence[Job], outputs: str | os.PathLike, scale_name: str) -> list[Job]:
     """The jobs whose run directory has no parseable ``metrics.json`` (:func:`table.finished`)."""
-    return [
-        job
-        for job in all_jobs(tasks, approaches, seeds)
-        if not finished(run_dir_for(outputs, job.task, job.approach, scale_name, job.seed, layout))
-    ]
+    return [job for job in jobs if not finished(job_run_dir(outputs, job, scale_name))]
 
 
-def group_jobs(jobs: Sequence[Job], mode: str = "task") -> list[Group]:
+def job_overrides(column: str, variant: Variant | None = None) -> list[str]:
+    """The recipe overrides of a column's layout mode and of a variant."""
+    _, layout = parse_column(column)
+    return [*([f"task.layout={layout}"] if layout else []), *(variant.overrides if variant else ())]
+
+
+def group_jobs(
+    jobs: Sequence[Job], mode: str = "task", variants: Sequence[Variant] = ()
+) -> list[Group]:
     """Cartesian groups (one hydra multirun each) that cover ``jobs``; tasks with nothing to run
-    are left out.
+    are left out. Runs of another layout mode or variant are in groups of their own.
 
     ``mode="task"``: per task, the approaches with any pending seed times those seeds; a finished
     run inside that product is reported and skipped by the recipe in well under a second, and
@@ -156,14 +271,27 @@ def group_jobs(jobs: Sequence[Job], mode: str = "task") -> list[Group]:
     approaches with the same pending seeds form one group, so the groups cover exactly ``jobs``
     (no finished run is even started: the choice for SLURM, where each one is an allocation).
     Either way, groups with the same approaches and seeds are merged across tasks: with nothing
-    finished, a single multirun.
+    finished, a single multirun per layout mode and variant.
     """
     if mode not in ("task", "exact"):
         raise ValueError(f"grouping must be 'task' or 'exact', got {mode!r}")
-    tasks = list(dict.fromkeys(job.task for job in jobs))
+    by_name = {v.name: v for v in variants}
+    kinds = dict.fromkeys((parse_column(j.task)[1], j.variant) for j in jobs)
+    groups = []
+    for layout, variant in kinds:
+        mine = [j for j in jobs if (parse_column(j.task)[1], j.variant) == (layout, variant)]
+        overrides = tuple(job_overrides(mine[0].task, by_name.get(variant)))
+        for tasks, approaches, seeds in _boxes(mine, mode):
+            groups.append(Group(tasks, approaches, seeds, layout, variant, overrides))
+    return groups
+
+
+def _boxes(jobs: Sequence[Job], mode: str) -> list[tuple[tuple[str, ...], ...]]:
+    """``(tasks, approaches, seeds)`` products covering ``jobs`` (all of one layout, variant)."""
+    tasks = list(dict.fromkeys(parse_column(job.task)[0] for job in jobs))
     boxes: list[tuple[str, tuple[str, ...], tuple[int, ...]]] = []
     for task in tasks:
-        mine = [job for job in jobs if job.task == task]
+        mine = [job for job in jobs if parse_column(job.task)[0] == task]
         if mode == "task":
             approaches = tuple(dict.fromkeys(job.approach for job in mine))
             boxes.append((task, approaches, tuple(sorted({job.seed for job in mine}))))
@@ -176,7 +304,7 @@ def group_jobs(jobs: Sequence[Job], mode: str = "task") -> list[Group]:
     merged: dict[tuple[tuple[str, ...], tuple[int, ...]], list[str]] = {}
     for task, approaches, seeds in boxes:
         merged.setdefault((approaches, seeds), []).append(task)
-    return [Group(tuple(t), a, s) for (a, s), t in merged.items()]
+    return [(tuple(t), a, s) for (a, s), t in merged.items()]
 
 
 # ------------------------------------------------------------------------------------ commands
@@ -225,14 +353,15 @@ def threads_for(
     return max(1, cores)
 
 
-def check_extra(extra: Sequence[str]) -> None:
+def check_extra(extra: Sequence[str], what: str = "extra") -> None:
+    """Refuse an override of a key the table sets itself (``what`` names where it came from)."""
     for override in extra:
         key = str(override).split("=", 1)[0].lstrip("+~")
         if any(key == r or key.startswith(r + ".") for r in RESERVED):
             raise ValueError(
-                f"extra={override!r} sets {key!r}, which reproduce_table sets itself: use its"
-                " options (tasks, approaches, seeds, scale, outputs, logger, threads_per_job,"
-                " launcher, jobs) instead"
+                f"{what}={override!r} sets {key!r}, which reproduce_table sets itself: use its"
+                " options (tasks, e.g. [wb-random] for a layout mode, approaches, seeds, scale,"
+                " outputs, logger, threads_per_job, launcher, jobs) instead"
             )
 
 
@@ -260,10 +389,11 @@ def build_command(
         f"scale={scale}",
         f"logger={logger}",
         f"train.threads={threads}",
-        "run_dir=" + override_value(hydra_run_dir(outputs)),
+        "run_dir=" + override_value(hydra_run_dir(outputs, group.variant)),
         "hydra.sweep.dir=" + override_value(str(sweep_dir)),
         "hydra.sweep.subdir=${task.name}/${approach.name}/seed${seed}",
         *launcher,
+        *group.overrides,
         *map(str, extra),
     ]
 
@@ -285,58 +415,127 @@ def available_cores() -> int:
 
 
 # ------------------------------------------------------------------------------------ main
-def recipe_config(task: str, approach: str, scale: str, extra: Sequence[str]) -> DictConfig:
-    """The recipe's composed config of one run (the same config directory as this app)."""
+def recipe_config(
+    column: str,
+    approach: str,
+    scale: str,
+    extra: Sequence[str],
+    variant: Variant | None = None,
+) -> DictConfig:
+    """The recipe's composed config of one run of ``column`` (its task and layout mode), with
+    ``variant``'s overrides (the same config directory as this app)."""
     from hydra import compose
 
-    return compose(
-        config_name="offline_vf_jepa",
-        overrides=[f"task={task}", f"approach={approach}", f"scale={scale}", *map(str, extra)],
-    )
+    task, _ = parse_column(column)
+    overrides = [f"task={task}", f"approach={approach}", f"scale={scale}"]
+    overrides += [*job_overrides(column, variant), *map(str, extra)]
+    return compose(config_name="offline_vf_jepa", overrides=overrides)
 
 
-def prepare_datasets(pending: Sequence[Job], scale: str, extra: Sequence[str], dry_run: bool):
-    """Validate each task's config and generate its dataset if missing, one task at a time, so
+def prepare_datasets(
+    pending: Sequence[Job],
+    scale: str,
+    extra: Sequence[str],
+    dry_run: bool,
+    variants: Sequence[Variant] = (),
+):
+    """Validate each run kind's config and generate its dataset if missing, one at a time, so
     that parallel runs never generate (and replace) the same dataset concurrently."""
     from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
 
-    for task in dict.fromkeys(job.task for job in pending):
-        approach = next(job.approach for job in pending if job.task == task)
-        run = load_config(recipe_config(task, approach, scale, extra))
+    by_name = {v.name: v for v in variants}
+    seen = set()
+    for job in pending:
+        if (job.task, job.variant) in seen:
+            continue
+        seen.add((job.task, job.variant))
+        run = load_config(
+            recipe_config(job.task, job.approach, scale, extra, by_name.get(job.variant))
+        )
         path = dataset_path(run).resolve()
+        if path in seen:
+            continue
+        seen.add(path)
         if path.exists():
-            print(f"dataset {task}: {path} (present)")
+            print(f"dataset {job.task}: {path} (present)")
         elif dry_run:
-            print(f"dataset {task}: {path} (missing: generated before the launch)")
+            print(f"dataset {job.task}: {path} (missing: generated before the launch)")
         else:
-            print(f"dataset {task}: generating {path}", flush=True)
+            print(f"dataset {job.task}: generating {path}", flush=True)
             make_dataset(run)
 
 
-def move_invalid_metrics(
-    pending: Sequence[Job], outputs: Path, scale_name: str, dry_run: bool, layout: str | None = None
-):
+def move_invalid_metrics(pending: Sequence[Job], outputs: Path, scale_name: str, dry_run: bool):
     """A pending run with an unparseable metrics.json: move the file aside, or the recipe would
     take the run as finished (it checks only that the file exists) and fail to read it."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     for job in pending:
-        run_dir = run_dir_for(outputs, job.task, job.approach, scale_name, job.seed, layout)
-        path = run_dir / "metrics.json"
+        path = job_run_dir(outputs, job, scale_name) / "metrics.json"
         if path.exists():
             print(f"{'would move' if dry_run else 'moving'} unparseable {path} aside")
             if not dry_run:
                 os.replace(path, path.with_name(f"metrics.json.invalid-{stamp}"))
 
 
+@dataclass(frozen=True)
+class Plan:
+    """The table's options, validated: its columns, rows, seeds and the runs they ask."""
+
+    columns: list[str]
+    approaches: list[str]
+    seeds: list[int]
+    extra_columns: dict[str, list[str]]
+    variants: list[Variant]
+    extra: list[str]  # overrides passed to every run
+
+    @property
+    def jobs(self) -> list[Job]:
+        return table_jobs(
+            self.columns, self.approaches, self.seeds, self.extra_columns, self.variants
+        )
+
+
+def _container(node: Any) -> dict:
+    """A mapping option as a plain dict (null: empty)."""
+    return OmegaConf.to_container(node, resolve=True) if node else {}
+
+
+def plan_of(cfg: DictConfig) -> Plan:
+    """The :class:`Plan` of the options; a bad option raises a :class:`ConfigError` naming it."""
+    try:
+        columns = ordered_columns(cfg.tasks, cfg.layout)
+        approaches = ordered(cfg.approaches, known_approaches(), "approaches")
+        seeds = seed_list(cfg.seeds if isinstance(cfg.seeds, int) else list(cfg.seeds))
+        extra = [str(e) for e in cfg.extra]
+        check_extra(extra)
+        extra_columns = _container(cfg.extra_columns)
+        for column, names in extra_columns.items():
+            ordered(names, known_approaches(), f"approaches of extra_columns.{column}")
+        variants = _container(cfg.variants)
+        for spec in variants.values():
+            ordered([spec.get("approach")], known_approaches(), "variant approach")
+        return Plan(
+            columns,
+            approaches,
+            seeds,
+            extra_columns_asked(extra_columns, columns, approaches),
+            variants_asked(variants, columns, approaches),
+            extra if cfg.curve else ["eval.curve_steps=[]", *extra],
+        )
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
+def describe(job: Job) -> str:
+    return f"task={job.task} approach={job.approach} seed={job.seed}" + (
+        f" variant={job.variant}" if job.variant else ""
+    )
+
+
 @hydra.main(config_path="config", config_name="reproduce_table", version_base="1.3")
+@expected_errors_exit
 def main(cfg: DictConfig) -> None:
-    tasks = ordered(cfg.tasks, TASK_ORDER, "tasks")
-    approaches = ordered(cfg.approaches, known_approaches(), "approaches")
-    seeds = seed_list(cfg.seeds if isinstance(cfg.seeds, int) else list(cfg.seeds))
-    extra = [str(e) for e in cfg.extra]
-    check_extra(extra)
-    if not cfg.curve:
-        extra = ["eval.curve_steps=[]", *extra]
+    plan = plan_of(cfg)
     outputs = Path(cfg.outputs).expanduser().resolve()
     results = Path(cfg.results).expanduser().resolve()
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
@@ -345,23 +544,21 @@ def main(cfg: DictConfig) -> None:
     scale_name = cfg.scale.scale_name
     command_line = shlex.join(["python", "recipes/reproduce_table.py", *sys.argv[1:]])
 
-    jobs = all_jobs(tasks, approaches, seeds)
-    layout = cfg.layout
-    if layout:  # every run (and its dataset) of the table in this Wall layout mode
-        extra = [f"task.layout={layout}", *extra]
-    pending = pending_jobs(tasks, approaches, seeds, outputs, scale_name, layout)
+    jobs = plan.jobs
+    pending = pending_jobs(jobs, outputs, scale_name)
     print(
-        f"Table 2 at scale={scale} (run dirs {outputs}/<task>-<layout>/<approach>/{scale_name}-seed<seed>):"
-        f" {len(jobs)} jobs, {len(jobs) - len(pending)} finished, {len(pending)} to run"
+        f"Table 2 at scale={scale} (run dirs {outputs}/<task>-<layout>/<approach>/"
+        f"{scale_name}[-<variant>]-seed<seed>): {len(jobs)} jobs,"
+        f" {len(jobs) - len(pending)} finished, {len(pending)} to run"
     )
     failed: list[tuple[list[str], int]] = []
     if not cfg.render_only and pending:
         for job in pending:
-            print(f"  to run: task={job.task} approach={job.approach} seed={job.seed}")
+            print(f"  to run: {describe(job)}")
         threads = threads_for(launcher, cfg.jobs, cfg.threads_per_job, available_cores())
         env = thread_env(threads)
         stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-        groups = group_jobs(pending, cfg.grouping)
+        groups = group_jobs(pending, cfg.grouping, plan.variants)
         commands = [
             build_command(
                 group,
@@ -370,14 +567,14 @@ def main(cfg: DictConfig) -> None:
                 threads=threads,
                 logger=logger,
                 launcher=launcher_overrides(launcher),
-                extra=extra,
+                extra=plan.extra,
                 sweep_dir=outputs / "multirun" / f"{stamp}-{i}",
             )
             for i, group in enumerate(groups)
         ]
-        move_invalid_metrics(pending, outputs, scale_name, cfg.dry_run, layout)
+        move_invalid_metrics(pending, outputs, scale_name, cfg.dry_run)
         if cfg.prepare_data:
-            prepare_datasets(pending, scale, extra, cfg.dry_run)
+            prepare_datasets(pending, scale, plan.extra, cfg.dry_run, plan.variants)
         for i, (group, command) in enumerate(zip(groups, commands, strict=True)):
             to_run = len(set(group.jobs) & set(pending))
             skipped = len(group.jobs) - to_run
@@ -398,24 +595,30 @@ def main(cfg: DictConfig) -> None:
         print("dry run: nothing launched, nothing written")
         return
 
-    def expected(task: str, approach: str, seed: int) -> dict:
-        """The config the table asks of one cell's run: what its command composes."""
-        return stored_config(recipe_config(task, approach, scale, [f"seed={seed}", *extra]))
+    def expected(column: str, approach: str, seed: int, variant: Variant | None = None) -> dict:
+        """The config the table asks of one run: what its command composes."""
+        overrides = [f"seed={seed}", *plan.extra]
+        return stored_config(recipe_config(column, approach, scale, overrides, variant))
 
-    md, png, cells = write_table(
-        outputs, results, tasks, approaches, seeds, scale_name, command=command_line,
-        layout=layout, expected=expected,
+    md, png, table = write_table(
+        outputs, results, plan.columns, plan.approaches, plan.seeds, scale_name,
+        command=command_line, expected=expected, extra_columns=plan.extra_columns,
+        variants=plan.variants,
     )  # fmt: skip
-    for (a, t), cell in cells.items():
+    cells = {**table.cells, **table.variant_cells}
+    for (row, column), cell in cells.items():
         for seed, diffs in cell.off_settings.items():
-            print(f"left out {a}/{t} seed {seed}: not at the table's settings: {'; '.join(diffs)}")
-    missing = [(a, t) for (a, t), cell in cells.items() if cell.n < len(seeds)]
+            print(f"left out {row}/{column} seed {seed}: not at the table's settings: "
+                  + "; ".join(diffs))  # fmt: skip
+    missing = [(r, c) for (r, c), cell in cells.items() if cell.n < len(cell.seeds_asked)]
     print(f"wrote {md} and {png}")
     print(md.read_text())
     if missing:
         print(
             f"{len(missing)} cell(s) lack seeds: "
-            + ", ".join(f"{a}/{t} ({cells[a, t].n}/{len(seeds)})" for a, t in missing)
+            + ", ".join(
+                f"{r}/{c} ({cells[r, c].n}/{len(cells[r, c].seeds_asked)})" for r, c in missing
+            )
         )
     if failed:
         print(

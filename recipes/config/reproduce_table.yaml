@@ -17,13 +17,34 @@ defaults:
   - launcher: basic  # basic (sequential) | joblib (jobs in parallel) | submitit_slurm (see launcher/)
   - override hydra/job_logging: stdout  # no log file in the launch directory
 
+# Table 2's columns: a task in its default layout (the paper's protocol; Wall: PLDM's fixed
+# layout), or <task>-<layout mode>, e.g. wb-random (a layout per trajectory, evaluated on
+# held-out layouts)
 tasks: [ws, wb, maze]
-# Wall layout mode of the runs (task.layout): null = the tasks' default (fixed: PLDM's layout);
-# random = a layout per trajectory, evaluated on held-out layouts. Maze has no modes.
+# the layout mode of every bare Wall column (null: the tasks' default): layout=random is
+# tasks=[ws-random,wb-random]. Maze has no modes.
 layout: null
 # Table 1 order
 approaches: [Contrastive, Regressive, pred_VCReg, pred_EMA, VF, VF_pred, VF_quasi, VF_quasi_pred, VF_VCReg, VF_VCReg_pred]
 seeds: 3  # seeds 0..seeds-1 (or an explicit list, e.g. [3,4])
+# beyond the paper: columns over some of the approaches (on the tasks asked; null for none)
+extra_columns:
+  wb-random: [pred_VCReg, VF, VF_quasi]
+# labelled extra rows, never cells: an approach at the table's settings plus `overrides`, on
+# `columns` x `seeds` (n: 0..n-1), in run dirs <scale>-<name>-seed<k>; null for none
+variants:
+  paper_iqe:
+    approach: VF_quasi
+    label: "VF_quasi at the paper's IQE γ 0.93, τ 0.6"
+    columns: [wb]
+    seeds: 3
+    overrides: [train.gamma=0.93, train.expectile=0.6]
+  joint:
+    approach: pred_VCReg
+    label: "pred_VCReg trained jointly for all P = 3000 steps (no predictor-only phase)"
+    columns: [wb]
+    seeds: 1
+    overrides: [train.steps=3000]
 jobs: 2  # parallel runs of the joblib launcher (hydra.launcher.n_jobs)
 threads_per_job: null  # train.threads of each run; null: the launcher's (joblib: max(1, cores // jobs))
 outputs: outputs  # root of the run directories: <outputs>/<task>-<layout>/<approach>/<scale>-seed<seed>

@@ -232,3 +232,21 @@ def test_the_run_directory_is_written_once():
 
     yaml = OmegaConf.load(CONFIG_DIR / "offline_vf_jepa.yaml")
     assert OmegaConf.to_container(yaml)["run_dir"] == hydra_run_dir("outputs")
+
+
+def test_the_stored_config_holds_the_value_loss_settings_a_run_uses():
+    """Runs that train alike store the same config (Table 2 compares them): γ/τ from
+    value_defaults or set directly read the same, and an approach without L_VF stores none."""
+    from torchrl_jepa.experiment import stored_config
+
+    defaults = "+train.value_defaults={euclidean: {gamma: 0.99, expectile: 0.8}}"
+    by_default = stored_config(_compose("approach=VF", defaults))
+    direct = stored_config(_compose("approach=VF", "train.gamma=0.99", "train.expectile=0.8"))
+    assert by_default == direct
+    assert (direct["train"]["gamma"], direct["train"]["expectile"]) == (0.99, 0.8)
+    assert direct["train"]["value_defaults"] is None
+    paper = stored_config(_compose("approach=VF_quasi", defaults))  # IQE: the paper's
+    assert (paper["train"]["gamma"], paper["train"]["expectile"]) == (0.93, 0.6)
+    no_value = stored_config(_compose("approach=pred_VCReg", defaults))
+    assert no_value == stored_config(_compose("approach=pred_VCReg", "train.gamma=0.5"))
+    assert no_value["train"]["gamma"] is None and no_value["train"]["expectile"] is None

@@ -35,14 +35,24 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def fake_run(
-    outputs, task, approach, seed, success, spearman=None, scale="cpu", config=None, **budget
+    outputs,
+    task,
+    approach,
+    seed,
+    success,
+    spearman=None,
+    scale="cpu",
+    config=None,
+    variant=None,
+    **budget,
 ):
-    """A finished run's metrics.json, as the recipe writes it (the fields the table reads)."""
-    run_dir = run_dir_for(outputs, task, approach, scale, seed)
+    """A finished run's metrics.json, as the recipe writes it (the fields the table reads);
+    ``task`` is a table column (``wb``, ``wb-random``)."""
+    run_dir = run_dir_for(outputs, task, approach, scale, seed, variant)
     run_dir.mkdir(parents=True, exist_ok=True)
     metrics = {
-        "task": task,
-        "layout": None if task == "maze" else "fixed",
+        "task": task.split("-")[0],
+        "layout": None if task == "maze" else ("random" if task.endswith("random") else "fixed"),
         "approach": approach,
         "scale": scale,
         "seed": seed,
@@ -100,15 +110,16 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     fake_run(outputs, "wb", "pred_VCReg", 0, 0.3, 0.1, scale="smoke")  # another scale: ignored
 
     approaches, tasks = ["pred_VCReg", "VF", "VF_quasi"], ["wb", "maze"]
-    md, png, cells = write_table(outputs, results, tasks, approaches, [0, 1, 2], "cpu")
+    md, png, table = write_table(outputs, results, tasks, approaches, [0, 1, 2], "cpu")
     text = md.read_text()
     rows = {line.split(" | ")[0][2:]: line for line in text.splitlines() if line.startswith("| ")}
+    # pooled: VF on WB 360 of 600 episodes, Wilson [0.560, 0.638]; Maze 20 of 80: [0.168, 0.355]
     assert rows["VF"] == (
-        "| VF | 0.600 ± 0.100 (3 seeds) · paper 0.94 · Spearman 0.90"
-        " | 0.250 ± n/a (1/3 seeds) · paper 0.49 |"
+        "| VF | 0.600 ± 0.100 [0.56, 0.64] (3 seeds) · paper 0.94 · Spearman 0.90"
+        " | 0.250 ± n/a [0.17, 0.35] (1/3 seeds) · paper 0.49 |"
     )
     assert rows["VF_quasi"] == (
-        "| VF_quasi | 0.950 ± 0.071 (2/3 seeds) · paper 0.96 · Spearman 0.60"
+        "| VF_quasi | 0.950 ± 0.071 [0.92, 0.97] (2/3 seeds) · paper 0.96 · Spearman 0.60"
         " | not run · paper 0.63 |"
     )
     assert rows["pred_VCReg"] == "| pred_VCReg | not run · paper 0.89 | not run · paper 0.54 |"
@@ -124,7 +135,7 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     assert "| Maze | 1 | - | cpu | 1000 | big | 1000 | 64 | 80 |" in text
     assert "1.0 h per run" in text
     assert "## Machine" in text and "CPU cores available" in text and "torch " in text
-    assert cells["VF", "wb"].success == [0.5, 0.6, 0.7]
+    assert table.cells["VF", "wb"].success == [0.5, 0.6, 0.7]
     assert png.read_bytes()[:8] == PNG
     assert sorted(p.name for p in results.iterdir()) == ["table2.md", "table2.png"]  # no temp
 
@@ -156,13 +167,14 @@ def test_a_cell_run_at_other_settings_is_left_out_and_named(tmp_path):
     fake_run(outputs, "wb", "VF", 1, 0.8, 0.9, config=config(1, threads=2))  # ignored key
     fake_run(outputs, "wb", "VF", 2, 0.1, 0.5, config=config(2, predictor_steps=300))
     fake_run(outputs, "wb", "VF_quasi", 0, 0.5, 0.5)  # no config stored
-    md, _, cells = write_table(outputs, results, ["wb"], ["VF", "VF_quasi"], [0, 1, 2], "cpu",
+    md, _, table = write_table(outputs, results, ["wb"], ["VF", "VF_quasi"], [0, 1, 2], "cpu",
                                expected=expected)  # fmt: skip
+    cells = table.cells
     assert sorted(cells["VF", "wb"].runs) == [0, 1]
     assert cells["VF", "wb"].off_settings == {2: ["train.predictor_steps: 300 -> 1500"]}
     assert cells["VF_quasi", "wb"].n == 0
     text = md.read_text()
-    assert "| VF | 0.850 ± 0.071 (2/3 seeds)" in text
+    assert "| VF | 0.850 ± 0.071 [0.81, 0.88] (2/3 seeds)" in text
     assert "## Runs left out (not at the table's settings" in text
     assert "- VF / wb seed 2: train.predictor_steps: 300 -> 1500" in text
     assert "- VF_quasi / wb seed 0: config: (none stored)" in text
@@ -201,10 +213,10 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
 
 
 def test_cell_formats_and_an_empty_table(tmp_path):
-    from torchrl_jepa.experiment.table import Cell, render_markdown
+    from torchrl_jepa.experiment.table import Cell, collect_table, render_markdown
 
-    cells = collect(tmp_path, ["ws"], ["VF"], [0, 1], "cpu")
-    text = render_markdown(cells, ["ws"], ["VF"], [0, 1], "cpu", machine="test machine")
+    table = collect_table(tmp_path, ["ws"], ["VF"], [0, 1], "cpu")
+    text = render_markdown(table, machine="test machine")
     assert "| VF | not run · paper 0.63 |" in text and "0/2 runs finished" in text
     assert "| WS | 0 | - | - | - | - | - | - | - | - |" in text and "test machine" in text
 
@@ -240,9 +252,14 @@ def test_pending_jobs_skip_finished_runs_only(tmp_path):
     broken = run_dir_for(tmp_path, "wb", "VF", "cpu", 2)
     broken.mkdir(parents=True)
     (broken / "metrics.json").write_text("{")
-    pending = rt.pending_jobs(["wb"], ["VF"], [0, 1, 2], tmp_path, "cpu")
+    pending = rt.pending_jobs(rt.all_jobs(["wb"], ["VF"], [0, 1, 2]), tmp_path, "cpu")
     assert pending == [rt.Job("wb", "VF", 1), rt.Job("wb", "VF", 2)]
-    assert rt.pending_jobs(["wb"], ["VF"], [1], tmp_path, "smoke") == []
+    assert rt.pending_jobs(rt.all_jobs(["wb"], ["VF"], [1]), tmp_path, "smoke") == []
+    # a variant's and another layout's runs live in their own directories
+    fake_run(tmp_path, "wb", "VF", 0, 0.5, 0.1, variant="paper_iqe")
+    jobs = [rt.Job("wb", "VF", 0, "paper_iqe"), rt.Job("wb-random", "VF", 0)]
+    assert rt.pending_jobs(jobs, tmp_path, "cpu") == [rt.Job("wb-random", "VF", 0)]
+    assert (tmp_path / "wb-fixed" / "VF" / "cpu-paper_iqe-seed0" / "metrics.json").exists()
 
 
 def test_grouping_into_multiruns():
@@ -298,14 +315,17 @@ def test_options_validation():
     assert rt.threads_for(slurm, jobs=2, threads_per_job=None, cores=2) == 4
 
 
-def _run(args, timeout=120):
+def _run(args, timeout=120, full_error=True):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
+    if not full_error:  # what a user sees: the message alone
+        env.pop("HYDRA_FULL_ERROR")
     return subprocess.run(
         [sys.executable, *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout,
         cwd=ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"},
+        env=env,
     )
 
 
@@ -325,6 +345,8 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
         "logger=none",
         f"outputs={outputs}",
         f"results={results}",
+        "extra_columns=null",
+        "variants=null",
     ]
     extra = f'extra=["data.root={data}","eval.plots=false"]'
     out = _run([*common, "launcher=joblib", extra, "dry_run=true"])
@@ -372,9 +394,171 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
     out = _run([*common, "render_only=true"])
     assert out.returncode == 0, out.stderr
     text = (results / "table2.md").read_text()
-    assert "| VF_quasi | 0.900 ± n/a (1/3 seeds) · paper 0.96 · Spearman 0.50 |" in text
+    assert (
+        "| VF_quasi | 0.900 ± n/a [0.85, 0.93] (1/3 seeds) · paper 0.96 · Spearman 0.50 |" in text
+    )
     assert "| VF | not run · paper 0.94 |" in text and "offline_vf_jepa.py -m" not in out.stdout
     assert (results / "table2.png").read_bytes()[:8] == PNG
+
+
+def test_columns_name_a_task_and_its_layout_mode():
+    from torchrl_jepa.experiment.table import column_label, is_paper_protocol, parse_column
+
+    assert parse_column("wb") == ("wb", None) and parse_column("wb-random") == ("wb", "random")
+    assert parse_column("maze") == ("maze", None)
+    assert column_label("wb-random") == "WB (random layouts)" and column_label("maze") == "Maze"
+    assert is_paper_protocol("wb-fixed") and is_paper_protocol("ws")
+    assert not is_paper_protocol("wb-random")
+    for bad in ("wb-rand", "maze-random", "pointmaze"):
+        with pytest.raises(ValueError, match=f"unknown table column '{bad}'"):
+            parse_column(bad)
+    assert rt.ordered_columns(["wb-random", "maze", "wb", "ws"]) == [
+        "ws",
+        "wb",
+        "wb-random",
+        "maze",
+    ]
+    assert rt.ordered_columns(["maze", "wb"], layout="random") == ["wb-random", "maze"]
+    with pytest.raises(ValueError, match="unknown table column 'wb-spiral'"):
+        rt.ordered_columns(["wb"], layout="spiral")
+    # extra columns and variants on the tasks and approaches asked only
+    extra = rt.extra_columns_asked({"wb-random": ["VF", "VF_quasi"]}, ["wb"], ["VF_quasi"])
+    assert extra == {"wb-random": ["VF_quasi"]}
+    assert rt.extra_columns_asked({"wb-random": ["VF"]}, ["ws"], ["VF"]) == {}
+    spec = {"approach": "VF_quasi", "columns": ["wb", "ws"], "seeds": 2, "overrides": ["a=1"]}
+    (variant,) = rt.variants_asked({"v": spec}, ["wb"], ["VF_quasi"])
+    assert (variant.columns, variant.seeds, variant.overrides) == (("wb",), (0, 1), ("a=1",))
+    assert variant.label == "VF_quasi (v)"
+    assert rt.variants_asked({"v": spec}, ["wb"], ["VF"]) == []
+    with pytest.raises(ValueError, match=r"variants.v.overrides='seed=3' sets 'seed'"):
+        rt.variants_asked({"v": {**spec, "overrides": ["seed=3"]}}, ["wb"], ["VF_quasi"])
+    with pytest.raises(ValueError, match="needs 'approach' and takes"):
+        rt.variants_asked({"v": {"approch": "VF"}}, ["wb"], ["VF"])
+    with pytest.raises(ValueError, match="variant name must be letters"):
+        rt.Variant("a-b", "VF", "x", ("wb",), (0,))
+
+
+def test_layouts_and_variants_get_multiruns_of_their_own():
+    J = rt.Job
+    jobs = [J("wb", "VF", 0), J("wb-random", "VF", 0), J("wb-random", "VF_quasi", 0),
+            J("wb", "VF_quasi", 0, "paper_iqe"), J("wb", "VF_quasi", 1, "paper_iqe")]  # fmt: skip
+    paper_iqe = rt.Variant("paper_iqe", "VF_quasi", "x", ("wb",), (0, 1), ("train.gamma=0.93",))
+    groups = rt.group_jobs(jobs, variants=[paper_iqe])
+    assert groups == [
+        rt.Group(("wb",), ("VF",), (0,)),
+        rt.Group(("wb",), ("VF", "VF_quasi"), (0,), layout="random",
+                 overrides=("task.layout=random",)),
+        rt.Group(("wb",), ("VF_quasi",), (0, 1), variant="paper_iqe",
+                 overrides=("train.gamma=0.93",)),
+    ]  # fmt: skip
+    assert sorted(j for g in groups for j in g.jobs) == sorted(jobs)
+    command = rt.build_command(groups[2], scale="table", outputs="/o", threads=1, logger="none",
+                               launcher=[], extra=["x=1"], sweep_dir="/o/m")  # fmt: skip
+    assert "run_dir=/o/${task_attr:label}/${approach.name}/${scale_name}-paper_iqe-seed${seed}" in (
+        command
+    )
+    assert command[-2:] == ["train.gamma=0.93", "x=1"]
+
+
+def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
+    from torchrl_jepa.experiment.table import Variant
+
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.8)
+    fake_run(outputs, "wb-random", "VF_quasi", 0, 0.4, 0.6)
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.5, 0.5, variant="paper_iqe")
+    fake_run(outputs, "wb", "VF_quasi", 1, 0.7, 0.5, variant="paper_iqe")
+    fake_run(outputs, "wb", "VF_quasi", 2, 0.1, 0.5, variant="paper_iqe",
+             config={"train": {"gamma": 0.98}, "seed": 2})  # fmt: skip
+    paper_iqe = Variant("paper_iqe", "VF_quasi", "VF_quasi at the paper's γ/τ", ("wb",),
+                        (0, 1, 2), ("train.gamma=0.93",))  # fmt: skip
+
+    def expected(column, approach, seed, variant=None):  # the variant asks another γ
+        return {"train": {"gamma": 0.93 if variant else 0.98}, "seed": seed}
+
+    def config(seed, gamma):
+        return {"train": {"gamma": gamma}, "seed": seed}
+
+    for seed in (0, 1):  # rewrite the runs at the settings asked
+        fake_run(outputs, "wb", "VF_quasi", seed, [0.5, 0.7][seed], 0.5, variant="paper_iqe",
+                 config=config(seed, 0.93))  # fmt: skip
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.8, config=config(0, 0.98))
+    fake_run(outputs, "wb-random", "VF_quasi", 0, 0.4, 0.6, config=config(0, 0.98))
+    md, png, table = write_table(
+        outputs, results, ["wb"], ["VF", "VF_quasi"], [0], "cpu", expected=expected,
+        extra_columns={"wb-random": ["VF_quasi"]}, variants=[paper_iqe],
+    )  # fmt: skip
+    text = md.read_text()
+    rows = {line.split(" | ")[0][2:]: line for line in text.splitlines() if line.startswith("| ")}
+    assert "| Approach | WB | WB (random layouts) |" in text and "2/3 runs finished" in text
+    assert rows["VF"] == "| VF | not run · paper 0.94 | – |"  # not asked in the extra column
+    assert rows["VF_quasi"].endswith("| 0.400 ± n/a [0.33, 0.47] (1 seed) · Spearman 0.60 |")
+    assert table.cells["VF_quasi", "wb"].success == [0.9]  # the variant's runs are not cells
+    variant_row = next(line for line in text.splitlines() if line.startswith("| VF_quasi at"))
+    assert variant_row == (
+        "| VF_quasi at the paper's γ/τ (paper_iqe: `train.gamma=0.93`)"
+        " | 0.600 ± 0.141 [0.55, 0.65] (2/3 seeds) · paper 0.96 · Spearman 0.50"
+        " · table's VF_quasi 0.900 |"
+    )
+    assert "## Variants (labelled extra rows, not cells)" in text
+    assert "- paper_iqe / wb seed 2: train.gamma: 0.98 -> 0.93" in text
+    assert "WB (random layouts) (trained on a random layout per trajectory" in text
+    assert png.read_bytes()[:8] == PNG
+
+
+def test_the_default_table_asks_for_the_random_layout_column_and_the_variants(tmp_path):
+    outputs, results, data = tmp_path / "outputs", tmp_path / "results", tmp_path / "data"
+    extra = ["eval.curve_steps=[]", "eval.plots=false"]
+    table_cfg = _compose_table()
+    variants = rt.variants_asked(
+        OmegaConf.to_container(table_cfg.variants), ["wb"], list(APPROACH_ORDER)
+    )
+    paper_iqe = next(v for v in variants if v.name == "paper_iqe")
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):  # what the table asks
+        config = stored_config(
+            rt.recipe_config("wb", "VF_quasi", "smoke", ["seed=1", *extra], paper_iqe)
+        )
+    assert (config["train"]["gamma"], config["train"]["expectile"]) == (0.93, 0.6)
+    fake_run(outputs, "wb", "VF_quasi", 1, 0.75, 0.5, "smoke", config, variant="paper_iqe")
+    common = [SCRIPT, "tasks=[wb]", "approaches=[pred_VCReg,VF_quasi]", "scale=smoke",
+              "logger=none", f"outputs={outputs}", f"results={results}",
+              'extra=["eval.plots=false",' + f'"data.root={data}"]']  # fmt: skip
+    out = _run([*common, "dry_run=true"])
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    # 6 cells, the random-layout column's 6 runs, paper_iqe's 3 (1 finished), joint's 1
+    assert "16 jobs, 1 finished, 15 to run" in text
+    assert "to run: task=wb-random approach=VF_quasi seed=2" in text
+    assert "to run: task=wb approach=pred_VCReg seed=0 variant=joint" in text
+    assert "to run: task=wb approach=VF_quasi seed=1 variant=paper_iqe" not in text
+    assert f"dataset wb-random: {data}/wb-random-n16-len64-seed0 (missing" in text
+    commands = [line.strip() for line in text.splitlines() if "offline_vf_jepa.py -m" in line]
+    assert len(commands) == 4
+    assert "approach=pred_VCReg,VF_quasi seed=0,1,2" in commands[1]
+    assert commands[1].endswith("task.layout=random 'eval.curve_steps=[]' eval.plots=false"
+                                f" data.root={data}")  # fmt: skip
+    assert "${scale_name}-paper_iqe-seed${seed}" in commands[2]
+    assert "train.gamma=0.93 train.expectile=0.6" in commands[2]
+    assert "approach=pred_VCReg seed=0 " in commands[3] and "train.steps=3000" in commands[3]
+
+    out = _run([*common, "render_only=true"])
+    assert out.returncode == 0, out.stderr
+    table = (results / "table2.md").read_text()
+    assert "| Approach | WB | WB (random layouts) |" in table
+    assert "| VF_quasi at the paper's IQE γ 0.93, τ 0.6 (paper_iqe:" in table
+    assert "0.750 ± n/a [0.69, 0.80] (1/3 seeds)" in table  # its run is at the variant's settings
+    assert "Runs left out" not in table
+
+
+def test_bad_options_exit_2_with_the_problem_named(tmp_path):
+    out = _run([SCRIPT, "tasks=[wb-spiral]", "dry_run=true", f"outputs={tmp_path}"],
+               full_error=False)  # fmt: skip
+    assert out.returncode == 2
+    assert "error: unknown table column 'wb-spiral'" in out.stderr
+    assert "Traceback" not in out.stderr
+    bad = "+variants.v={approach: VF, overrides: ['seed=3']}"
+    out = _run([SCRIPT, bad, "dry_run=true", f"outputs={tmp_path}"], full_error=False)
+    assert out.returncode == 2 and "variants.v.overrides='seed=3' sets 'seed'" in out.stderr
 
 
 @pytest.mark.parametrize(

@@ -250,13 +250,23 @@ def _load_config(cfg: Any) -> RunConfig:
 
 def stored_config(cfg: Any, run: RunConfig | None = None) -> dict[str, Any]:
     """The resolved config a run directory stores (``config.json``) and Table 2 compares:
-    ``cfg`` resolved, with each group's ``bf16`` the precision it computes in (not ``auto``)."""
+    ``cfg`` resolved, with each group's ``bf16`` the precision it computes in (not ``auto``),
+    and the value loss's ``train.gamma`` / ``train.expectile`` as the run uses them (from
+    ``train.value_defaults`` or the paper's; None for an approach without L_VF, where they
+    change nothing), so that two runs that train alike store the same config."""
     from omegaconf import DictConfig, OmegaConf
 
     run = load_config(cfg) if run is None else run
     config = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     for group in ("train", "planner"):
         config[group] = {**config[group], "bf16": getattr(run, group).bf16}
+    distance = run.approach.value_distance
+    value = (
+        run.train.value_hyperparameters(distance)
+        if distance is not None
+        else dict.fromkeys(("gamma", "expectile"))
+    )
+    config["train"] = {**config["train"], **value, "value_defaults": None}
     return config
 
 

@@ -1,0 +1,112 @@
+"""Table 2 of the paper from finished runs of ``recipes/offline_vf_jepa.py``: Markdown and PNG.
+
+The tests render tables from fake runs::
+
+    from torchrl_jepa.experiment.table import collect_table, write_table
+    table = collect_table("outputs", ["wb"], ["VF_quasi", "VF"], seeds=[0, 1, 2], scale_name="cpu")
+    table.cells["VF", "wb"].mean
+
+A run counts only when its ``metrics.json`` exists and parses (:func:`finished`) and, when the
+caller says what the table asks (``expected``), was made at those settings; a cell without any
+such run reads "not run", a cell with fewer seeds than asked says "(2/3 seeds)". Nothing is
+filled in from elsewhere: the paper's numbers are shown beside the measured ones, never instead.
+Columns are tasks (``"wb"``) or Wall tasks in another layout mode (``"wb-random"``, beyond the
+paper); :class:`Variant` rows (one approach with some overrides) are shown apart from the cells.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from torchrl_jepa.experiment.table.cells import (
+    APPROACH_ORDER,
+    PAPER_TABLE2,
+    RUN_DIR_TEMPLATE,
+    TASK_ORDER,
+    WALL_TASKS,
+    Cell,
+    ExpectedConfig,
+    Table,
+    Variant,
+    collect,
+    collect_table,
+    collect_variants,
+    column_label,
+    column_task,
+    finished,
+    hydra_run_dir,
+    is_paper_protocol,
+    kendall_tau,
+    load_metrics,
+    parse_column,
+    run_dir_for,
+    settings_differences,
+)
+from torchrl_jepa.experiment.table.figure import render_png
+from torchrl_jepa.experiment.table.markdown import (
+    CLAIMS,
+    format_cell,
+    format_measured,
+    machine_info,
+    render_markdown,
+)
+from torchrl_jepa.io import atomic_write_bytes
+
+
+def write_table(
+    outputs: str | os.PathLike,
+    results: str | os.PathLike,
+    columns: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    scale_name: str,
+    command: str | None = None,
+    expected: ExpectedConfig | None = None,
+    extra_columns: dict[str, Sequence[str]] | None = None,
+    variants: Sequence[Variant] = (),
+) -> tuple[Path, Path, Table]:
+    """Render ``results/table2.md`` and ``results/table2.png`` from the runs under ``outputs``
+    (see :func:`collect_table`; with ``expected``, only runs at the table's settings count)."""
+    table = collect_table(
+        outputs, columns, approaches, seeds, scale_name, expected, extra_columns, variants
+    )
+    results = Path(results)
+    md, png = results / "table2.md", results / "table2.png"
+    atomic_write_bytes(md, render_markdown(table, command=command).encode())
+    atomic_write_bytes(png, render_png(table))
+    return md, png, table
+
+
+__all__ = [
+    "APPROACH_ORDER",
+    "CLAIMS",
+    "PAPER_TABLE2",
+    "RUN_DIR_TEMPLATE",
+    "TASK_ORDER",
+    "WALL_TASKS",
+    "Cell",
+    "ExpectedConfig",
+    "Table",
+    "Variant",
+    "collect",
+    "collect_table",
+    "collect_variants",
+    "column_label",
+    "column_task",
+    "finished",
+    "format_cell",
+    "format_measured",
+    "hydra_run_dir",
+    "is_paper_protocol",
+    "kendall_tau",
+    "load_metrics",
+    "machine_info",
+    "parse_column",
+    "render_markdown",
+    "render_png",
+    "run_dir_for",
+    "settings_differences",
+    "write_table",
+]

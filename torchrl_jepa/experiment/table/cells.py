@@ -1,0 +1,387 @@
+"""The cells of Table 2: where each run lives, which finished runs count, and what they say.
+
+A *column* is a task in its default layout (``"ws"``, ``"wb"``, ``"maze"``: the paper's protocol)
+or a Wall task in another layout mode (``"wb-random"``: random layouts, evaluated on held-out
+ones). A *variant* is a labelled extra row: one approach at the table's settings plus some
+overrides, in its own run directories, never a cell of the table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from torchrl_jepa.experiment.run import config_differences, result_config
+from torchrl_jepa.metrics import wilson_interval
+from torchrl_jepa.tasks import TASKS, Task, get_task
+
+# Table 1 order (the same as torchrl_jepa.approaches.APPROACHES; a test checks it).
+APPROACH_ORDER: tuple[str, ...] = (
+    "Contrastive",
+    "Regressive",
+    "pred_VCReg",
+    "pred_EMA",
+    "VF",
+    "VF_pred",
+    "VF_quasi",
+    "VF_quasi_pred",
+    "VF_VCReg",
+    "VF_VCReg_pred",
+)
+TASK_ORDER: tuple[str, ...] = ("ws", "wb", "maze")
+WALL_TASKS = ("ws", "wb")  # tasks with ground-truth distances, hence a value-quality metric
+
+# The paper's Table 2: MPC success rates (its protocol: each task in its default layout).
+PAPER_TABLE2: dict[str, dict[str, float]] = {
+    "Contrastive": {"ws": 0.49, "wb": 0.59, "maze": 0.50},
+    "Regressive": {"ws": 0.54, "wb": 0.57, "maze": 0.46},
+    "pred_VCReg": {"ws": 0.55, "wb": 0.89, "maze": 0.54},
+    "pred_EMA": {"ws": 0.46, "wb": 0.43, "maze": 0.04},
+    "VF": {"ws": 0.63, "wb": 0.94, "maze": 0.49},
+    "VF_pred": {"ws": 0.55, "wb": 0.75, "maze": 0.49},
+    "VF_quasi": {"ws": 0.71, "wb": 0.96, "maze": 0.63},
+    "VF_quasi_pred": {"ws": 0.61, "wb": 0.85, "maze": 0.43},
+    "VF_VCReg": {"ws": 0.49, "wb": 0.75, "maze": 0.39},
+    "VF_VCReg_pred": {"ws": 0.47, "wb": 0.67, "maze": 0.39},
+}
+
+# The run directory of one job; the reproduction passes the same layout to the recipe as
+# run_dir=<outputs>/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}, where the
+# task's label names its layout mode (wb-fixed, wb-random; maze). A variant's runs put its name
+# after the scale's: <scale>-<variant>-seed<k>.
+RUN_DIR_TEMPLATE = "{outputs}/{task}/{approach}/{scale_name}-seed{seed}"
+
+
+# ------------------------------------------------------------------------------------ columns
+def parse_column(column: str) -> tuple[str, str | None]:
+    """A column's task and layout mode: ``"wb"`` -> ``("wb", None)`` (the task's default),
+    ``"wb-random"`` -> ``("wb", "random")``."""
+    if column in TASKS:
+        return column, None
+    task, _, layout = column.rpartition("-")
+    if task in TASKS and layout in get_task(task).layout_modes:
+        return task, layout
+    raise ValueError(
+        f"unknown table column {column!r}: a task among {sorted(TASKS)}, or <task>-<layout mode>"
+        " for a task with layout modes (e.g. 'wb-random')"
+    )
+
+
+def column_task(column: str) -> Task:
+    """The task (in its layout mode) of a column."""
+    task, layout = parse_column(column)
+    return get_task(task).with_layout(layout)
+
+
+def is_paper_protocol(column: str) -> bool:
+    """True when the column is its task in the default layout, the protocol of the paper's
+    numbers (``"wb"``, ``"wb-fixed"``); False for another layout mode (``"wb-random"``)."""
+    task, _ = parse_column(column)
+    return column_task(column).label == get_task(task).label
+
+
+def column_label(column: str) -> str:
+    """A column's heading: ``WB``, ``Maze``, ``WB (random layouts)``."""
+    task, layout = parse_column(column)
+    label = get_task(task).column
+    return label if is_paper_protocol(column) else f"{label} ({layout} layouts)"
+
+
+def hydra_run_dir(outputs: str | os.PathLike, variant: str | None = None) -> str:
+    """:data:`RUN_DIR_TEMPLATE` in the recipe's interpolations (the recipe's ``run_dir``); with
+    ``variant``, that variant's run directories."""
+    return RUN_DIR_TEMPLATE.format(
+        outputs=outputs,
+        task="${task_attr:label}",
+        approach="${approach.name}",
+        scale_name="${scale_name}" + (f"-{variant}" if variant else ""),
+        seed="${seed}",
+    )
+
+
+def run_dir_for(
+    outputs: str | os.PathLike,
+    column: str,
+    approach: str,
+    scale_name: str,
+    seed: int,
+    variant: str | None = None,
+) -> Path:
+    """The run directory of ``(column, approach, seed)`` at ``scale_name`` under ``outputs``
+    (of ``variant``'s run when given)."""
+    return Path(
+        RUN_DIR_TEMPLATE.format(
+            outputs=outputs,
+            task=column_task(column).label,
+            approach=approach,
+            scale_name=scale_name + (f"-{variant}" if variant else ""),
+            seed=seed,
+        )
+    )
+
+
+# ------------------------------------------------------------------------------------ runs
+def load_metrics(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """The run's ``metrics.json`` if it exists, parses and holds a success rate; else None."""
+    try:
+        metrics = json.loads((Path(run_dir) / "metrics.json").read_text())
+    except (OSError, ValueError):  # missing, unreadable, truncated, not UTF-8
+        return None
+    if not isinstance(metrics, dict):
+        return None
+    mpc = metrics.get("mpc")
+    rate = mpc.get("success_rate") if isinstance(mpc, dict) else None
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate):
+        return None
+    return metrics
+
+
+def finished(run_dir: str | os.PathLike) -> bool:
+    """True when ``run_dir/metrics.json`` is present and parseable (the run is done)."""
+    return load_metrics(run_dir) is not None
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A labelled extra row: ``approach`` at the table's settings plus ``overrides`` (recipe
+    overrides, e.g. ``train.gamma=0.93``), run on ``columns`` with ``seeds``, in run directories
+    ``<scale>-<name>-seed<k>``. Never a cell of the table."""
+
+    name: str
+    approach: str
+    label: str
+    columns: tuple[str, ...]
+    seeds: tuple[int, ...]
+    overrides: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9_]+", self.name):
+            raise ValueError(
+                f"variant name must be letters, digits and '_' (it names run directories),"
+                f" got {self.name!r}"
+            )
+        if not self.columns or not self.seeds:
+            raise ValueError(f"variant {self.name!r} needs at least one column and one seed")
+        for column in self.columns:
+            parse_column(column)
+
+
+@dataclass
+class Cell:
+    """The finished runs of one (approach, column) among the seeds asked."""
+
+    task: str  # the column: a task (default layout) or <task>-<layout>
+    approach: str
+    seeds_asked: tuple[int, ...]
+    runs: dict[int, dict[str, Any]] = field(default_factory=dict)  # seed -> metrics
+    # seed -> "key: run -> table" of finished runs made at other settings (never counted)
+    off_settings: dict[int, list[str]] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.runs)
+
+    @property
+    def success(self) -> list[float]:
+        return [float(self.runs[s]["mpc"]["success_rate"]) for s in sorted(self.runs)]
+
+    @property
+    def mean(self) -> float | None:
+        return statistics.fmean(self.success) if self.runs else None
+
+    @property
+    def std(self) -> float | None:
+        """Sample standard deviation over seeds (ddof=1); None for fewer than two seeds."""
+        return statistics.stdev(self.success) if self.n >= 2 else None
+
+    @property
+    def pooled_interval(self) -> tuple[float, float] | None:
+        """95 % Wilson interval of the success rate over all seeds' episodes pooled (None when a
+        run does not say how many episodes it had)."""
+        if not self.runs:
+            return None
+        successes = total = 0
+        for metrics in self.runs.values():
+            episodes = metrics["mpc"].get("episodes")
+            if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+                return None
+            successes += round(float(metrics["mpc"]["success_rate"]) * episodes)
+            total += episodes
+        return wilson_interval(successes, total)
+
+    @property
+    def spearman(self) -> float | None:
+        """Mean Spearman value quality over the seeds that report it (Wall only)."""
+        values = [
+            float(m["value_quality"]["spearman"])
+            for m in self.runs.values()
+            if isinstance(m.get("value_quality"), dict)
+            and isinstance(m["value_quality"].get("spearman"), (int, float))
+        ]
+        return statistics.fmean(values) if values else None
+
+    @property
+    def base_task(self) -> str:
+        return parse_column(self.task)[0]
+
+    @property
+    def paper(self) -> float | None:
+        """The paper's number, for a column in the paper's protocol (default layout)."""
+        if not is_paper_protocol(self.task):
+            return None
+        return PAPER_TABLE2.get(self.approach, {}).get(self.base_task)
+
+
+#: ``expected(column, approach, seed[, variant])``: the resolved recipe config the table asks of
+#: that run (``variant`` is passed for a variant's runs only)
+ExpectedConfig = Callable[..., dict[str, Any]]
+
+
+def settings_differences(metrics: dict[str, Any], expected: dict[str, Any]) -> list[str]:
+    """``"key: run -> table"`` for every setting that can change results (all but
+    :data:`~torchrl_jepa.experiment.run.IGNORED_KEYS`) in which a finished run differs from the
+    table's config; a run that stored no config differs in ``config``."""
+    stored = metrics.get("config")
+    if not isinstance(stored, dict) or not stored:
+        return ["config: (none stored) -> the table's"]
+    return config_differences(result_config(stored), result_config(expected))
+
+
+def _cell(
+    outputs: str | os.PathLike,
+    column: str,
+    approach: str,
+    seeds: Sequence[int],
+    scale_name: str,
+    expected: ExpectedConfig | None,
+    variant: Variant | None = None,
+) -> Cell:
+    cell = Cell(column, approach, tuple(seeds))
+    name = variant.name if variant else None
+    for seed in seeds:
+        metrics = load_metrics(run_dir_for(outputs, column, approach, scale_name, seed, name))
+        if metrics is None:
+            continue
+        if expected is None:
+            diffs = []
+        else:
+            asked = expected(column, approach, seed, **({"variant": variant} if variant else {}))
+            diffs = settings_differences(metrics, asked)
+        if diffs:
+            cell.off_settings[seed] = diffs
+        else:
+            cell.runs[seed] = metrics
+    return cell
+
+
+def collect(
+    outputs: str | os.PathLike,
+    columns: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    scale_name: str,
+    expected: ExpectedConfig | None = None,
+) -> dict[tuple[str, str], Cell]:
+    """``{(approach, column): Cell}`` from the finished runs under ``outputs``. With
+    ``expected``, a run whose stored config differs from ``expected(column, approach, seed)`` is
+    not a cell's run: it is listed in the cell's ``off_settings`` with the differences."""
+    return {
+        (approach, column): _cell(outputs, column, approach, seeds, scale_name, expected)
+        for approach in approaches
+        for column in columns
+    }
+
+
+def collect_variants(
+    outputs: str | os.PathLike,
+    variants: Sequence[Variant],
+    scale_name: str,
+    expected: ExpectedConfig | None = None,
+) -> dict[tuple[str, str], Cell]:
+    """``{(variant name, column): Cell}`` of each variant's finished runs (checked against
+    ``expected(column, approach, seed, variant=variant)``)."""
+    return {
+        (v.name, column): _cell(outputs, column, v.approach, v.seeds, scale_name, expected, v)
+        for v in variants
+        for column in v.columns
+    }
+
+
+def kendall_tau(x: Sequence[float], y: Sequence[float]) -> float:
+    """Kendall's tau-b of two paired sequences: (concordant - discordant pairs) /
+    sqrt((pairs - pairs tied in x) (pairs - pairs tied in y))."""
+    if len(x) != len(y):
+        raise ValueError(f"kendall_tau needs paired sequences, got lengths {len(x)} and {len(y)}")
+    concordant = discordant = tied_x = tied_y = 0
+    for i in range(len(x)):
+        for j in range(i + 1, len(x)):
+            sign = (x[i] > x[j]) - (x[i] < x[j]), (y[i] > y[j]) - (y[i] < y[j])
+            tied_x += sign[0] == 0
+            tied_y += sign[1] == 0
+            if sign[0] * sign[1] > 0:
+                concordant += 1
+            elif sign[0] * sign[1] < 0:
+                discordant += 1
+    pairs = len(x) * (len(x) - 1) // 2
+    denominator = math.sqrt((pairs - tied_x) * (pairs - tied_y))
+    if denominator == 0:
+        raise ValueError("kendall_tau is undefined when a sequence is constant (or too short)")
+    return (concordant - discordant) / denominator
+
+
+@dataclass
+class Table:
+    """What ``table2.md`` / ``table2.png`` show: the cells of the paper's columns, the extra
+    columns (beyond the paper, over some approaches) and the variants' rows."""
+
+    columns: tuple[str, ...]  # the paper's columns asked, then the extra columns
+    approaches: tuple[str, ...]
+    seeds: tuple[int, ...]
+    scale_name: str
+    cells: dict[tuple[str, str], Cell]  # (approach, column); absent: not asked in that column
+    extra_columns: tuple[str, ...] = ()
+    variants: tuple[Variant, ...] = ()
+    variant_cells: dict[tuple[str, str], Cell] = field(default_factory=dict)
+
+    @property
+    def runs_finished(self) -> int:
+        return sum(c.n for c in self.cells.values())
+
+    @property
+    def runs_asked(self) -> int:
+        return sum(len(c.seeds_asked) for c in self.cells.values())
+
+
+def collect_table(
+    outputs: str | os.PathLike,
+    columns: Sequence[str],
+    approaches: Sequence[str],
+    seeds: Sequence[int],
+    scale_name: str,
+    expected: ExpectedConfig | None = None,
+    extra_columns: dict[str, Sequence[str]] | None = None,
+    variants: Sequence[Variant] = (),
+) -> Table:
+    """The :class:`Table` of the finished runs under ``outputs``: ``columns`` x ``approaches``,
+    each extra column over its own approaches (``{"wb-random": ["VF", ...]}``), and
+    ``variants``."""
+    cells = collect(outputs, columns, approaches, seeds, scale_name, expected)
+    for column, names in (extra_columns or {}).items():
+        cells |= collect(outputs, [column], names, seeds, scale_name, expected)
+    return Table(
+        columns=(*columns, *(extra_columns or {})),
+        approaches=tuple(approaches),
+        seeds=tuple(seeds),
+        scale_name=scale_name,
+        cells=cells,
+        extra_columns=tuple(extra_columns or {}),
+        variants=tuple(variants),
+        variant_cells=collect_variants(outputs, variants, scale_name, expected),
+    )

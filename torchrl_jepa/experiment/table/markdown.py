@@ -1,0 +1,346 @@
+"""``table2.md``: the cells, the ordering against the paper, its claims checked, the variants,
+the runs left out, the budget and the machine."""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import sys
+from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from torchrl_jepa.experiment.table.cells import (
+    WALL_TASKS,
+    Cell,
+    Table,
+    column_label,
+    column_task,
+    is_paper_protocol,
+    kendall_tau,
+)
+
+
+def format_measured(cell: Cell) -> str:
+    """``"0.613 ± 0.042 [0.57, 0.66] (3 seeds)"`` (mean ± std over seeds, the pooled 95 %
+    interval), ``"0.600 ± n/a [0.46, 0.72] (1/3 seeds)"`` or ``"not run"``."""
+    if not cell.runs:
+        return "not run"
+    asked = len(cell.seeds_asked)
+    seeds = f"{cell.n} seeds" if cell.n == asked else f"{cell.n}/{asked} seeds"
+    if cell.n == 1 and asked == 1:
+        seeds = "1 seed"
+    std = "n/a" if cell.std is None else f"{cell.std:.3f}"
+    interval = cell.pooled_interval
+    pooled = "" if interval is None else f" [{interval[0]:.2f}, {interval[1]:.2f}]"
+    return f"{cell.mean:.3f} ± {std}{pooled} ({seeds})"
+
+
+def format_cell(cell: Cell | None) -> str:
+    """The Markdown cell: measured success, the paper's, and (Wall) the mean Spearman; ``–``
+    for an approach not asked in that column."""
+    if cell is None:
+        return "–"
+    parts = [format_measured(cell)]
+    if is_paper_protocol(cell.task):  # the paper has no other layout modes
+        parts.append("paper " + ("n/a" if cell.paper is None else f"{cell.paper:.2f}"))
+    if cell.base_task in WALL_TASKS and cell.runs:
+        rho = cell.spearman
+        parts.append("Spearman " + ("n/a" if rho is None else f"{rho:.2f}"))
+    return " · ".join(parts)
+
+
+def _distinct(values: Iterable[Any]) -> str:
+    seen: list[str] = []
+    for value in values:
+        text = str(value)
+        if text not in seen:
+            seen.append(text)
+    return ", ".join(seen) if seen else "-"
+
+
+def _duration(seconds: float) -> str:
+    if seconds >= 3600:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def layout_of(metrics: dict) -> str:
+    """The layout mode a run used: ``fixed``, ``random``, ``-`` (Maze), or — for Wall runs from
+    before layout modes existed — a random layout per trajectory, evaluated on random layouts."""
+    if "layout" in metrics:
+        return metrics["layout"] or "-"
+    has_modes = bool(column_task(metrics.get("task", "wb")).layout_modes)
+    return "random (all layouts, before modes)" if has_modes else "-"
+
+
+def budget_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[list[str]]:
+    """One row per column with the budget its finished runs used (distinct values listed)."""
+    rows = []
+    for column in columns:
+        runs = [m for (_, c), cell in cells.items() if c == column for m in cell.runs.values()]
+        if not runs:
+            rows.append([column_label(column), "0", *["-"] * 9])
+            continue
+        budgets = [m.get("budget", {}) for m in runs]
+        total = [
+            sum(v for v in m.get("seconds", {}).values() if isinstance(v, (int, float)))
+            for m in runs
+        ]
+        rows.append(
+            [
+                column_label(column),
+                str(len(runs)),
+                _distinct(layout_of(m) for m in runs),
+                _distinct(m.get("scale", "?") for m in runs),
+                _distinct(b.get("num_trajectories", "?") for b in budgets),
+                _distinct(b.get("encoder", "?") for b in budgets),
+                _distinct(sorted({b.get("train_steps", "?") for b in budgets}, key=str)),
+                _distinct(b.get("batch_size", "?") for b in budgets),
+                _distinct(m["mpc"].get("episodes", "?") for m in runs),
+                _distinct(b.get("planner", "?") for b in budgets),
+                f"{_duration(statistics.fmean(total))} per run, {_duration(sum(total))} in all",
+            ]
+        )
+    return rows
+
+
+def machine_info() -> str:
+    """Platform, CPU model and count, Python and torch versions of this machine."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    try:
+        from importlib.metadata import version
+
+        torch_version = version("torch")
+    except Exception:  # noqa: BLE001 - not installed: say so
+        torch_version = "not installed"
+    return (
+        f"{platform.platform()}; {cpu}; {cores} CPU cores available; "
+        f"Python {sys.version.split()[0]}; torch {torch_version}"
+    )
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def render_markdown(table: Table, machine: str | None = None, command: str | None = None) -> str:
+    """Table 2 as Markdown: rows = approaches, columns = tasks (then the extra columns), then
+    the ordering, the claims, the variants, the runs left out, the budget and the machine."""
+    labels = [column_label(c) for c in table.columns]
+    rows = [
+        [a, *(format_cell(table.cells.get((a, c))) for c in table.columns)]
+        for a in table.approaches
+    ]
+    paper_columns = [c for c in table.columns if c not in table.extra_columns]
+    lines = [
+        f"# Table 2: MPC success rate ({', '.join(labels)})",
+        "",
+        f"Scale `{table.scale_name}`, seeds {list(table.seeds)}:"
+        f" {table.runs_finished}/{table.runs_asked} runs finished.",
+        "",
+        *_md_table(["Approach", *labels], rows),
+        "",
+        "Each cell: measured success rate, mean ± sample standard deviation over the finished seeds"
+        " (n/a for a single seed), [the 95 % Wilson interval of all its seeds' episodes pooled],"
+        " with the number of seeds; `paper`: the paper's Table 2; `Spearman` (WS, WB): mean"
+        " Spearman correlation of -V(s, g) with the true shortest-path distance (value quality)."
+        ' "not run": no finished run (no parseable metrics.json); "–": not asked in that column.'
+        " Nothing is copied from the paper into the measured numbers.",
+        "",
+        *(
+            [
+                "Columns beyond the paper: "
+                + ", ".join(column_label(c) for c in table.extra_columns)
+                + " (trained on a random layout per trajectory, evaluated on held-out layouts;"
+                " the paper has no such column).",
+                "",
+            ]
+            if table.extra_columns
+            else []
+        ),
+        *ordering_section(table.cells, paper_columns, table.approaches),
+        *claims_section(table.cells, table.columns),
+        *variants_section(table),
+        *off_settings_section(table),
+        "## Budget used (from the runs' metrics.json)",
+        "",
+        *_md_table(
+            [
+                "Column",
+                "runs",
+                "layout",
+                "scale",
+                "data (traj.)",
+                "encoder",
+                "train steps (all phases)",
+                "batch",
+                "eval episodes",
+                "planner (MPPI)",
+                "wall-clock",
+            ],
+            budget_rows(table.cells, table.columns),
+        ),
+        "",
+        "## Machine",
+        "",
+        machine if machine is not None else machine_info(),
+        "",
+        f"Rendered {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}"
+        + (f" by `{command}`." if command else "."),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def ordering_section(
+    cells: dict[tuple[str, str], Cell], columns: Sequence[str], approaches: Sequence[str]
+) -> list[str]:
+    """Per column, Kendall's tau between the paper's ordering of the approaches and ours (over
+    the approaches with both numbers); empty when no column has two such approaches."""
+    rows = []
+    for column in columns:
+        pairs = [
+            (cell.paper, cell.mean)
+            for a in approaches
+            if (cell := cells.get((a, column))) is not None
+            and cell.paper is not None
+            and cell.mean is not None
+        ]
+        if len(pairs) < 2:
+            continue
+        try:
+            paper, measured = zip(*pairs, strict=True)
+            tau = f"{kendall_tau(paper, measured):+.2f}"
+        except ValueError:  # one side constant
+            tau = "undefined (constant)"
+        rows.append([column_label(column), str(len(pairs)), tau])
+    if not rows:
+        return []
+    return [
+        "## Ordering against the paper",
+        "",
+        *_md_table(["Task", "approaches with both numbers", "Kendall τ (paper vs measured)"], rows),
+        "",
+    ]
+
+
+#: The paper's claims about Table 2 (its "Results" paragraph), as (claim, [(better, worse)]):
+#: a claim holds in a column when every ``better`` approach's mean beats its ``worse`` one's.
+#: A tuple of approaches stands for the best of them.
+CLAIMS: tuple[tuple[str, tuple[tuple[Any, Any], ...]], ...] = (
+    ("VF_quasi outperforms VF", (("VF_quasi", "VF"),)),
+    (
+        "the IQL approaches beat the intuitive and prediction-based ones (best vs best)",
+        (
+            (
+                ("VF", "VF_pred", "VF_quasi", "VF_quasi_pred", "VF_VCReg", "VF_VCReg_pred"),
+                ("Contrastive", "Regressive", "pred_VCReg", "pred_EMA"),
+            ),
+        ),
+    ),
+    (
+        "L_pred on the encoder with L_VF is worse than L_VF alone",
+        (("VF", "VF_pred"), ("VF_quasi", "VF_quasi_pred"), ("VF_VCReg", "VF_VCReg_pred")),
+    ),
+    ("VCReg with L_VF hurts planning", (("VF", "VF_VCReg"),)),
+)
+
+
+def _group_mean(cells: dict[tuple[str, str], Cell], names: Any, column: str):
+    """(label, mean) of an approach, or of the best of a tuple of approaches; None while one of
+    them is not measured (or not asked) in ``column``."""
+    names = (names,) if isinstance(names, str) else names
+    measured = [(cell.mean, n) for n in names if (cell := cells.get((n, column))) is not None]
+    measured = [(m, n) for m, n in measured if m is not None]
+    if len(measured) < len(names):
+        return None
+    mean, name = max(measured)
+    return (name if len(names) == 1 else f"best {name}"), mean
+
+
+def claims_section(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[str]:
+    """The paper's :data:`CLAIMS`, checked per column: holds / fails, with the numbers, or "not
+    measured" while a compared cell has no finished run."""
+    rows = []
+    for claim, comparisons in CLAIMS:
+        row = [claim]
+        for column in columns:
+            evidence, verdicts = [], []
+            for better, worse in comparisons:
+                a, b = _group_mean(cells, better, column), _group_mean(cells, worse, column)
+                if a is None or b is None:
+                    verdicts.append(None)
+                    continue
+                verdicts.append(a[1] > b[1])
+                evidence.append(
+                    f"{a[0]} {a[1]:.2f} {'>' if a[1] > b[1] else '≤'} {b[0]} {b[1]:.2f}"
+                )
+            if None in verdicts:
+                row.append("not measured")
+            else:
+                row.append(f"{'holds' if all(verdicts) else 'fails'}: {'; '.join(evidence)}")
+        rows.append(row)
+    return [
+        "## The paper's claims, checked",
+        "",
+        *_md_table(["Claim", *(column_label(c) for c in columns)], rows),
+        "",
+    ]
+
+
+def variants_section(table: Table) -> list[str]:
+    """The variants' rows (labelled, never cells), beside the table's cell of their approach."""
+    if not table.variants:
+        return []
+    columns = list(dict.fromkeys(c for v in table.variants for c in v.columns))
+    rows = []
+    for v in table.variants:
+        overrides = " ".join(f"`{o}`" for o in v.overrides) or "none"
+        row = [f"{v.label} ({v.name}: {overrides})"]
+        for column in columns:
+            cell = table.variant_cells.get((v.name, column))
+            ref = table.cells.get((v.approach, column))
+            text = format_cell(cell)
+            if cell is not None and ref is not None and ref.runs:
+                text += f" · table's {v.approach} {ref.mean:.3f}"
+            row.append(text)
+        rows.append(row)
+    return [
+        "## Variants (labelled extra rows, not cells)",
+        "",
+        *_md_table(["Variant", *(column_label(c) for c in columns)], rows),
+        "",
+    ]
+
+
+def off_settings_section(table: Table) -> list[str]:
+    """The finished runs left out of their cells because they were made at other settings."""
+    lines = []
+    for (row, column), cell in [*table.cells.items(), *table.variant_cells.items()]:
+        for seed, diffs in sorted(cell.off_settings.items()):
+            shown = "; ".join(diffs[:4]) + (f"; … ({len(diffs)} in all)" if len(diffs) > 4 else "")
+            lines.append(f"- {row} / {column} seed {seed}: {shown}")
+    if not lines:
+        return []
+    return [
+        "## Runs left out (not at the table's settings: `setting: run -> table`)",
+        "",
+        *lines,
+        "",
+    ]
