@@ -15,7 +15,9 @@ completes the choice (:func:`selection`, listed in the markdown). Each sweep is 
 All sweeps share one run directory per (approach, gamma, tau, scale, seed), so the point where
 the gamma and tau curves meet (tau = 0.7 at the chosen gamma) is trained once.
 The figure (``results/tau_gamma.png``) has the appendix's two panels (success against gamma and
-tau) and below them the value quality of the same runs; ``results/tau_gamma.md`` lists the numbers.
+tau) and below them the value quality of the same runs; ``results/tau_gamma.md`` lists the numbers
+and, per curve, whether the best point is told apart from the runner-up (:func:`runner_up_gap`:
+a two-proportion z over the pooled episodes; |z| < 1.96 asks for more seeds of those two points).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import subprocess
 import sys
 from collections import defaultdict
@@ -153,6 +156,28 @@ def _best(by_x: dict[float, list]) -> float:
     return max(by_x, key=score)
 
 
+def runner_up_gap(by_x: dict[float, list]) -> tuple[float, float, float] | None:
+    """``(best x, runner-up x, z)`` of a curve: the two-proportion z statistic of their success
+    rates with each point's episodes pooled over seeds (None with fewer than two points). With
+    |z| < 1.96 the two are within noise, and the appendix's procedure asks for more seeds."""
+    if len(by_x) < 2:
+        return None
+
+    def pooled(x: float) -> tuple[int, int]:
+        runs = by_x[x]
+        return sum(round(r["success"] * r["episodes"]) for r in runs), sum(
+            r["episodes"] for r in runs
+        )
+
+    best = _best(by_x)
+    second = _best({x: runs for x, runs in by_x.items() if x != best})
+    (k1, n1), (k2, n2) = pooled(best), pooled(second)
+    p = (k1 + k2) / (n1 + n2)
+    se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
+    z = (k1 / n1 - k2 / n2) / se if se > 0 else 0.0
+    return best, second, z
+
+
 def chosen_gammas(records: list[dict]) -> dict[str, float]:
     """Per approach, the best gamma of its gamma curve (approaches without one are left out)."""
     return {a: _best(by_x) for a, by_x in curve_points(records, "gamma", "success").items()}
@@ -233,6 +258,27 @@ def plot(records: list[dict], path: Path) -> Path:
     return path
 
 
+def noise_lines(records: list[dict]) -> list[str]:
+    """Per curve, whether its best point is told apart from the runner-up (:func:`runner_up_gap`)."""
+    lines = []
+    for sweep, _, gammas in curves(records):
+        for approach, by_x in sorted(curve_points(records, sweep, "success", gammas).items()):
+            gap = runner_up_gap(by_x)
+            if gap is None:
+                continue
+            best, second, z = gap
+            seeds = min(len(by_x[best]), len(by_x[second]))
+            verdict = "resolved" if abs(z) >= 1.96 else "within noise: more seeds"
+            lines.append(
+                f"- {approach}, {sweep}: best {best:g} vs runner-up {second:g}, z = {z:.2f}"
+                f" ({seeds} seed(s) each): {verdict}"
+            )
+    if not lines:
+        return []
+    return ["## best against runner-up (two-proportion z, episodes pooled over seeds)", "",
+            *lines, ""]  # fmt: skip
+
+
 def write_markdown(records: list[dict], path: Path) -> Path:
     """The sweep's numbers as markdown tables, one per curve (mean over seeds)."""
     lines = ["# tau/gamma sweep (WS, data.seed=7)", ""]
@@ -253,6 +299,7 @@ def write_markdown(records: list[dict], path: Path) -> Path:
         lines += [f"- {a}: gamma {c['gamma']:g}, expectile {c['expectile']:g}"
                   for a, c in sorted(chosen.items())]  # fmt: skip
         lines.append("")
+    lines += noise_lines(records)
     scales = sorted({r["scale"] for r in records})
     lines.append(f"scale={','.join(scales) or '-'}; success over each run's evaluation episodes.")
     path.parent.mkdir(parents=True, exist_ok=True)

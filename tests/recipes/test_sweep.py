@@ -118,3 +118,27 @@ def test_the_tau_curve_follows_the_gamma_curve_s_best_gamma():
     args = argparse.Namespace(scale="table", seeds=1, launcher="basic", jobs=1, extra=[])
     assert "train.gamma=0.99" in s.multirun_command("tau_vf", args, s.chosen_gammas(records))
     assert not any(o.startswith("train.gamma") for o in s.multirun_command("tau_vf", args, {}))
+
+
+def test_the_best_point_is_checked_against_the_runner_up():
+    """Two-proportion z with episodes pooled over seeds: 42/50 vs 35/50 is within noise
+    (z = 1.66, by hand: p = 0.77, se = sqrt(0.77 * 0.23 * 2 / 50) = 0.0842, 0.14 / 0.0842);
+    the same rates over 3 seeds each are resolved (z = 2.881)."""
+    import sweep_tau_gamma as s
+
+    def run(gamma, success, seed=0):
+        return {"approach": "VF", "gamma": gamma, "tau": 0.7, "seed": seed, "success": success,
+                "spearman": 0.5, "episodes": 50, "scale": "table"}  # fmt: skip
+
+    one = [run(0.98, 0.70), run(0.99, 0.84), run(0.95, 0.20)]
+    best, second, z = s.runner_up_gap(s.curve_points(one, "gamma", "success")["VF"])
+    assert (best, second) == (0.99, 0.98) and abs(z - 1.663) < 1e-3
+    three = [run(g, p, seed) for seed in range(3) for g, p in ((0.98, 0.70), (0.99, 0.84))]
+    _, _, z3 = s.runner_up_gap(s.curve_points(three, "gamma", "success")["VF"])
+    assert abs(z3 - 2.881) < 1e-3
+    lines = s.noise_lines(one)
+    assert "- VF, gamma: best 0.99 vs runner-up 0.98, z = 1.66 (1 seed(s) each): within noise" in (
+        "\n".join(lines)
+    )
+    assert "resolved" in "\n".join(s.noise_lines(three))
+    assert s.runner_up_gap({0.9: [run(0.9, 0.5)]}) is None
