@@ -73,6 +73,12 @@ def fake_run(
     return run_dir
 
 
+def table_rows(text):
+    """``{approach: line}`` of the main table of a rendered table2.md (its first table)."""
+    lines = text.split("\n\n| Approach", 1)[1].split("\n\n", 1)[0].splitlines()
+    return {line.split(" | ")[0][2:]: line for line in lines if line.startswith("| ")}
+
+
 def _compose_table(*overrides):
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         return compose(config_name="reproduce_table", overrides=list(overrides))
@@ -112,7 +118,7 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     approaches, tasks = ["pred_VCReg", "VF", "VF_quasi"], ["wb", "maze"]
     md, png, table = write_table(outputs, results, tasks, approaches, [0, 1, 2], "cpu")
     text = md.read_text()
-    rows = {line.split(" | ")[0][2:]: line for line in text.splitlines() if line.startswith("| ")}
+    rows = table_rows(text)
     # pooled: VF on WB 360 of 600 episodes, Wilson [0.560, 0.638]; Maze 20 of 80: [0.168, 0.355]
     assert rows["VF"] == (
         "| VF | 0.600 ± 0.100 [0.56, 0.64] (3 seeds) · paper 0.94 · Spearman 0.90"
@@ -134,6 +140,9 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     )
     assert "| Maze | 1 | - | cpu | 1000 | big | 1000 | 64 | 80 |" in text
     assert "1.0 h per run" in text
+    # every counted run, with its own interval and wall-clock
+    assert "| VF | WB | 2 | 0.70 of 200 | 1.00 | 50.0 min + 9.8 min = 1.0 h |" in text
+    assert "| VF | Maze | 0 | 0.25 of 80 | - |" in text
     assert "## Machine" in text and "CPU cores available" in text and "torch " in text
     assert table.cells["VF", "wb"].success == [0.5, 0.6, 0.7]
     assert png.read_bytes()[:8] == PNG
@@ -489,7 +498,7 @@ def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
         extra_columns={"wb-random": ["VF_quasi"]}, variants=[paper_iqe],
     )  # fmt: skip
     text = md.read_text()
-    rows = {line.split(" | ")[0][2:]: line for line in text.splitlines() if line.startswith("| ")}
+    rows = table_rows(text)
     assert "| Approach | WB | WB (random layouts) |" in text and "2/3 runs finished" in text
     assert rows["VF"] == "| VF | not run · paper 0.94 | – |"  # not asked in the extra column
     assert rows["VF_quasi"].endswith("| 0.400 ± n/a [0.33, 0.47] (1 seed) · Spearman 0.60 |")

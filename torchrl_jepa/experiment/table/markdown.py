@@ -177,6 +177,7 @@ def render_markdown(table: Table, machine: str | None = None, command: str | Non
         *ordering_section(table.cells, paper_columns, table.approaches),
         *claims_section(table.cells, table.columns),
         *variants_section(table),
+        *runs_section(table),
         *off_settings_section(table),
         "## Budget used (from the runs' metrics.json)",
         "",
@@ -325,6 +326,49 @@ def variants_section(table: Table) -> list[str]:
         "## Variants (labelled extra rows, not cells)",
         "",
         *_md_table(["Variant", *(column_label(c) for c in columns)], rows),
+        "",
+    ]
+
+
+def runs_section(table: Table) -> list[str]:
+    """Every run counted (cells, then variants): its success with its own 95 % interval, the
+    Spearman value quality and its wall-clock."""
+    rows = []
+    for (row, column), cell in [*table.cells.items(), *table.variant_cells.items()]:
+        for seed in sorted(cell.runs):
+            m = cell.runs[seed]
+            mpc, seconds = m["mpc"], m.get("seconds", {})
+            low, high = mpc.get("success_ci95_low"), mpc.get("success_ci95_high")
+            interval = f" [{low:.2f}, {high:.2f}]" if low is not None and high is not None else ""
+            rho = m.get("value_quality", {}).get("spearman")
+            total = sum(v for v in seconds.values() if isinstance(v, (int, float)))
+            rows.append(
+                [
+                    row,
+                    column_label(column),
+                    str(seed),
+                    f"{mpc['success_rate']:.2f}{interval} of {mpc.get('episodes', '?')}",
+                    "-" if rho is None else f"{rho:.2f}",
+                    f"{_duration(seconds.get('train', 0.0))} + {_duration(seconds.get('eval', 0.0))}"
+                    f" = {_duration(total)}",
+                ]
+            )
+    if not rows:
+        return []
+    return [
+        "## Runs counted",
+        "",
+        *_md_table(
+            [
+                "Row",
+                "Column",
+                "seed",
+                "success [95 % CI] of episodes",
+                "Spearman",
+                "train + MPC = wall-clock",
+            ],
+            rows,
+        ),  # fmt: skip
         "",
     ]
 
