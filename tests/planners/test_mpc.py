@@ -82,6 +82,37 @@ def test_evaluation_is_deterministic_and_chunking_does_not_matter():
     assert not torch.equal(sa, evaluation_problems(10, seed=8)[1])
 
 
+class GreedyPlanner:
+    """Deterministic and row-independent: straight at the goal at full speed (oracle latents);
+    records the batch of every call."""
+
+    horizon = 4
+
+    def __init__(self):
+        self.batch_sizes = []
+
+    def plan(self, z, goal, horizon, prev_plan=None, shift=1):
+        self.batch_sizes.append(z.shape[0])
+        step = goal[:, :2] - z[:, :2]
+        bound = wall.PRESETS["wb"].max_norm
+        step = step * (bound / step.norm(dim=-1, keepdim=True).clamp_min(bound))
+        return step[:, None].expand(-1, horizon, -1).clone()
+
+
+def test_only_the_episodes_still_running_are_planned_for():
+    """A finished episode is neither encoded nor planned for; the others' plans are what they
+    would be alone (a row-independent planner gives the same trajectories at chunk 1 and 8)."""
+    kw = dict(episodes=8, seed=5, replan_every=2, progress=False, episode_length=40)
+    together, alone = GreedyPlanner(), GreedyPlanner()
+    a = evaluate(WB, oracle_encode, together, chunk=8, **kw)
+    b = evaluate(WB, oracle_encode, alone, chunk=1, **kw)
+    assert torch.equal(a.positions, b.positions) and torch.equal(a.success, b.success)
+    assert 0 < int(a.success.sum()) < 8  # some reach the goal early, some are stuck at the wall
+    assert together.batch_sizes[0] == 8 and min(together.batch_sizes) < 8
+    assert together.batch_sizes == sorted(together.batch_sizes, reverse=True)
+    assert sum(together.batch_sizes) == sum(alone.batch_sizes)  # the same plans, batched
+
+
 def test_bad_arguments():
     planner = _planner(GeodesicDistance())
     with pytest.raises(ValueError, match="episodes must be >= 1"):

@@ -68,6 +68,28 @@ class MPCResult:
         }
 
 
+def _replan(task, td, z_goal, done, encode, planner, steps_left, plan, shift) -> torch.Tensor:
+    """The plans [E, H, A] of one replanning step, encoded and planned for the episodes still
+    running only (a finished episode's plan is zeros: it stays where it is)."""
+    horizon = min(planner.horizon, steps_left)
+    if not done.any():
+        z = encode(*task.encoder_args(td))
+        return planner.plan(z, z_goal, horizon=horizon, prev_plan=plan, shift=shift)
+    running = (~done).nonzero().squeeze(1)
+    z = encode(*task.encoder_args(td[running]))
+    rows = running.to(z_goal.device)
+    part = planner.plan(
+        z,
+        z_goal[rows],
+        horizon=horizon,
+        prev_plan=None if plan is None else plan[rows],
+        shift=shift,
+    )
+    full = part.new_zeros(done.shape[0], *part.shape[1:])
+    full[rows] = part
+    return full
+
+
 def _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar) -> dict:
     """The closed loop over one chunk of episodes of a batched env, from its reset ``td``."""
     e = td.batch_size[0]
@@ -79,14 +101,7 @@ def _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar
     for t in range(steps):
         if t % replan_every == 0:
             tic = time.perf_counter()
-            z = encode(*task.encoder_args(td))
-            plan = planner.plan(
-                z,
-                z_goal,
-                horizon=min(planner.horizon, steps - t),
-                prev_plan=plan,
-                shift=replan_every,
-            )
+            plan = _replan(task, td, z_goal, done, encode, planner, steps - t, plan, replan_every)
             env_plan = plan.to(done.device)  # the planner's device -> the simulator's (syncs)
             plan_seconds += time.perf_counter() - tic
             calls += 1
@@ -127,6 +142,11 @@ def evaluate(
     device: torch.device | str = "cpu",
 ) -> MPCResult:
     """Run MPC on ``episodes`` of ``task``'s evaluation problems, ``chunk`` of them at a time.
+
+    An episode that has reached its goal stays where it is and is no longer encoded or planned
+    for: each replanning step plans the episodes still running only (their MPPI noise depends on
+    which others still run, so trajectories differ from a loop that plans for every episode, in
+    distribution they do not).
 
     Args:
         task: a :class:`~torchrl_jepa.tasks.Task` (problems, batched env, time limit).
