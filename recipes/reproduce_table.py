@@ -444,18 +444,18 @@ def prepare_datasets(
     from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
 
     by_name = {v.name: v for v in variants}
-    seen = set()
+    kinds, paths = set(), set()
     for job in pending:
-        if (job.task, job.variant) in seen:
+        if (job.task, job.variant) in kinds:
             continue
-        seen.add((job.task, job.variant))
+        kinds.add((job.task, job.variant))
         run = load_config(
             recipe_config(job.task, job.approach, scale, extra, by_name.get(job.variant))
         )
         path = dataset_path(run).resolve()
-        if path in seen:
+        if path in paths:
             continue
-        seen.add(path)
+        paths.add(path)
         if path.exists():
             print(f"dataset {job.task}: {path} (present)")
         elif dry_run:
