@@ -202,7 +202,8 @@ def plot(records: list[dict], path: Path) -> Path:
     """The appendix figure: success vs gamma (tau = 0.7) and vs tau (paper's gamma), with the
     value quality (Spearman of -V against the true distance) of the same runs below.
 
-    Error bars: the std over seeds, or for one seed the 95 % Wilson interval of its episodes."""
+    Error bars: success, the 95 % Wilson interval of each point's episodes pooled over its seeds;
+    Spearman, the std over seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -220,18 +221,22 @@ def plot(records: list[dict], path: Path) -> Path:
                 xs = sorted(by_x)
                 values = [[r[key] for r in by_x[x]] for x in xs]
                 mean = np.array([np.mean(v) for v in values])
-                n = min(len(v) for v in values)
-                if n > 1 or key != "success":
-                    err = np.array([np.std(v) for v in values])
-                    label = f"{approach} ({n} seed{'s' if n > 1 else ''})"
-                else:  # one run per point: its binomial interval
+                fewest, most = min(map(len, values)), max(map(len, values))
+                seeds = f"{fewest}-{most}" if fewest < most else str(most)
+                seeds += " seeds" if most > 1 else " seed"
+                if key == "success":  # the binomial interval of each point's pooled episodes
                     lo_hi = [
-                        wilson_interval(round(r["success"] * r["episodes"]), r["episodes"])
+                        wilson_interval(
+                            sum(round(r["success"] * r["episodes"]) for r in by_x[x]),
+                            sum(r["episodes"] for r in by_x[x]),
+                        )
                         for x in xs
-                        for r in by_x[x][:1]
                     ]
                     err = np.abs(np.array(lo_hi).T - mean)
-                    label = f"{approach} (1 seed, 95 % CI)"
+                    label = f"{approach} ({seeds}, 95 % CI)"
+                else:  # the spread over seeds (0 for a point of one seed)
+                    err = np.array([np.std(v) for v in values])
+                    label = f"{approach} ({seeds})"
                 ax.errorbar(xs, mean, yerr=err, fmt="o-", capsize=3, label=label)
             if not groups:
                 ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
@@ -267,11 +272,11 @@ def noise_lines(records: list[dict]) -> list[str]:
             if gap is None:
                 continue
             best, second, z = gap
-            seeds = min(len(by_x[best]), len(by_x[second]))
+            seeds = f"{len(by_x[best])} and {len(by_x[second])} seed(s)"
             verdict = "resolved" if abs(z) >= 1.96 else "within noise: more seeds"
             lines.append(
                 f"- {approach}, {sweep}: best {best:g} vs runner-up {second:g}, z = {z:.2f}"
-                f" ({seeds} seed(s) each): {verdict}"
+                f" ({seeds}): {verdict}"
             )
     if not lines:
         return []

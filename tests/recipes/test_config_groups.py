@@ -250,3 +250,20 @@ def test_the_stored_config_holds_the_value_loss_settings_a_run_uses():
     no_value = stored_config(_compose("approach=pred_VCReg", defaults))
     assert no_value == stored_config(_compose("approach=pred_VCReg", "train.gamma=0.5"))
     assert no_value["train"]["gamma"] is None and no_value["train"]["expectile"] is None
+
+
+def test_the_table_scale_uses_the_value_settings_the_sweep_selected():
+    """scale=table's train.value_defaults are the appendix procedure's selection at that budget,
+    as results/tau_gamma.md lists it (``- VF: gamma 0.99, expectile 0.8``)."""
+    import re
+
+    from torchrl_jepa.approaches import get_approach
+    from torchrl_jepa.experiment import load_config
+
+    text = (CONFIG_DIR.parents[1] / "results" / "tau_gamma.md").read_text()
+    selected = re.findall(r"^- (\w+): gamma ([\d.]+), expectile ([\d.]+)$", text, re.MULTILINE)
+    assert {a for a, _, _ in selected} == {"VF", "VF_quasi"}
+    defaults = load_config(_compose("scale=table")).train.value_defaults
+    for approach, gamma, expectile in selected:
+        distance = get_approach(approach).value_distance
+        assert defaults[distance] == {"gamma": float(gamma), "expectile": float(expectile)}

@@ -137,7 +137,7 @@ def test_the_best_point_is_checked_against_the_runner_up():
     _, _, z3 = s.runner_up_gap(s.curve_points(three, "gamma", "success")["VF"])
     assert abs(z3 - 2.881) < 1e-3
     lines = s.noise_lines(one)
-    assert "- VF, gamma: best 0.99 vs runner-up 0.98, z = 1.66 (1 seed(s) each): within noise" in (
+    assert "- VF, gamma: best 0.99 vs runner-up 0.98, z = 1.66 (1 and 1 seed(s)): within noise" in (
         "\n".join(lines)
     )
     assert "resolved" in "\n".join(s.noise_lines(three))
