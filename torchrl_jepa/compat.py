@@ -33,6 +33,35 @@ def config_from_metrics(metrics_path: Path) -> dict[str, Any] | None:
     return stored if isinstance(stored, dict) else None
 
 
+def resolved_value_settings(flat: dict[str, Any]) -> dict[str, Any]:
+    """A flat stored config (``train.gamma`` ...) with the value loss's settings as configs are
+    stored since 2026-12-17: ``train.gamma`` / ``train.expectile`` the values the value loss uses
+    (None for an approach without L_VF) and ``train.value_defaults`` None. Before, they held what
+    was set (None: the distance's default) and the ``value_defaults`` mapping. Configs of the new
+    form pass unchanged; remove once no run directory of that time is resumed or tabled."""
+    from torchrl_jepa.approaches import APPROACHES, EXTRA_APPROACHES
+    from torchrl_jepa.training.config import VALUE_DEFAULTS
+
+    approach = {**APPROACHES, **EXTRA_APPROACHES}.get(flat.get("approach.name"))
+    if approach is None or "train.gamma" not in flat:
+        return flat
+    prefix = "train.value_defaults."
+    chosen: dict[str, dict[str, Any]] = {}
+    for key in [k for k in flat if k.startswith(prefix)]:
+        distance, _, name = key[len(prefix) :].partition(".")
+        chosen.setdefault(distance, {})[name] = flat[key]
+    out = {k: v for k, v in flat.items() if not k.startswith(prefix)}
+    out["train.value_defaults"] = None
+    distance = approach.value_distance
+    for name in ("gamma", "expectile"):
+        key = f"train.{name}"
+        if distance is None:
+            out[key] = None
+        elif out.get(key) is None:
+            out[key] = float({**VALUE_DEFAULTS[distance], **chosen.get(distance, {})}[name])
+    return out
+
+
 def metrics_history(value: Any) -> list[dict]:
     """``metrics.previous.json`` as a list: before 2026-12-16 it held one earlier evaluation (a
     dict). Remove once no directory of that time is re-evaluated."""

@@ -112,7 +112,7 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
     walk("", config)
     if not flat.get("eval.curve_steps", True):  # no curve: its episode count is unused
         flat.pop("eval.curve_episodes", None)
-    return flat
+    return compat.resolved_value_settings(flat)
 
 
 def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
@@ -238,7 +238,7 @@ class RunDir:
                     " be checked against this run's settings. Pass resume=false to discard"
                     f" that run and start over, or pass run_dir=<another directory>"
                 ) from None
-            return stored
+            return compat.resolved_value_settings(stored)
         stored = compat.config_from_metrics(self.metrics_path)
         return None if stored is None else result_config(stored)
 
