@@ -25,13 +25,13 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
 import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 from torchrl_jepa.approaches import get_approach
+from torchrl_jepa.metrics import two_proportion_z
 from torchrl_jepa.training import VALUE_DEFAULTS
 
 ROOT = Path(__file__).resolve().parent
@@ -171,11 +171,7 @@ def runner_up_gap(by_x: dict[float, list]) -> tuple[float, float, float] | None:
 
     best = _best(by_x)
     second = _best({x: runs for x, runs in by_x.items() if x != best})
-    (k1, n1), (k2, n2) = pooled(best), pooled(second)
-    p = (k1 + k2) / (n1 + n2)
-    se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
-    z = (k1 / n1 - k2 / n2) / se if se > 0 else 0.0
-    return best, second, z
+    return best, second, two_proportion_z(*pooled(best), *pooled(second))
 
 
 def chosen_gammas(records: list[dict]) -> dict[str, float]:

@@ -18,6 +18,16 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def two_proportion_z(k1: int, n1: int, k2: int, n2: int) -> float:
+    """The pooled two-proportion z statistic of success rates ``k1 / n1`` against ``k2 / n2``
+    (|z| >= 1.96: different at the 5 % level; 0 when both rates are 0 or both 1)."""
+    if n1 <= 0 or n2 <= 0:
+        raise ValueError(f"two_proportion_z needs episodes on both sides, got n1={n1}, n2={n2}")
+    p = (k1 + k2) / (n1 + n2)
+    se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
+    return (k1 / n1 - k2 / n2) / se if se > 0 else 0.0
+
+
 def pearson(x: torch.Tensor, y: torch.Tensor) -> float:
     """Pearson correlation of two 1-D tensors."""
     x, y = x.double() - x.double().mean(), y.double() - y.double().mean()

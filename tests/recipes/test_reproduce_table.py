@@ -221,6 +221,61 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
     )
 
 
+def fake_ladder(run_dir, successes, episodes=50):
+    """A ``diagnosis/ladder.json`` as diagnose_planning.py writes it: rows (a)-(d) at the run's
+    budget, then an extra (d) row at another budget."""
+    names = ("(a) true", "(b) optimal", "(c) learned distance", "(d) learned predictor")
+    rows = [
+        {"row": f"{name} [K=200]", "success": k / episodes, "episodes": episodes, "ci95": [0, 1]}
+        for name, k in zip(names, successes, strict=True)
+    ]
+    rows.append({"row": "(d) learned model, K=500", "success": 0.0, "episodes": episodes})
+    (run_dir / "diagnosis").mkdir()
+    (run_dir / "diagnosis" / "ladder.json").write_text(json.dumps({"rows": rows}))
+
+
+def test_ladders_are_shown_with_the_part_they_point_at(tmp_path):
+    from torchrl_jepa.experiment.table import Cell, collect_table, render_markdown
+
+    outputs = tmp_path / "outputs"
+    # VF_quasi: 50 / 48 / 47 / 30 of 50 -> the predictor's drop (0.94 -> 0.60, z 4.0)
+    fake_ladder(fake_run(outputs, "wb", "VF_quasi", 0, 0.6, 0.9), (50, 48, 47, 30))
+    # VF: a flat ladder -> no drop reaches z 1.96
+    fake_ladder(fake_run(outputs, "wb", "VF", 0, 0.9, 0.9), (50, 49, 47, 46))
+    # pred_VCReg: an incomplete ladder (a crash before row (d)) is not shown
+    run_dir = fake_run(outputs, "wb", "pred_VCReg", 0, 0.5, 0.5)
+    (run_dir / "diagnosis").mkdir()
+    (run_dir / "diagnosis" / "ladder.json").write_text(
+        json.dumps({"rows": [{"row": "(a) true", "success": 1.0, "episodes": 50}]})
+    )
+    table = collect_table(outputs, ["wb"], ["pred_VCReg", "VF", "VF_quasi"], [0], "cpu")
+    assert set(table.cells["VF_quasi", "wb"].ladders) == {0}
+    assert table.cells["pred_VCReg", "wb"].ladders == {}
+    rows = {
+        line.split(" | ")[0][2:]: line
+        for line in render_markdown(table)
+        .split("## Attribution ladders")[1]
+        .split("\n## ")[0]
+        .splitlines()
+        if line.startswith("| ") and " | WB | " in line
+    }
+    assert set(rows) == {"VF", "VF_quasi"}
+    assert rows["VF_quasi"].startswith("| VF_quasi | WB | 0 | 1.00 [0.00, 1.00] | 0.96 [")
+    assert rows["VF_quasi"].endswith("| the learned predictor (−0.34, z 4.0) |")
+    assert "| no drop beyond noise (largest 0.04, z 1.0: the learned value) |" in rows["VF"]
+    assert Cell("wb", "VF", (0,)).ladders == {}
+
+
+def test_two_proportion_z_against_a_hand_computed_case():
+    from torchrl_jepa.metrics import two_proportion_z
+
+    # 47/50 vs 30/50: p = 0.77, se = sqrt(0.77 * 0.23 * 0.04) = 0.08417, z = 0.34 / 0.08417
+    assert two_proportion_z(47, 50, 30, 50) == pytest.approx(4.0395, abs=1e-3)
+    assert two_proportion_z(50, 50, 50, 50) == 0.0
+    with pytest.raises(ValueError, match="episodes on both sides"):
+        two_proportion_z(1, 0, 1, 2)
+
+
 def test_cell_formats_and_an_empty_table(tmp_path):
     from torchrl_jepa.experiment.table import Cell, collect_table, render_markdown
 

@@ -143,6 +143,35 @@ def load_metrics(run_dir: str | os.PathLike) -> dict[str, Any] | None:
     return metrics
 
 
+#: The attribution ladder's rows (``recipes/diagnose_planning.py``), in order: what each one
+#: replaces by the truth and so what a drop from the row above it points at.
+LADDER_ROWS: tuple[tuple[str, str], ...] = (
+    ("(a)", "the planner at this budget"),  # true dynamics + true shortest-path cost
+    ("(b)", "the discount's saturation"),  # + the optimal value of the run's γ
+    ("(c)", "the learned value"),  # + the learned distance
+    ("(d)", "the learned predictor"),  # the run's own loop
+)
+
+
+def load_ladder(run_dir: str | os.PathLike) -> dict[str, dict[str, Any]] | None:
+    """``{"(a)": row, ..., "(d)": row}`` of the run's ``diagnosis/ladder.json`` (each letter's
+    first row: the one at the run's own planner budget), or None when the run has no complete
+    ladder."""
+    try:
+        rows = json.loads((Path(run_dir) / "diagnosis" / "ladder.json").read_text())["rows"]
+        by_letter = {}
+        for row in rows:
+            letter = str(row["row"]).split(" ", 1)[0]
+            if not isinstance(row.get("success"), (int, float)):
+                return None
+            by_letter.setdefault(letter, row)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if any(letter not in by_letter for letter, _ in LADDER_ROWS):
+        return None
+    return {letter: by_letter[letter] for letter, _ in LADDER_ROWS}
+
+
 def finished(run_dir: str | os.PathLike) -> bool:
     """True when ``run_dir/metrics.json`` is present and parseable (the run is done)."""
     return load_metrics(run_dir) is not None
@@ -183,6 +212,8 @@ class Cell:
     runs: dict[int, dict[str, Any]] = field(default_factory=dict)  # seed -> metrics
     # seed -> "key: run -> table" of finished runs made at other settings (never counted)
     off_settings: dict[int, list[str]] = field(default_factory=dict)
+    # seed -> the attribution ladder of a counted run that has one (see load_ladder)
+    ladders: dict[int, dict[str, dict[str, Any]]] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -266,7 +297,8 @@ def _cell(
     cell = Cell(column, approach, tuple(seeds))
     name = variant.name if variant else None
     for seed in seeds:
-        metrics = load_metrics(run_dir_for(outputs, column, approach, scale_name, seed, name))
+        run_dir = run_dir_for(outputs, column, approach, scale_name, seed, name)
+        metrics = load_metrics(run_dir)
         if metrics is None:
             continue
         if expected is None:
@@ -276,8 +308,10 @@ def _cell(
             diffs = settings_differences(metrics, asked)
         if diffs:
             cell.off_settings[seed] = diffs
-        else:
-            cell.runs[seed] = metrics
+            continue
+        cell.runs[seed] = metrics
+        if (ladder := load_ladder(run_dir)) is not None:
+            cell.ladders[seed] = ladder
     return cell
 
 

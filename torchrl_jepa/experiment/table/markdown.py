@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_jepa.experiment.table.cells import (
+    LADDER_ROWS,
     WALL_TASKS,
     Cell,
     Table,
@@ -21,6 +22,7 @@ from torchrl_jepa.experiment.table.cells import (
     is_paper_protocol,
     kendall_tau,
 )
+from torchrl_jepa.metrics import two_proportion_z
 
 
 def format_measured(cell: Cell) -> str:
@@ -177,6 +179,7 @@ def render_markdown(table: Table, machine: str | None = None, command: str | Non
         *ordering_section(table.cells, paper_columns, table.approaches),
         *claims_section(table.cells, table.columns),
         *variants_section(table),
+        *ladders_section(table),
         *runs_section(table),
         *off_settings_section(table),
         "## Budget used (from the runs' metrics.json)",
@@ -326,6 +329,61 @@ def variants_section(table: Table) -> list[str]:
         "## Variants (labelled extra rows, not cells)",
         "",
         *_md_table(["Variant", *(column_label(c) for c in columns)], rows),
+        "",
+    ]
+
+
+def _ladder_counts(row: dict[str, Any]) -> tuple[int, int]:
+    episodes = int(row["episodes"])
+    return round(float(row["success"]) * episodes), episodes
+
+
+def ladder_verdict(ladder: dict[str, dict[str, Any]]) -> str:
+    """What a ladder points at: the largest drop in success from one row to the next (from 1 to
+    row (a) for the planner), with its two-proportion z; "no drop beyond noise" when no drop
+    reaches |z| 1.96."""
+    drops = []
+    above = None  # the row above: None stands for a perfect planner (success 1 of as many)
+    for letter, blame in LADDER_ROWS:
+        k, n = _ladder_counts(ladder[letter])
+        k_above, n_above = (n, n) if above is None else _ladder_counts(ladder[above])
+        drops.append((k_above / n_above - k / n, two_proportion_z(k_above, n_above, k, n), blame))
+        above = letter
+    drop, z, blame = max(drops)
+    if z < 1.96:
+        return f"no drop beyond noise (largest {drop:.2f}, z {z:.1f}: {blame})"
+    return f"{blame} (−{drop:.2f}, z {z:.1f})"
+
+
+def ladders_section(table: Table) -> list[str]:
+    """The attribution ladders of the counted runs that have one (``diagnose_planning.py``):
+    success with each learned part replaced by the truth, on the run's own problems."""
+    rows = []
+    for (row, column), cell in [*table.cells.items(), *table.variant_cells.items()]:
+        for seed, ladder in sorted(cell.ladders.items()):
+            rates = []
+            for letter, _ in LADDER_ROWS:
+                entry = ladder[letter]
+                low, high = entry.get("ci95") or (None, None)
+                interval = f" [{low:.2f}, {high:.2f}]" if low is not None else ""
+                rates.append(f"{entry['success']:.2f}{interval}")
+            rows.append([row, column_label(column), str(seed), *rates, ladder_verdict(ladder)])
+    if not rows:
+        return []
+    return [
+        "## Attribution ladders (`recipes/diagnose_planning.py RUN_DIR`)",
+        "",
+        "Success on the run's own evaluation problems, at its planner budget, as learned parts are"
+        " replaced by the truth: (a) true dynamics + true shortest-path cost, (b) true dynamics +"
+        " the optimal discounted value of the run's γ, (c) true dynamics + the learned distance,"
+        " (d) the learned predictor + the learned distance (the run's own loop; it differs from"
+        " the cell by the planner's sampling noise only). The largest drop names the part that"
+        " holds success back.",
+        "",
+        *_md_table(
+            ["Row", "Column", "seed", "(a)", "(b)", "(c)", "(d)", "the largest drop points at"],
+            rows,
+        ),
         "",
     ]
 
