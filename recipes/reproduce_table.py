@@ -13,12 +13,13 @@ exactly the pending jobs, and each group is launched as ONE hydra multirun of th
 hydra's launcher plugins (basic, joblib, submitit_slurm; see ``config/launcher/``). Re-running the
 command after an interruption launches only what is still missing, and the recipe resumes each
 interrupted run from its checkpoint. Then ``<results>/table2.md`` and ``<results>/table2.png``
-are written (see ``table.py``), also when some runs failed (the exit status is then 1).
+are written (see ``torchrl_jepa.experiment.table``), also when some runs failed (the exit status
+is then 1), and with ``readme=README.md`` the short table into that README's ``table2`` block.
 
 Options (``config/reproduce_table.yaml``): ``tasks``, ``approaches`` (rows in Table-1 order),
 ``seeds`` (n: seeds 0..n-1), ``scale`` and ``logger`` (the recipe's groups, passed on to every run),
 ``launcher`` (basic | joblib | submitit_slurm), ``jobs`` (joblib's n_jobs), ``threads_per_job``,
-``outputs``, ``results``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
+``outputs``, ``results``, ``readme``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
 ``curve`` (false: no training-length curve points, ``eval.curve_steps=[]``), ``prepare_data`` and
 ``extra``, overrides for every run, quoted for hydra's grammar:
 ``'extra=["data.root=/scratch/datasets","eval.plots=false"]'``. The launch blocks until each
@@ -51,6 +52,7 @@ from torchrl_jepa.experiment.table import (
     finished,
     hydra_run_dir,
     parse_column,
+    replace_summary,
     write_table,
 )
 from torchrl_jepa.experiment.table.jobs import (
@@ -359,6 +361,19 @@ def plan_of(cfg: DictConfig) -> Plan:
         raise ConfigError(str(err)) from None
 
 
+def readme_of(option: str | None) -> Path | None:
+    """The README whose ``table2`` block gets the short table (None: none); checked before
+    anything runs, so a long launch never ends on a README it cannot write into."""
+    if option is None:
+        return None
+    path = Path(option).expanduser().resolve()
+    try:
+        replace_summary(path.read_text(), "")
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"readme={option}: {err}") from None
+    return path
+
+
 def describe(job: Job) -> str:
     return f"task={job.task} approach={job.approach} seed={job.seed}" + (
         f" variant={job.variant}" if job.variant else ""
@@ -376,6 +391,7 @@ def main(cfg: DictConfig) -> None:
     scale, logger = choices["scale"], choices["logger"]  # the recipe's options of these groups
     scale_name = cfg.scale.scale_name
     command_line = shlex.join(["python", "recipes/reproduce_table.py", *sys.argv[1:]])
+    readme = readme_of(cfg.readme)
 
     jobs = plan.jobs
     pending = pending_jobs(jobs, outputs, scale_name)
@@ -436,7 +452,7 @@ def main(cfg: DictConfig) -> None:
     md, png, table = write_table(
         outputs, results, plan.columns, plan.approaches, plan.seeds, scale_name,
         command=command_line, expected=expected, extra_columns=plan.extra_columns,
-        variants=plan.variants,
+        variants=plan.variants, readme=readme,
     )  # fmt: skip
     cells = {**table.cells, **table.variant_cells}
     for (row, column), cell in cells.items():
@@ -444,7 +460,7 @@ def main(cfg: DictConfig) -> None:
             print(f"left out {row}/{column} seed {seed}: not at the table's settings: "
                   + "; ".join(diffs))  # fmt: skip
     missing = [(r, c) for (r, c), cell in cells.items() if cell.n < len(cell.seeds_asked)]
-    print(f"wrote {md} and {png}")
+    print(f"wrote {md} and {png}" + (f", and the short table into {readme}" if readme else ""))
     print(md.read_text())
     if missing:
         print(

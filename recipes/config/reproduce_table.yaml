@@ -6,6 +6,7 @@
 #   python recipes/reproduce_table.py launcher=submitit_slurm launcher.params.partition=cpu
 #   python recipes/reproduce_table.py dry_run=true                     # print the commands only
 #   python recipes/reproduce_table.py render_only=true                 # re-render from finished runs
+#   python recipes/reproduce_table.py render_only=true readme=README.md  # ... and README's short table
 # `scale` and `logger` are the recipe's config groups: `scale=smoke logger=none` pick the options
 # passed on to every run (their content lands under cfg.scale and cfg.logger; only
 # cfg.scale.scale_name is read). `launcher` is a group too: launcher/*.yaml hold the hydra
@@ -49,6 +50,10 @@ jobs: 2  # parallel runs of the joblib launcher (hydra.launcher.n_jobs)
 threads_per_job: null  # train.threads of each run; null: the launcher's (joblib: max(1, cores // jobs))
 outputs: outputs  # root of the run directories: <outputs>/<task>-<layout>/<approach>/<scale>-seed<seed>
 results: results  # where table2.md and table2.png go
+# a README to write the short table into, between its <!-- table2:begin --> and
+# <!-- table2:end --> lines (null: none); the repository's own README is written by
+#   python recipes/reproduce_table.py render_only=true outputs=results/runs readme=README.md
+readme: null
 dry_run: false  # print the jobs and the exact commands, launch nothing, write nothing
 render_only: false  # only render the table from the runs already finished
 # task: one multirun per task over its approaches x seeds with anything missing (finished runs in

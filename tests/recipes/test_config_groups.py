@@ -222,6 +222,8 @@ def test_the_table_scale_gives_every_approach_the_same_updates():
                                    "model.latent_dim=16", "device=cpu"))  # fmt: skip
         trainer = make_trainer(run, make_models(run))
         assert trainer.updates == {"encoder": 300, "predictor": 3000}, approach
+        # one precision on every CPU type (bf16=auto would differ between AMX and AVX2 hosts)
+        assert run.planner.bf16 is False and run.train.bf16 is False
     with pytest.raises(ValueError, match="predictor_steps must be >= train.steps"):
         load_config(_compose("approach=pred_VCReg", "train.predictor_steps=100"))
 

@@ -623,6 +623,50 @@ def test_bad_options_exit_2_with_the_problem_named(tmp_path):
     bad = "+variants.v={approach: VF, overrides: ['seed=3']}"
     out = _run([SCRIPT, bad, "dry_run=true", f"outputs={tmp_path}"], full_error=False)
     assert out.returncode == 2 and "variants.v.overrides='seed=3' sets 'seed'" in out.stderr
+    (tmp_path / "README.md").write_text("# no table block here\n")
+    for readme, problem in (
+        (tmp_path / "README.md", "has no <!-- table2:begin --> ... <!-- table2:end --> block"),
+        (tmp_path / "missing.md", "No such file or directory"),
+    ):
+        out = _run([SCRIPT, f"readme={readme}", "render_only=true", f"outputs={tmp_path}",
+                    f"results={tmp_path}"], full_error=False)  # fmt: skip
+        assert out.returncode == 2 and f"error: readme={readme}: " in out.stderr, out.stderr
+        assert problem in out.stderr
+    assert not (tmp_path / "table2.md").exists()  # refused before anything is written
+
+
+def test_the_short_table_goes_between_the_readme_markers(tmp_path):
+    from torchrl_jepa.experiment.table import replace_summary, write_table
+
+    outputs = tmp_path / "outputs"
+    fake_run(outputs, "wb", "VF", 0, 0.9, 0.9)
+    fake_run(outputs, "wb", "VF", 1, 0.7, 0.9)
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- table2:begin -->\nold\n<!-- table2:end -->\nrest\n")
+    write_table(outputs, tmp_path / "results", ["wb"], ["VF", "VF_quasi"], [0, 1], "cpu",
+                readme=readme)  # fmt: skip
+    text = readme.read_text()
+    assert text.startswith("intro\n<!-- table2:begin -->\n| Approach | WB |\n")
+    assert text.endswith("\n<!-- table2:end -->\nrest\n") and "old" not in text
+    assert "| VF | **0.80** ± 0.14 (2 seeds) · paper 0.94 |" in text
+    assert "| VF_quasi | not run · paper 0.96 |" in text
+    assert "2 of 4 runs (seeds [0, 1]) finished" in text
+    assert "[results/table2.md](results/table2.md)" in text
+    with pytest.raises(ValueError, match="no <!-- table2:begin --> ... <!-- table2:end --> block"):
+        replace_summary("no block", "x")
+
+
+def test_the_readme_shows_the_committed_runs(tmp_path):
+    """README.md's short table is what the committed runs render to (re-render it with
+    ``python recipes/reproduce_table.py render_only=true outputs=results/runs readme=README.md``)."""
+    readme = tmp_path / "README.md"
+    readme.write_bytes((ROOT / "README.md").read_bytes())
+    out = _run([SCRIPT, "render_only=true", f"outputs={ROOT / 'results' / 'runs'}",
+                f"results={tmp_path / 'results'}", f"readme={readme}"])  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    block = readme.read_text().split("<!-- table2:begin -->")[1].split("<!-- table2:end -->")[0]
+    committed = (ROOT / "README.md").read_text()
+    assert block in committed, "README.md's Table 2 is stale: re-render it (see the docstring)"
 
 
 @pytest.mark.parametrize(

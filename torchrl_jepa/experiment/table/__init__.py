@@ -51,6 +51,8 @@ from torchrl_jepa.experiment.table.markdown import (
     format_measured,
     machine_info,
     render_markdown,
+    render_summary,
+    replace_summary,
 )
 from torchrl_jepa.io import atomic_write_bytes
 
@@ -66,16 +68,26 @@ def write_table(
     expected: ExpectedConfig | None = None,
     extra_columns: dict[str, Sequence[str]] | None = None,
     variants: Sequence[Variant] = (),
+    readme: str | os.PathLike | None = None,
 ) -> tuple[Path, Path, Table]:
     """Render ``results/table2.md`` and ``results/table2.png`` from the runs under ``outputs``
-    (see :func:`collect_table`; with ``expected``, only runs at the table's settings count)."""
+    (see :func:`collect_table`; with ``expected``, only runs at the table's settings count);
+    with ``readme``, also the short table into that file's ``table2`` block
+    (:func:`render_summary`, linking to ``table2.md`` relative to the README)."""
     table = collect_table(
         outputs, columns, approaches, seeds, scale_name, expected, extra_columns, variants
     )
     results = Path(results)
     md, png = results / "table2.md", results / "table2.png"
+    readme_text = None
+    if readme is not None:  # checked before anything is written
+        readme = Path(readme)
+        link = Path(os.path.relpath(md.resolve(), readme.resolve().parent)).as_posix()
+        readme_text = replace_summary(readme.read_text(), render_summary(table, full=link))
     atomic_write_bytes(md, render_markdown(table, command=command).encode())
     atomic_write_bytes(png, render_png(table))
+    if readme_text is not None:
+        atomic_write_bytes(readme, readme_text.encode())
     return md, png, table
 
 
@@ -105,6 +117,8 @@ __all__ = [
     "machine_info",
     "parse_column",
     "render_markdown",
+    "render_summary",
+    "replace_summary",
     "render_png",
     "run_dir_for",
     "settings_differences",
