@@ -18,7 +18,7 @@ import torch
 from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.device import resolve_bf16, resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
-from torchrl_jepa.planners.mppi import PRESETS as PLANNER_PRESETS
+from torchrl_jepa.planners.config import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.registry import PLANNERS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig

@@ -1,15 +1,9 @@
-"""MPPI (and CEM) planning on a learned world model and closed-loop MPC evaluation."""
+"""MPPI (and CEM) planning on a learned world model, its settings (``config``) and closed-loop MPC
+evaluation."""
 
+from torchrl_jepa.planners.config import PRESETS, MPPIConfig, get_config, register_preset
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
-from torchrl_jepa.planners.mppi import (
-    PRESETS,
-    CEMPlanner,
-    MPPIConfig,
-    MPPIPlanner,
-    get_config,
-    register_preset,
-    shift_plan,
-)
+from torchrl_jepa.planners.mppi import CEMPlanner, MPPIPlanner, shift_plan
 from torchrl_jepa.planners.registry import PLANNERS, get_planner, register_planner
 
 __all__ = [

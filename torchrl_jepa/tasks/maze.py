@@ -12,7 +12,7 @@ from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
 from torchrl_jepa.envs import maze
-from torchrl_jepa.planners.mppi import MPPIConfig, register_preset
+from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
 from torchrl_jepa.validation import check_range
 

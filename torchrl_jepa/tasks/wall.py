@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from torchrl_jepa.envs import wall
 from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import pearson, spearman
-from torchrl_jepa.planners.mppi import MPPIConfig, register_preset
+from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
 from torchrl_jepa.validation import FieldError
 
