@@ -9,12 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_jepa.data.dataset import (
-    DatasetError,
-    OfflineDataset,
+from torchrl_jepa.data.dataset import OfflineDataset, load_dataset
+from torchrl_jepa.data.format import DatasetError
+from torchrl_jepa.data.writing import (
     check_replaceable,
     check_writable,
-    load_dataset,
     remove_stale_writes,
     save_dataset,
 )

@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from torchrl_jepa.data import DatasetError, load_dataset, remove_stale_writes
-from torchrl_jepa.data.dataset import _BLOCK, _BLOCKS
+from torchrl_jepa.data.format import SAMPLED_BLOCK_BYTES as _BLOCK
+from torchrl_jepa.data.format import SAMPLED_BLOCKS as _BLOCKS
 from torchrl_jepa.generate import generate_dataset
 
 REGENERATE = (
@@ -195,7 +196,7 @@ def test_overwriting_leaves_nothing_behind_and_a_failed_swap_keeps_the_old(tmp_p
     generate_dataset("ws", target, num_trajectories=2, seed=0, overwrite=True, progress=False)
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
 
-    import torchrl_jepa.data.dataset as dataset_module
+    import torchrl_jepa.data.writing as writing_module
 
     real_replace, calls = os.replace, []
 
@@ -205,7 +206,7 @@ def test_overwriting_leaves_nothing_behind_and_a_failed_swap_keeps_the_old(tmp_p
             raise OSError("disk full")
         real_replace(src, dst)
 
-    monkeypatch.setattr(dataset_module.os, "replace", failing_replace)
+    monkeypatch.setattr(writing_module.os, "replace", failing_replace)
     with pytest.raises(OSError, match="disk full"):
         generate_dataset("ws", target, num_trajectories=3, seed=1, overwrite=True, progress=False)
     monkeypatch.undo()

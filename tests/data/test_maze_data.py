@@ -264,12 +264,12 @@ def test_existing_directory_is_not_replaced_without_overwrite(tmp_path):
 
 
 def test_interrupted_write_leaves_nothing_loadable(tmp_path, monkeypatch):
-    import torchrl_jepa.data.dataset as dataset_module
+    import torchrl_jepa.data.writing as writing_module
 
     def crash(*args, **kwargs):
         raise KeyboardInterrupt("killed while writing the metadata")
 
-    monkeypatch.setattr(dataset_module.json, "dump", crash)
+    monkeypatch.setattr(writing_module.json, "dump", crash)
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(
             "maze", tmp_path / "x", num_trajectories=2, length=3, workers=0, progress=False

@@ -151,16 +151,16 @@ def test_load_errors(tmp_path):
 
 
 def test_interrupted_write_leaves_nothing_loadable(tmp_path, monkeypatch):
-    import torchrl_jepa.data.dataset as dataset_module
+    import torchrl_jepa.data.writing as writing_module
 
     data, stats = generate_wall_trajectories("ws", 4, seed=0, progress=False)
 
     def crash(*args, **kwargs):
         raise KeyboardInterrupt("killed while writing the metadata")
 
-    monkeypatch.setattr(dataset_module.json, "dump", crash)
+    monkeypatch.setattr(writing_module.json, "dump", crash)
     with pytest.raises(KeyboardInterrupt):
-        dataset_module.save_dataset(data, {"task": "wall", **stats}, tmp_path / "x")
+        writing_module.save_dataset(data, {"task": "wall", **stats}, tmp_path / "x")
     assert not (tmp_path / "x").exists()
     assert list(tmp_path.iterdir()) == [], "the temporary directory is cleaned up"
 

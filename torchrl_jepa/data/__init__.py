@@ -1,24 +1,25 @@
 """Offline trajectories: generators, the on-disk format and TorchRL replay buffers."""
 
 from torchrl_jepa.data.collect import generate_wall_trajectories
-from torchrl_jepa.data.dataset import (
+from torchrl_jepa.data.dataset import OfflineDataset, load_dataset
+from torchrl_jepa.data.format import (
     FORMAT_VERSION,
     VERIFY_MODES,
     DatasetError,
     DatasetFormatError,
     DatasetSettingsError,
-    OfflineDataset,
-    check_free_space,
-    check_replaceable,
-    check_writable,
-    load_dataset,
     regenerate_command,
-    remove_stale_writes,
-    save_dataset,
 )
 from torchrl_jepa.data.goals import TrajectoryGoals
 from torchrl_jepa.data.storage import FrameStorage, gather
 from torchrl_jepa.data.windows import WindowSampler
+from torchrl_jepa.data.writing import (
+    check_free_space,
+    check_replaceable,
+    check_writable,
+    remove_stale_writes,
+    save_dataset,
+)
 
 __all__ = [
     "FORMAT_VERSION",

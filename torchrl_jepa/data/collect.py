@@ -25,7 +25,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from torchrl_jepa.data.dataset import trajectory_fields
+from torchrl_jepa.data.format import trajectory_fields
 from torchrl_jepa.envs import wall
 
 VON_MISES_KAPPA = 5.0

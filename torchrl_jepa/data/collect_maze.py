@@ -18,7 +18,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from torchrl_jepa.data.dataset import trajectory_fields
+from torchrl_jepa.data.format import trajectory_fields
 from torchrl_jepa.envs import maze
 
 CHUNK = 10  # trajectories per worker task

@@ -19,7 +19,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
-from torchrl_jepa.data.dataset import DatasetError, DatasetSettingsError
+from torchrl_jepa.data.format import DatasetError, DatasetSettingsError
 from torchrl_jepa.validation import check_range, check_types
 
 DeviceLike = torch.device | str
