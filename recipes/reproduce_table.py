@@ -12,14 +12,15 @@ are dropped; the others are grouped into Cartesian products (task x approach x s
 exactly the pending jobs, and each group is launched as ONE hydra multirun of the recipe through
 hydra's launcher plugins (basic, joblib, submitit_slurm; see ``config/launcher/``). Re-running the
 command after an interruption launches only what is still missing, and the recipe resumes each
-interrupted run from its checkpoint. Then ``<results>/table2.md`` and ``<results>/table2.png``
+interrupted run from its checkpoint. The runs named in ``ladders`` then get their attribution
+ladder (``diagnose_planning.py``; skipped where one exists). Then ``<results>/table2.md`` and ``<results>/table2.png``
 are written (see ``torchrl_jepa.experiment.table``), also when some runs failed (the exit status
 is then 1), and with ``readme=README.md`` the short table into that README's ``table2`` block.
 
 Options (``config/reproduce_table.yaml``): ``tasks``, ``approaches`` (rows in Table-1 order),
 ``seeds`` (n: seeds 0..n-1), ``scale`` and ``logger`` (the recipe's groups, passed on to every run),
 ``launcher`` (basic | joblib | submitit_slurm), ``jobs`` (joblib's n_jobs), ``threads_per_job``,
-``outputs``, ``results``, ``readme``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
+``ladders`` / ``ladder_seed``, ``outputs``, ``results``, ``readme``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
 ``curve`` (false: no training-length curve points, ``eval.curve_steps=[]``), ``prepare_data`` and
 ``extra``, overrides for every run, quoted for hydra's grammar:
 ``'extra=["data.root=/scratch/datasets","eval.plots=false"]'``. The launch blocks until each
@@ -63,6 +64,7 @@ from torchrl_jepa.experiment.table.jobs import (
     group_jobs,
     job_overrides,
     job_run_dir,
+    ladders_asked,
     ordered,
     ordered_columns,
     pending_jobs,
@@ -74,6 +76,7 @@ from torchrl_jepa.tasks import register_config_resolvers
 register_config_resolvers()
 
 RECIPE = Path(__file__).resolve().parent / "offline_vf_jepa.py"
+LADDER = Path(__file__).resolve().parent / "diagnose_planning.py"
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
 # keys the table's own options set on every run: not allowed in `extra`
 RESERVED = (
@@ -322,6 +325,7 @@ class Plan:
     extra_columns: dict[str, list[str]]
     variants: list[Variant]
     extra: list[str]  # overrides passed to every run
+    ladders: list[Job] = dataclasses.field(default_factory=list)  # runs to diagnose after
 
     @property
     def jobs(self) -> list[Job]:
@@ -349,13 +353,19 @@ def plan_of(cfg: DictConfig) -> Plan:
         variants = _container(cfg.variants)
         for spec in variants.values():
             ordered([spec.get("approach")], known_approaches(), "variant approach")
-        return Plan(
+        ladders = _container(cfg.ladders)
+        for column, names in ladders.items():
+            ordered(names, known_approaches(), f"approaches of ladders.{column}")
+        plan = Plan(
             columns,
             approaches,
             seeds,
             extra_columns_asked(extra_columns, columns, approaches),
             variants_asked(variants, columns, approaches),
             extra if cfg.curve else ["eval.curve_steps=[]", *extra],
+        )
+        return dataclasses.replace(
+            plan, ladders=ladders_asked(ladders, plan.jobs, seed_list([cfg.ladder_seed])[0])
         )
     except ValueError as err:
         raise ConfigError(str(err)) from None
@@ -378,6 +388,31 @@ def describe(job: Job) -> str:
     return f"task={job.task} approach={job.approach} seed={job.seed}" + (
         f" variant={job.variant}" if job.variant else ""
     )
+
+
+def run_ladders(
+    jobs: Sequence[Job], outputs: Path, scale_name: str, dry_run: bool
+) -> list[tuple[list[str], int]]:
+    """``diagnose_planning.py`` on each asked run that has finished and has no ladder yet (in a
+    dry run: the commands); returns the failed ones."""
+    env = thread_env(available_cores())
+    failed = []
+    for i, job in enumerate(jobs):
+        run_dir = job_run_dir(outputs, job, scale_name)
+        if (run_dir / "diagnosis" / "ladder.json").is_file():
+            print(f"ladder {i + 1}/{len(jobs)} ({describe(job)}): present")
+            continue
+        if not dry_run and not finished(run_dir):
+            print(f"ladder {i + 1}/{len(jobs)} ({describe(job)}): its run has not finished")
+            continue
+        command = [sys.executable, str(LADDER), str(run_dir)]
+        print(f"ladder {i + 1}/{len(jobs)} ({describe(job)}):\n  {shell_line(command, env)}")
+        if not dry_run:
+            rc = subprocess.run(command, env={**os.environ, **env}).returncode
+            if rc != 0:
+                failed.append((command, rc))
+                print(f"ladder {i + 1} exited with status {rc}", flush=True)
+    return failed
 
 
 @hydra.main(config_path="config", config_name="reproduce_table", version_base="1.3")
@@ -440,6 +475,8 @@ def main(cfg: DictConfig) -> None:
             if rc != 0:
                 failed.append((command, rc))
                 print(f"multirun {i + 1} exited with status {rc}", flush=True)
+    if not cfg.render_only and plan.ladders:
+        failed += run_ladders(plan.ladders, outputs, scale_name, cfg.dry_run)
     if cfg.dry_run:
         print("dry run: nothing launched, nothing written")
         return
@@ -471,7 +508,8 @@ def main(cfg: DictConfig) -> None:
         )
     if failed:
         print(
-            f"{len(failed)} multirun(s) failed; re-run the same command to retry the missing runs"
+            f"{len(failed)} multirun(s) or ladder(s) failed; re-run the same command to retry"
+            " the missing ones"
         )
         raise SystemExit(1)
 

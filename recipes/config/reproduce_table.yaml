@@ -46,6 +46,11 @@ variants:
     columns: [wb]
     seeds: 1
     overrides: [train.steps=3000]
+# attribution ladders (recipes/diagnose_planning.py), run after the runs on seed `ladder_seed`
+# of {column: [approaches]} (Wall columns; null for none); table2.md shows them
+ladders:
+  wb: [VF_quasi, VF, pred_VCReg]
+ladder_seed: 0
 jobs: 2  # parallel runs of the joblib launcher (hydra.launcher.n_jobs)
 threads_per_job: null  # train.threads of each run; null: the launcher's (joblib: max(1, cores // jobs))
 outputs: outputs  # root of the run directories: <outputs>/<task>-<layout>/<approach>/<scale>-seed<seed>

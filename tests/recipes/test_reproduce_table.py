@@ -604,6 +604,10 @@ def test_the_default_table_asks_for_the_random_layout_column_and_the_variants(tm
     assert "${scale_name}-paper_iqe-seed${seed}" in commands[2]
     assert "train.gamma=0.93 train.expectile=0.6" in commands[2]
     assert "approach=pred_VCReg seed=0 " in commands[3] and "train.steps=3000" in commands[3]
+    # the ladders asked (VF is not among the approaches), after the runs
+    assert "ladder 1/2 (task=wb approach=VF_quasi seed=0):" in text
+    assert f"diagnose_planning.py {outputs}/wb-fixed/VF_quasi/smoke-seed0" in text
+    assert "ladder 2/2 (task=wb approach=pred_VCReg seed=0):" in text
 
     out = _run([*common, "render_only=true"])
     assert out.returncode == 0, out.stderr
@@ -623,6 +627,12 @@ def test_bad_options_exit_2_with_the_problem_named(tmp_path):
     bad = "+variants.v={approach: VF, overrides: ['seed=3']}"
     out = _run([SCRIPT, bad, "dry_run=true", f"outputs={tmp_path}"], full_error=False)
     assert out.returncode == 2 and "variants.v.overrides='seed=3' sets 'seed'" in out.stderr
+    for bad, problem in (
+        ("+ladders.maze=[VF]", "ladders.maze: the attribution ladder needs a Wall column"),
+        ("ladders.wb=[VF_spiral]", "approaches of ladders.wb"),
+    ):
+        out = _run([SCRIPT, bad, "dry_run=true", f"outputs={tmp_path}"], full_error=False)
+        assert out.returncode == 2 and problem in out.stderr, out.stderr
     (tmp_path / "README.md").write_text("# no table block here\n")
     for readme, problem in (
         (tmp_path / "README.md", "has no <!-- table2:begin --> ... <!-- table2:end --> block"),

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from torchrl_jepa.experiment.table.cells import (
     TASK_ORDER,
+    WALL_TASKS,
     Variant,
     finished,
     is_paper_protocol,
@@ -116,6 +117,25 @@ def extra_columns_asked(
         names = [a for a in approaches if a in set(extra[column])]
         if parse_column(column)[0] in tasks and names and column not in columns:
             out[column] = names
+    return out
+
+
+def ladders_asked(ladders: dict[str, Sequence[str]], jobs: Sequence[Job], seed: int) -> list[Job]:
+    """The runs whose attribution ladder (``recipes/diagnose_planning.py``) the table asks:
+    ``{column: [approaches]}`` at one ``seed``, kept where that run is among the table's
+    ``jobs``. Wall columns only: the ladder puts the Wall's true dynamics and distances in place
+    of the learned parts."""
+    asked = set(jobs)
+    out = []
+    for column in ordered_columns(ladders) if ladders else []:
+        if parse_column(column)[0] not in WALL_TASKS:
+            raise ValueError(
+                f"ladders.{column}: the attribution ladder needs a Wall column (true dynamics"
+                f" and shortest-path distances), one of {list(WALL_TASKS)} or their layouts"
+            )
+        out += [
+            job for a in dict.fromkeys(ladders[column]) if (job := Job(column, a, seed)) in asked
+        ]
     return out
 
 
