@@ -203,7 +203,13 @@ def test_the_ordering_section_compares_with_the_paper(tmp_path):
 
 def test_the_papers_claims_are_checked_per_column(tmp_path):
     outputs, results = tmp_path / "outputs", tmp_path / "results"
-    for approach, success in (("VF_quasi", 0.9), ("VF", 0.8), ("VF_VCReg", 0.85)):
+    for approach, success in (
+        ("VF_quasi", 0.9),
+        ("VF", 0.8),
+        ("VF_VCReg", 0.85),
+        ("VF_pred", 0.7),
+        ("VF_VCReg_pred", 0.6),
+    ):
         fake_run(outputs, "wb", approach, 0, success, 0.5)
     fake_run(outputs, "ws", "VF_quasi", 0, 0.2, 0.5)
     fake_run(outputs, "ws", "VF", 0, 0.3, 0.5)
@@ -213,8 +219,16 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
         "| VF_quasi outperforms VF | fails: VF_quasi 0.20 ≤ VF 0.30 | holds: VF_quasi 0.90 > VF 0.80 |"
     )
     assert rows["VCReg with L_VF hurts planning"].endswith(
-        "| not measured | fails: VF 0.80 ≤ VF_VCReg 0.85 |"
+        "| not measured | fails: VF 0.80 ≤ VF_VCReg 0.85; VF_pred 0.70 > VF_VCReg_pred 0.60 |"
     )
+    # VF_quasi against the best of the other nine: undecided while one of them is not run
+    assert rows["VF_quasi is the best of the ten approaches"].endswith(
+        "| not measured | not measured |"
+    )
+    assert (  # across columns: per approach measured in both
+        "- the results on WB are better than on WS (WB vs WS): holds for 2 of 2 approaches"
+        " (VF 0.80 > 0.30; VF_quasi 0.90 > 0.20)"
+    ) in md.read_text()
     # a comparison with an unmeasured side is never decided
     assert (
         rows["L_pred on the encoder with L_VF is worse than L_VF alone"].count("not measured") == 2
@@ -274,6 +288,20 @@ def test_two_proportion_z_against_a_hand_computed_case():
     assert two_proportion_z(50, 50, 50, 50) == 0.0
     with pytest.raises(ValueError, match="episodes on both sides"):
         two_proportion_z(1, 0, 1, 2)
+
+
+def test_the_best_approach_claim_compares_with_the_best_of_the_other_nine(tmp_path):
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    for i, approach in enumerate(APPROACH_ORDER):  # VF_VCReg_pred (the last) is the best
+        fake_run(outputs, "wb", approach, 0, 0.05 * (i + 1), 0.5)
+    md, _, _ = write_table(outputs, results, ["wb"], list(APPROACH_ORDER), [0], "cpu")
+    row = next(
+        line
+        for line in md.read_text().splitlines()
+        if line.startswith("| VF_quasi is the best of the ten approaches |")
+    )
+    assert row.endswith("| fails: VF_quasi 0.35 ≤ best VF_VCReg_pred 0.50 |")
+    assert "the results on WB are better than on WS" not in md.read_text()  # WS not asked
 
 
 def test_cell_formats_and_an_empty_table(tmp_path):

@@ -47,6 +47,7 @@ from torchrl_jepa.experiment.table.cells import (
 from torchrl_jepa.experiment.table.figure import render_png
 from torchrl_jepa.experiment.table.markdown import (
     CLAIMS,
+    COLUMN_CLAIMS,
     format_cell,
     format_measured,
     machine_info,
@@ -94,6 +95,7 @@ def write_table(
 __all__ = [
     "APPROACH_ORDER",
     "CLAIMS",
+    "COLUMN_CLAIMS",
     "PAPER_TABLE2",
     "RUN_DIR_TEMPLATE",
     "TASK_ORDER",

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_jepa.experiment.table.cells import (
+    APPROACH_ORDER,
     LADDER_ROWS,
     WALL_TASKS,
     Cell,
@@ -294,6 +295,10 @@ def ordering_section(
 #: a claim holds in a column when every ``better`` approach's mean beats its ``worse`` one's.
 #: A tuple of approaches stands for the best of them.
 CLAIMS: tuple[tuple[str, tuple[tuple[Any, Any], ...]], ...] = (
+    (
+        "VF_quasi is the best of the ten approaches",
+        (("VF_quasi", tuple(a for a in APPROACH_ORDER if a != "VF_quasi")),),
+    ),
     ("VF_quasi outperforms VF", (("VF_quasi", "VF"),)),
     (
         "the IQL approaches beat the intuitive and prediction-based ones (best vs best)",
@@ -308,7 +313,13 @@ CLAIMS: tuple[tuple[str, tuple[tuple[Any, Any], ...]], ...] = (
         "L_pred on the encoder with L_VF is worse than L_VF alone",
         (("VF", "VF_pred"), ("VF_quasi", "VF_quasi_pred"), ("VF_VCReg", "VF_VCReg_pred")),
     ),
-    ("VCReg with L_VF hurts planning", (("VF", "VF_VCReg"),)),
+    ("VCReg with L_VF hurts planning", (("VF", "VF_VCReg"), ("VF_pred", "VF_VCReg_pred"))),
+)
+
+#: The paper's claims across columns, as (claim, better column, worse column): checked per
+#: approach measured in both.
+COLUMN_CLAIMS: tuple[tuple[str, str, str], ...] = (
+    ("the results on WB are better than on WS", "wb", "ws"),
 )
 
 
@@ -351,7 +362,35 @@ def claims_section(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -
         "",
         *_md_table(["Claim", *(column_label(c) for c in columns)], rows),
         "",
+        *column_claims_lines(cells, columns),
     ]
+
+
+def column_claims_lines(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[str]:
+    """The :data:`COLUMN_CLAIMS` whose two columns are asked: for how many of the approaches
+    measured in both the claim holds, and the numbers."""
+    lines = []
+    for claim, better, worse in COLUMN_CLAIMS:
+        if better not in columns or worse not in columns:
+            continue
+        pairs = [
+            (a, cells[a, better].mean, cells[a, worse].mean)
+            for a, c in cells
+            if c == better
+            and (a, worse) in cells
+            and cells[a, better].mean is not None
+            and cells[a, worse].mean is not None
+        ]
+        if not pairs:
+            lines.append(f"- {claim}: not measured (no approach has both columns yet)")
+            continue
+        held = sum(b > w for _, b, w in pairs)
+        numbers = "; ".join(f"{a} {b:.2f} {'>' if b > w else '≤'} {w:.2f}" for a, b, w in pairs)
+        lines.append(
+            f"- {claim} ({column_label(better)} vs {column_label(worse)}): holds for {held} of"
+            f" {len(pairs)} approaches ({numbers})"
+        )
+    return [*lines, ""] if lines else []
 
 
 def variants_section(table: Table) -> list[str]:
