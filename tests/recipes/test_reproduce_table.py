@@ -216,18 +216,20 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
     md, _, _ = write_table(outputs, results, ["ws", "wb"], list(APPROACH_ORDER), [0], "cpu")
     rows = {line.split(" | ")[0][2:]: line for line in md.read_text().splitlines()}
     assert rows["VF_quasi outperforms VF"] == (
-        "| VF_quasi outperforms VF | fails: VF_quasi 0.20 ≤ VF 0.30 | holds: VF_quasi 0.90 > VF 0.80 |"
+        "| VF_quasi outperforms VF | fails: VF_quasi 0.20 ≤ VF 0.30 (z -2.3)"
+        " | holds: VF_quasi 0.90 > VF 0.80 (z +2.8) |"
     )
     assert rows["VCReg with L_VF hurts planning"].endswith(
-        "| not measured | fails: VF 0.80 ≤ VF_VCReg 0.85; VF_pred 0.70 > VF_VCReg_pred 0.60 |"
+        "| not measured | fails, within noise: VF 0.80 ≤ VF_VCReg 0.85 (z -1.3);"
+        " VF_pred 0.70 > VF_VCReg_pred 0.60 (z +2.1) |"
     )
     # VF_quasi against the best of the other nine: undecided while one of them is not run
     assert rows["VF_quasi is the best of the ten approaches"].endswith(
         "| not measured | not measured |"
     )
     assert (  # across columns: per approach measured in both
-        "- the results on WB are better than on WS (WB vs WS): holds for 2 of 2 approaches"
-        " (VF 0.80 > 0.30; VF_quasi 0.90 > 0.20)"
+        "- the results on WB are better than on WS (WB vs WS): holds for 2 of 2 approaches,"
+        " 2 of them beyond noise (VF 0.80 > 0.30; VF_quasi 0.90 > 0.20)"
     ) in md.read_text()
     # a comparison with an unmeasured side is never decided
     assert (
@@ -300,7 +302,7 @@ def test_the_best_approach_claim_compares_with_the_best_of_the_other_nine(tmp_pa
         for line in md.read_text().splitlines()
         if line.startswith("| VF_quasi is the best of the ten approaches |")
     )
-    assert row.endswith("| fails: VF_quasi 0.35 ≤ best VF_VCReg_pred 0.50 |")
+    assert row.endswith("| fails: VF_quasi 0.35 ≤ best VF_VCReg_pred 0.50 (z -3.0) |")
     assert "the results on WB are better than on WS" not in md.read_text()  # WS not asked
 
 

@@ -233,9 +233,9 @@ class Cell:
         return statistics.stdev(self.success) if self.n >= 2 else None
 
     @property
-    def pooled_interval(self) -> tuple[float, float] | None:
-        """95 % Wilson interval of the success rate over all seeds' episodes pooled (None when a
-        run does not say how many episodes it had)."""
+    def pooled_counts(self) -> tuple[int, int] | None:
+        """``(successes, episodes)`` over all seeds' episodes pooled (None without runs, or when
+        a run does not say how many episodes it had)."""
         if not self.runs:
             return None
         successes = total = 0
@@ -245,7 +245,14 @@ class Cell:
                 return None
             successes += round(float(metrics["mpc"]["success_rate"]) * episodes)
             total += episodes
-        return wilson_interval(successes, total)
+        return successes, total
+
+    @property
+    def pooled_interval(self) -> tuple[float, float] | None:
+        """95 % Wilson interval of the success rate over all seeds' episodes pooled (None when
+        :attr:`pooled_counts` is)."""
+        counts = self.pooled_counts
+        return None if counts is None else wilson_interval(*counts)
 
     @property
     def spearman(self) -> float | None:

@@ -323,44 +323,65 @@ COLUMN_CLAIMS: tuple[tuple[str, str, str], ...] = (
 )
 
 
-def _group_mean(cells: dict[tuple[str, str], Cell], names: Any, column: str):
-    """(label, mean) of an approach, or of the best of a tuple of approaches; None while one of
-    them is not measured (or not asked) in ``column``."""
+def _group_best(cells: dict[tuple[str, str], Cell], names: Any, column: str):
+    """(label, cell) of an approach, or of the best of a tuple of approaches (by mean); None
+    while one of them is not measured (or not asked) in ``column``."""
     names = (names,) if isinstance(names, str) else names
-    measured = [(cell.mean, n) for n in names if (cell := cells.get((n, column))) is not None]
-    measured = [(m, n) for m, n in measured if m is not None]
+    measured = [cell for n in names if (cell := cells.get((n, column))) is not None and cell.runs]
     if len(measured) < len(names):
         return None
-    mean, name = max(measured)
-    return (name if len(names) == 1 else f"best {name}"), mean
+    best = max(measured, key=lambda cell: cell.mean)
+    return (best.approach if len(names) == 1 else f"best {best.approach}"), best
+
+
+def pooled_z(better: Cell, worse: Cell) -> float | None:
+    """Two-proportion z of two cells' success over their pooled episodes (None when a cell does
+    not say how many episodes its runs had)."""
+    a, b = better.pooled_counts, worse.pooled_counts
+    return None if a is None or b is None else two_proportion_z(*a, *b)
+
+
+def _beyond_noise(z: float | None) -> bool:
+    return z is not None and abs(z) >= 1.96
 
 
 def claims_section(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[str]:
-    """The paper's :data:`CLAIMS`, checked per column: holds / fails, with the numbers, or "not
-    measured" while a compared cell has no finished run."""
+    """The paper's :data:`CLAIMS`, checked per column: holds / fails, "within noise" when a
+    deciding difference is below |z| 1.96 (two-proportion z over the pooled episodes), with the
+    numbers; "not measured" while a compared cell has no finished run."""
     rows = []
     for claim, comparisons in CLAIMS:
         row = [claim]
         for column in columns:
-            evidence, verdicts = [], []
+            evidence, outcomes = [], []
             for better, worse in comparisons:
-                a, b = _group_mean(cells, better, column), _group_mean(cells, worse, column)
+                a, b = _group_best(cells, better, column), _group_best(cells, worse, column)
                 if a is None or b is None:
-                    verdicts.append(None)
+                    outcomes.append(None)
                     continue
-                verdicts.append(a[1] > b[1])
+                holds, z = a[1].mean > b[1].mean, pooled_z(a[1], b[1])
+                outcomes.append((holds, _beyond_noise(z)))
                 evidence.append(
-                    f"{a[0]} {a[1]:.2f} {'>' if a[1] > b[1] else '≤'} {b[0]} {b[1]:.2f}"
+                    f"{a[0]} {a[1].mean:.2f} {'>' if holds else '≤'} {b[0]} {b[1].mean:.2f}"
+                    + ("" if z is None else f" (z {z:+.1f})")
                 )
-            if None in verdicts:
+            if None in outcomes:
                 row.append("not measured")
-            else:
-                row.append(f"{'holds' if all(verdicts) else 'fails'}: {'; '.join(evidence)}")
+                continue
+            holds = all(h for h, _ in outcomes)
+            # what decides: every comparison when it holds, the failing ones when it fails
+            deciding = [sure for h, sure in outcomes if holds or not h]
+            verdict = ("holds" if holds else "fails") + ("" if all(deciding) else ", within noise")
+            row.append(f"{verdict}: {'; '.join(evidence)}")
         rows.append(row)
     return [
         "## The paper's claims, checked",
         "",
         *_md_table(["Claim", *(column_label(c) for c in columns)], rows),
+        "",
+        'A claim holds in a column when every comparison goes its way; "within noise" when a'
+        " deciding difference is below |z| = 1.96 (two-proportion z over the two cells' pooled"
+        " episodes: more seeds or episodes would be needed to tell).",
         "",
         *column_claims_lines(cells, columns),
     ]
@@ -374,21 +395,27 @@ def column_claims_lines(cells: dict[tuple[str, str], Cell], columns: Sequence[st
         if better not in columns or worse not in columns:
             continue
         pairs = [
-            (a, cells[a, better].mean, cells[a, worse].mean)
+            (a, cells[a, better], cells[a, worse])
             for a, c in cells
             if c == better
             and (a, worse) in cells
-            and cells[a, better].mean is not None
-            and cells[a, worse].mean is not None
+            and cells[a, better].runs
+            and cells[a, worse].runs
         ]
         if not pairs:
             lines.append(f"- {claim}: not measured (no approach has both columns yet)")
             continue
-        held = sum(b > w for _, b, w in pairs)
-        numbers = "; ".join(f"{a} {b:.2f} {'>' if b > w else '≤'} {w:.2f}" for a, b, w in pairs)
+        held = [b.mean > w.mean for _, b, w in pairs]
+        sure = sum(
+            h and _beyond_noise(pooled_z(b, w)) for h, (_, b, w) in zip(held, pairs, strict=True)
+        )
+        numbers = "; ".join(
+            f"{a} {b.mean:.2f} {'>' if h else '≤'} {w.mean:.2f}"
+            for h, (a, b, w) in zip(held, pairs, strict=True)
+        )
         lines.append(
-            f"- {claim} ({column_label(better)} vs {column_label(worse)}): holds for {held} of"
-            f" {len(pairs)} approaches ({numbers})"
+            f"- {claim} ({column_label(better)} vs {column_label(worse)}): holds for"
+            f" {sum(held)} of {len(pairs)} approaches, {sure} of them beyond noise ({numbers})"
         )
     return [*lines, ""] if lines else []
 
