@@ -67,7 +67,7 @@ grouping: task
 # the training-length curve points of the scale (scale=cpu: value quality + MPC at 4 points, about
 # 30 % of a run): off for the table, whose cells need only the final numbers
 curve: false
-prepare_data: true  # generate missing datasets first, one task at a time (parallel runs never race on them)
+prepare_data: true  # generate missing datasets first, one task at a time (else the first run of a task does)
 # overrides passed to every run; quote them for hydra's grammar, e.g.
 #   'extra=["data.root=/scratch/datasets","eval.plots=false"]'
 extra: []

@@ -98,6 +98,37 @@ def test_a_cache_of_other_generation_settings_is_regenerated(tmp_path, capsys):
     )
 
 
+def test_parallel_runs_wait_for_the_one_generating_their_dataset(tmp_path, capsys):
+    """A run whose dataset another live process is writing (it holds ``.NAME.lock``) waits, then
+    loads that process's dataset instead of generating (and replacing) its own."""
+    import socket
+    import threading
+
+    from torchrl_jepa.generate import generate_dataset
+
+    run = load_config(_compose("scale=smoke", f"data.root={tmp_path}"))
+    path = dataset_path(run)
+    lock = path.parent / f".{path.name}.lock"
+    holder = {"host": socket.gethostname(), "pid": os.getppid(), "since": time.time()}
+    lock.write_text(json.dumps(holder))  # a live process (this one's parent) holds the lock
+    written = []
+
+    def other_process():  # the holder: writes the dataset, then releases the lock
+        time.sleep(1.0)
+        d = run.data
+        generate_dataset(run.task, path, d.num_trajectories, d.seed, d.length, progress=False)
+        written.append((path / "meta.json").stat().st_ino)
+        lock.unlink()
+
+    thread = threading.Thread(target=other_process)
+    thread.start()
+    dataset = make_dataset(run, progress=False)
+    thread.join()
+    assert f"waiting for another process to finish writing {path}" in capsys.readouterr().out
+    assert written == [(path / "meta.json").stat().st_ino]  # the holder's, not rewritten
+    assert dataset.num_trajectories == 16 and not lock.exists()
+
+
 # ---- 3. switches accept true/false only; 4. unknown keys are refused with the nearest valid one
 
 

@@ -5,6 +5,9 @@ planner)."""
 from __future__ import annotations
 
 import dataclasses
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from torchrl_jepa.data import (
 from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import RunConfig
+from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.planners.registry import get_planner
@@ -35,37 +39,80 @@ def dataset_path(run: RunConfig) -> Path:
     return Path(d.root) / run.task.dataset_name(d.num_trajectories, d.length, d.seed)
 
 
-def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
-    """Load the task's dataset, generating and caching it first if it is missing, written by an
-    older version of the library (an older format) or generated with other settings than the
-    run's (trajectory count, length, seed: it says which); a corrupt cache, or one of another
-    task or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`)."""
-    task, d, path = run.task, run.data, dataset_path(run)
-    settings = {"num_trajectories": d.num_trajectories, "length": d.length, "seed": d.seed}
+def _check_settings(run: RunConfig, dataset: OfflineDataset, path: Path) -> None:
+    """Raise :class:`~torchrl_jepa.data.DatasetSettingsError` unless ``dataset`` was generated
+    with the run's trajectory count, length and seed (and DatasetError for another task)."""
+    d = run.data
+    run.task.check_meta(
+        dataset.meta, path, num_trajectories=d.num_trajectories, length=d.length, seed=d.seed
+    )
 
-    def generate(overwrite: bool) -> OfflineDataset:
-        if overwrite:
-            check_replaceable(path)
-        check_writable(path, task.dataset_bytes(d.num_trajectories, d.length))  # before minutes
-        data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
-        save_dataset(data, meta, path, overwrite=overwrite)
-        return load_dataset(path)
 
+def _cached_dataset(run: RunConfig, path: Path, say: bool = True) -> OfflineDataset | None:
+    """The cached dataset at ``path`` if it is the run's; None when it is missing, written in
+    an older format or generated with other settings (with ``say``, it prints which); a corrupt
+    cache, or one of another task or layout mode, raises :class:`~torchrl_jepa.data.DatasetError`."""
     if not path.exists():
-        return generate(overwrite=False)
+        return None
     try:
         dataset = load_dataset(path)
     except DatasetFormatError as err:
         if not (isinstance(err.version, int) and err.version < FORMAT_VERSION):
             raise
-        print(f"regenerating {path}: written in format {err.version}, read {FORMAT_VERSION}")
-        dataset = generate(overwrite=True)
+        if say:
+            print(f"regenerating {path}: written in format {err.version}, read {FORMAT_VERSION}")
+        return None
     try:
-        task.check_meta(dataset.meta, path, **settings)
+        _check_settings(run, dataset, path)
     except DatasetSettingsError as err:  # the cache's name stands for the run's settings
-        print(f"regenerating {path}: it holds {', '.join(err.differing)}")
-        dataset = generate(overwrite=True)
-        task.check_meta(dataset.meta, path, **settings)
+        if say:
+            print(f"regenerating {path}: it holds {', '.join(err.differing)}")
+        return None
+    return dataset
+
+
+@contextmanager
+def _generation_lock(path: Path, poll_s: float = 2.0) -> Iterator[None]:
+    """Hold ``.NAME.lock`` beside the dataset ``path`` while it is generated, waiting for
+    another process that holds it (parallel runs of one task: one generates, the others wait,
+    then load its dataset)."""
+    lock = DirectoryLock(path.parent / f".{path.name}.lock", f"the dataset {path}")
+    waiting = False
+    while True:
+        try:
+            lock.acquire()
+            break
+        except DirectoryBusy:
+            if not waiting:
+                print(f"waiting for another process to finish writing {path}", flush=True)
+                waiting = True
+            time.sleep(poll_s)
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
+    """Load the task's dataset, generating and caching it first if it is missing, written by an
+    older version of the library (an older format) or generated with other settings than the
+    run's (trajectory count, length, seed: it says which); a corrupt cache, or one of another
+    task or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`). Parallel runs
+    that need the same dataset generate it once: the others wait, then load it."""
+    task, d, path = run.task, run.data, dataset_path(run)
+    dataset = _cached_dataset(run, path, say=False)
+    if dataset is not None:
+        return dataset
+    check_writable(path, task.dataset_bytes(d.num_trajectories, d.length))  # before minutes
+    with _generation_lock(path):
+        dataset = _cached_dataset(run, path)  # another process may have written it meanwhile
+        if dataset is None:
+            if path.exists():
+                check_replaceable(path)
+            data, meta = task.generate(d.num_trajectories, d.seed, d.length, progress, d.workers)
+            save_dataset(data, meta, path, overwrite=path.exists())
+            dataset = load_dataset(path)
+            _check_settings(run, dataset, path)
     return dataset
 
 
