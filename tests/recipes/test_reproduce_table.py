@@ -258,13 +258,15 @@ def test_ladders_are_shown_with_the_part_they_point_at(tmp_path):
     fake_ladder(fake_run(outputs, "wb", "VF_quasi", 0, 0.6, 0.9), (50, 48, 47, 30))
     # VF: a flat ladder -> no drop reaches z 1.96
     fake_ladder(fake_run(outputs, "wb", "VF", 0, 0.9, 0.9), (50, 49, 47, 46))
+    fake_ladder(fake_run(outputs, "wb", "Regressive", 0, 1.0, 0.9), (50, 50, 50, 50))
     # pred_VCReg: an incomplete ladder (a crash before row (d)) is not shown
     run_dir = fake_run(outputs, "wb", "pred_VCReg", 0, 0.5, 0.5)
     (run_dir / "diagnosis").mkdir()
     (run_dir / "diagnosis" / "ladder.json").write_text(
         json.dumps({"rows": [{"row": "(a) true", "success": 1.0, "episodes": 50}]})
     )
-    table = collect_table(outputs, ["wb"], ["pred_VCReg", "VF", "VF_quasi"], [0], "cpu")
+    approaches = ["Regressive", "pred_VCReg", "VF", "VF_quasi"]
+    table = collect_table(outputs, ["wb"], approaches, [0], "cpu")
     assert set(table.cells["VF_quasi", "wb"].ladders) == {0}
     assert table.cells["pred_VCReg", "wb"].ladders == {}
     rows = {
@@ -275,10 +277,11 @@ def test_ladders_are_shown_with_the_part_they_point_at(tmp_path):
         .splitlines()
         if line.startswith("| ") and " | WB | " in line
     }
-    assert set(rows) == {"VF", "VF_quasi"}
+    assert set(rows) == {"Regressive", "VF", "VF_quasi"}
+    assert rows["Regressive"].endswith("| no drop |")
     assert rows["VF_quasi"].startswith("| VF_quasi | WB | 0 | 1.00 [0.00, 1.00] | 0.96 [")
     assert rows["VF_quasi"].endswith("| the learned predictor (−0.34, z 4.0) |")
-    assert "| no drop beyond noise (largest 0.04, z 1.0: the learned value) |" in rows["VF"]
+    assert "| no drop beyond noise (largest: the learned distance, −0.04, z 1.0) |" in rows["VF"]
     assert Cell("wb", "VF", (0,)).ladders == {}
 
 

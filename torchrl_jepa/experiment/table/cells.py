@@ -148,7 +148,7 @@ def load_metrics(run_dir: str | os.PathLike) -> dict[str, Any] | None:
 LADDER_ROWS: tuple[tuple[str, str], ...] = (
     ("(a)", "the planner at this budget"),  # true dynamics + true shortest-path cost
     ("(b)", "the discount's saturation"),  # + the optimal value of the run's γ
-    ("(c)", "the learned value"),  # + the learned distance
+    ("(c)", "the learned distance"),  # + the learned distance (V = -d)
     ("(d)", "the learned predictor"),  # the run's own loop
 )
 

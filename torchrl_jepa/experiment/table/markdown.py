@@ -462,8 +462,10 @@ def ladder_verdict(ladder: dict[str, dict[str, Any]]) -> str:
         drops.append((k_above / n_above - k / n, two_proportion_z(k_above, n_above, k, n), blame))
         above = letter
     drop, z, blame = max(drops)
+    if drop <= 0:
+        return "no drop"
     if z < 1.96:
-        return f"no drop beyond noise (largest {drop:.2f}, z {z:.1f}: {blame})"
+        return f"no drop beyond noise (largest: {blame}, −{drop:.2f}, z {z:.1f})"
     return f"{blame} (−{drop:.2f}, z {z:.1f})"
 
 
