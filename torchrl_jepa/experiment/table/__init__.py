@@ -44,10 +44,9 @@ from torchrl_jepa.experiment.table.cells import (
     run_dir_for,
     settings_differences,
 )
+from torchrl_jepa.experiment.table.claims import CLAIMS, COLUMN_CLAIMS
 from torchrl_jepa.experiment.table.figure import render_png
 from torchrl_jepa.experiment.table.markdown import (
-    CLAIMS,
-    COLUMN_CLAIMS,
     format_cell,
     format_measured,
     machine_info,
