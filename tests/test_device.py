@@ -79,6 +79,21 @@ def test_auto_is_cuda_when_available_else_cpu(monkeypatch):
         resolve_device("cuda:3")
 
 
+def test_the_cpu_isa_is_the_widest_unit_its_flags_name(monkeypatch):
+    import torchrl_jepa.device as device_module
+
+    for flags, isa in (
+        ("fpu avx2 avx512f avx512_bf16 amx_bf16 amx_tile", "AMX"),
+        ("fpu avx2 avx512f avx512_bf16", "AVX-512 BF16"),
+        ("fpu avx2 avx512f", "AVX-512"),
+        ("fpu sse4_2 avx2", "AVX2"),
+        ("", "other"),  # /proc/cpuinfo unreadable
+    ):
+        monkeypatch.setattr(device_module, "cpu_flags", lambda flags=flags: set(flags.split()))
+        assert device_module.cpu_isa() == isa
+        assert device_module.machine_record(torch.device("cpu"))["isa"] == isa
+
+
 def test_bad_devices_are_refused_with_the_remedy(monkeypatch):
     assert resolve_device("cpu") == resolve_device(torch.device("cpu")) == torch.device("cpu")
     for bad in ("quantum", "tpu", "mps", 3):

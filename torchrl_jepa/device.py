@@ -9,6 +9,9 @@ MuJoCo) and move with :func:`to_device` (pinned memory and a non-blocking copy t
 from __future__ import annotations
 
 import contextlib
+import os
+import platform
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -18,7 +21,9 @@ __all__ = [
     "autocast",
     "configure_device",
     "bf16_is_fast",
+    "cpu_isa",
     "describe_device",
+    "machine_record",
     "module_device",
     "resolve_bf16",
     "resolve_device",
@@ -91,6 +96,39 @@ def _cpuinfo(field: str) -> str | None:
 def cpu_flags() -> set[str]:
     """The CPU's feature flags (``/proc/cpuinfo``; empty where it cannot be read)."""
     return set((_cpuinfo("flags") or "").split())
+
+
+def cpu_isa() -> str:
+    """The CPU's widest matrix / vector unit that torch uses: ``"AMX"``, ``"AVX-512 BF16"``,
+    ``"AVX-512"``, ``"AVX2"`` or ``"other"`` (the three CPU types of these machines differ 2-3x
+    in speed, and in whether bf16 pays)."""
+    flags = cpu_flags()
+    for isa, flag in (
+        ("AMX", "amx_bf16"),
+        ("AVX-512 BF16", "avx512_bf16"),
+        ("AVX-512", "avx512f"),
+        ("AVX2", "avx2"),
+    ):
+        if flag in flags:
+            return isa
+    return "other"
+
+
+def machine_record(device: torch.device) -> dict[str, Any]:
+    """Where a run computed, for its ``metrics.json``: the device, the CPU model, its ISA
+    (:func:`cpu_isa`), the cores available and the torch version; wall-clock times compare
+    only between runs of one kind of machine."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return {
+        "device": describe_device(device),
+        "cpu": _cpuinfo("model name") or platform.processor() or platform.machine(),
+        "isa": cpu_isa(),
+        "cores": cores,
+        "torch": torch.__version__,
+    }
 
 
 def bf16_is_fast(device: torch.device) -> bool:

@@ -62,6 +62,15 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
     assert all(v <= 1.0 for k, v in probe.items() if k.endswith("_r2"))
     seconds = metrics["seconds"]
     assert set(seconds) >= {"data", "train", "eval", "value_quality", "plots"}
+    machine = metrics["machine"]  # where the times were measured
+    assert set(machine) == {"device", "cpu", "isa", "cores", "torch"} and machine["cores"] >= 1
+    assert machine["device"].startswith("cpu (") and machine["isa"] in {
+        "AMX",
+        "AVX-512 BF16",
+        "AVX-512",
+        "AVX2",
+        "other",
+    }
     if get_approach(approach).sep:  # the one-off encoding of the Sep predictor phase, in train
         assert 0 < seconds["train_encode_latents"] <= seconds["train"]
     else:

@@ -309,6 +309,26 @@ def test_the_best_approach_claim_compares_with_the_best_of_the_other_nine(tmp_pa
     assert "the results on WB are better than on WS" not in md.read_text()  # WS not asked
 
 
+def test_the_runs_say_which_machine_made_them(tmp_path):
+    from torchrl_jepa.experiment.table import collect_table, render_markdown
+
+    outputs = tmp_path / "outputs"
+    machine = {"device": "cpu (AMD EPYC, 1 threads)", "cpu": "AMD EPYC", "isa": "AVX2",
+               "cores": 2, "torch": "2.13.0+cpu"}  # fmt: skip
+    for seed in (0, 1):
+        run_dir = fake_run(outputs, "wb", "VF", seed, 0.9, 0.9)
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        (run_dir / "metrics.json").write_text(json.dumps({**metrics, "machine": machine}))
+    fake_run(outputs, "wb", "VF", 2, 0.8, 0.9)  # from before machines were recorded
+    text = render_markdown(collect_table(outputs, ["wb"], ["VF"], [0, 1, 2], "cpu"), "here")
+    runs = [line for line in text.splitlines() if line.startswith("| VF | WB | ")]
+    assert [line.rsplit(" | ", 1)[1] for line in runs] == ["AMD EPYC (AVX2) |"] * 2 + [
+        "not recorded |"
+    ]
+    assert "Rendered on: here." in text
+    assert "The runs: AMD EPYC (AVX2) (2 runs); not recorded (1 run)." in text
+
+
 def test_cell_formats_and_an_empty_table(tmp_path):
     from torchrl_jepa.experiment.table import Cell, collect_table, render_markdown
 

@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from torchrl_jepa.data.storage import gather
+from torchrl_jepa.device import machine_record
 from torchrl_jepa.experiment.build import make_encode, make_planner
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.metrics import linear_probe_r2
@@ -137,6 +138,7 @@ class RunReport:
                 + (f" ({run.planner.name.upper()})" if run.planner.name != "mppi" else ""),
             },
             "seconds": dict(self.seconds),
+            "machine": machine_record(run.device),  # of the session that wrote this file
             "config": self.config,
         }
 

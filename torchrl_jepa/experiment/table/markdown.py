@@ -206,9 +206,11 @@ def render_markdown(table: Table, machine: str | None = None, command: str | Non
             budget_rows(table.cells, table.columns),
         ),
         "",
-        "## Machine",
+        "## Machines",
         "",
-        machine if machine is not None else machine_info(),
+        "Rendered on: " + (machine if machine is not None else machine_info()) + ".",
+        "",
+        machines_line(table),
         "",
         f"Rendered {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}"
         + (f" by `{command}`." if command else "."),
@@ -352,9 +354,40 @@ def ladders_section(table: Table) -> list[str]:
     ]
 
 
+def machine_of(metrics: dict[str, Any]) -> str:
+    """``"AMD EPYC (AVX2)"``: the CPU (its ISA) of the session that wrote a run's metrics, or
+    ``"not recorded"`` (runs from before 2026-12-17); a GPU run names its device."""
+    machine = metrics.get("machine")
+    if not isinstance(machine, dict):
+        return "not recorded"
+    device = str(machine.get("device", ""))
+    if device.startswith("cuda"):
+        return device
+    return f"{machine.get('cpu', '?')} ({machine.get('isa', '?')})"
+
+
+def machines_line(table: Table) -> str:
+    """The machines the counted runs were made on, with their counts."""
+    counts: dict[str, int] = {}
+    for cell in [*table.cells.values(), *table.variant_cells.values()]:
+        for metrics in cell.runs.values():
+            name = machine_of(metrics)
+            counts[name] = counts.get(name, 0) + 1
+    if not counts:
+        return "The runs: none yet."
+    return (
+        "The runs: "
+        + "; ".join(f"{n} ({k} run{'s' * (k > 1)})" for n, k in counts.items())
+        + (
+            ". Wall-clock times compare only between runs of one kind of machine (the CPU types"
+            " differ 2-3x)."
+        )
+    )
+
+
 def runs_section(table: Table) -> list[str]:
     """Every run counted (cells, then variants): its success with its own 95 % interval, the
-    Spearman value quality and its wall-clock."""
+    Spearman value quality, its wall-clock and the machine it was made on."""
     rows = []
     for (row, column), cell in [*table.cells.items(), *table.variant_cells.items()]:
         for seed in sorted(cell.runs):
@@ -373,6 +406,7 @@ def runs_section(table: Table) -> list[str]:
                     "-" if rho is None else f"{rho:.2f}",
                     f"{_duration(seconds.get('train', 0.0))} + {_duration(seconds.get('eval', 0.0))}"
                     f" = {_duration(total)}",
+                    machine_of(m),
                 ]
             )
     if not rows:
@@ -388,6 +422,7 @@ def runs_section(table: Table) -> list[str]:
                 "success [95 % CI] of episodes",
                 "Spearman",
                 "train + MPC = wall-clock",
+                "machine",
             ],
             rows,
         ),  # fmt: skip
