@@ -13,16 +13,18 @@ exactly the pending jobs, and each group is launched as ONE hydra multirun of th
 hydra's launcher plugins (basic, joblib, submitit_slurm; see ``config/launcher/``). Re-running the
 command after an interruption launches only what is still missing, and the recipe resumes each
 interrupted run from its checkpoint. The runs named in ``ladders`` then get their attribution
-ladder (``diagnose_planning.py``; skipped where one exists). Then ``<results>/table2.md`` and ``<results>/table2.png``
-are written (see ``torchrl_jepa.experiment.table``), also when some runs failed (the exit status
-is then 1), and with ``readme=README.md`` the short table into that README's ``table2`` block.
+ladder (``diagnose_planning.py``; skipped where one exists). Then ``<results>/table2.md`` and
+``<results>/table2.png`` are written (see ``torchrl_jepa.experiment.table``), also when some runs
+failed (the exit status is then 1), and with ``readme=README.md`` the short table into that
+README's ``table2`` block.
 
 Options (``config/reproduce_table.yaml``): ``tasks``, ``approaches`` (rows in Table-1 order),
 ``seeds`` (n: seeds 0..n-1), ``scale`` and ``logger`` (the recipe's groups, passed on to every run),
 ``launcher`` (basic | joblib | submitit_slurm), ``jobs`` (joblib's n_jobs), ``threads_per_job``,
-``ladders`` / ``ladder_seed``, ``outputs``, ``results``, ``readme``, ``grouping`` (task | exact), ``dry_run``, ``render_only``,
-``curve`` (false: no training-length curve points, ``eval.curve_steps=[]``), ``prepare_data`` and
-``extra``, overrides for every run, quoted for hydra's grammar:
+``ladders`` / ``ladder_seed``, ``outputs``, ``results``, ``readme``, ``grouping`` (task |
+exact), ``dry_run``, ``render_only``, ``curve`` (false: no training-length curve points,
+``eval.curve_steps=[]``), ``prepare_data`` and ``extra``, overrides for every run, quoted for
+hydra's grammar:
 ``'extra=["data.root=/scratch/datasets","eval.plots=false"]'``. The launch blocks until each
 multirun is done (with SLURM: until its job array finishes); ``render_only=true`` re-renders any
 time.

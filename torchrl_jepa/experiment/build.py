@@ -51,7 +51,8 @@ def _check_settings(run: RunConfig, dataset: OfflineDataset, path: Path) -> None
 def _cached_dataset(run: RunConfig, path: Path, say: bool = True) -> OfflineDataset | None:
     """The cached dataset at ``path`` if it is the run's; None when it is missing, written in
     an older format or generated with other settings (with ``say``, it prints which); a corrupt
-    cache, or one of another task or layout mode, raises :class:`~torchrl_jepa.data.DatasetError`."""
+    cache, or one of another task or layout mode, raises
+    :class:`~torchrl_jepa.data.DatasetError`."""
     if not path.exists():
         return None
     try:
