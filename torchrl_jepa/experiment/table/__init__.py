@@ -38,13 +38,12 @@ from torchrl_jepa.experiment.table.cells import (
     finished,
     hydra_run_dir,
     is_paper_protocol,
-    kendall_tau,
     load_metrics,
     parse_column,
     run_dir_for,
     settings_differences,
 )
-from torchrl_jepa.experiment.table.claims import CLAIMS, COLUMN_CLAIMS
+from torchrl_jepa.experiment.table.claims import CLAIMS, COLUMN_CLAIMS, kendall_tau
 from torchrl_jepa.experiment.table.figure import render_png
 from torchrl_jepa.experiment.table.markdown import (
     format_cell,

@@ -355,28 +355,6 @@ def collect_variants(
     }
 
 
-def kendall_tau(x: Sequence[float], y: Sequence[float]) -> float:
-    """Kendall's tau-b of two paired sequences: (concordant - discordant pairs) /
-    sqrt((pairs - pairs tied in x) (pairs - pairs tied in y))."""
-    if len(x) != len(y):
-        raise ValueError(f"kendall_tau needs paired sequences, got lengths {len(x)} and {len(y)}")
-    concordant = discordant = tied_x = tied_y = 0
-    for i in range(len(x)):
-        for j in range(i + 1, len(x)):
-            sign = (x[i] > x[j]) - (x[i] < x[j]), (y[i] > y[j]) - (y[i] < y[j])
-            tied_x += sign[0] == 0
-            tied_y += sign[1] == 0
-            if sign[0] * sign[1] > 0:
-                concordant += 1
-            elif sign[0] * sign[1] < 0:
-                discordant += 1
-    pairs = len(x) * (len(x) - 1) // 2
-    denominator = math.sqrt((pairs - tied_x) * (pairs - tied_y))
-    if denominator == 0:
-        raise ValueError("kendall_tau is undefined when a sequence is constant (or too short)")
-    return (concordant - discordant) / denominator
-
-
 @dataclass
 class Table:
     """What ``table2.md`` / ``table2.png`` show: the cells of the paper's columns, the extra
