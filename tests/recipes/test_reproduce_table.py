@@ -213,19 +213,23 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
         fake_run(outputs, "wb", approach, 0, success, 0.5)
     fake_run(outputs, "ws", "VF_quasi", 0, 0.2, 0.5)
     fake_run(outputs, "ws", "VF", 0, 0.3, 0.5)
-    md, _, _ = write_table(outputs, results, ["ws", "wb"], list(APPROACH_ORDER), [0], "cpu")
+    fake_run(outputs, "maze", "VF_quasi", 0, 0.5)
+    fake_run(outputs, "maze", "VF", 0, 0.5)
+    columns = ["ws", "wb", "maze"]
+    md, _, _ = write_table(outputs, results, columns, list(APPROACH_ORDER), [0], "cpu")
     rows = {line.split(" | ")[0][2:]: line for line in md.read_text().splitlines()}
     assert rows["VF_quasi outperforms VF"] == (
-        "| VF_quasi outperforms VF | fails: VF_quasi 0.20 ≤ VF 0.30 (z -2.3)"
-        " | holds: VF_quasi 0.90 > VF 0.80 (z +2.8) |"
+        "| VF_quasi outperforms VF | fails: VF_quasi 0.20 < VF 0.30 (z -2.3)"
+        " | holds: VF_quasi 0.90 > VF 0.80 (z +2.8)"
+        " | tied, within noise: VF_quasi 0.50 = VF 0.50 (z +0.0) |"
     )
     assert rows["VCReg with L_VF hurts planning"].endswith(
-        "| not measured | fails, within noise: VF 0.80 ≤ VF_VCReg 0.85 (z -1.3);"
-        " VF_pred 0.70 > VF_VCReg_pred 0.60 (z +2.1) |"
+        "| not measured | fails, within noise: VF 0.80 < VF_VCReg 0.85 (z -1.3);"
+        " VF_pred 0.70 > VF_VCReg_pred 0.60 (z +2.1) | not measured |"
     )
     # VF_quasi against the best of the other nine: undecided while one of them is not run
     assert rows["VF_quasi is the best of the ten approaches"].endswith(
-        "| not measured | not measured |"
+        "| not measured | not measured | not measured |"
     )
     assert (  # across columns: per approach measured in both
         "- the results on WB are better than on WS (WB vs WS): holds for 2 of 2 approaches,"
@@ -233,7 +237,7 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
     ) in md.read_text()
     # a comparison with an unmeasured side is never decided
     assert (
-        rows["L_pred on the encoder with L_VF is worse than L_VF alone"].count("not measured") == 2
+        rows["L_pred on the encoder with L_VF is worse than L_VF alone"].count("not measured") == 3
     )
 
 
@@ -305,7 +309,7 @@ def test_the_best_approach_claim_compares_with_the_best_of_the_other_nine(tmp_pa
         for line in md.read_text().splitlines()
         if line.startswith("| VF_quasi is the best of the ten approaches |")
     )
-    assert row.endswith("| fails: VF_quasi 0.35 ≤ best VF_VCReg_pred 0.50 (z -3.0) |")
+    assert row.endswith("| fails: VF_quasi 0.35 < best VF_VCReg_pred 0.50 (z -3.0) |")
     assert "the results on WB are better than on WS" not in md.read_text()  # WS not asked
 
 

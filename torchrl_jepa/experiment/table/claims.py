@@ -121,10 +121,29 @@ def _beyond_noise(z: float | None) -> bool:
     return z is not None and abs(z) >= Z_CRITICAL
 
 
+def _sign(x: float, y: float) -> str:
+    return ">" if x > y else ("=" if x == y else "<")
+
+
+def _verdict(outcomes: list[tuple[int, bool]]) -> str:
+    """ "holds" (every comparison goes the claim's way), "fails" (one goes against it) or "tied"
+    (none against, some equal), then ", within noise" unless every deciding comparison (all of
+    them when it holds, the ones against it when it fails) is beyond noise; a tie always is."""
+    signs = [sign for sign, _ in outcomes]
+    if all(sign > 0 for sign in signs):
+        verdict, deciding = "holds", [sure for _, sure in outcomes]
+    elif any(sign < 0 for sign in signs):
+        verdict, deciding = "fails", [sure for sign, sure in outcomes if sign < 0]
+    else:
+        verdict, deciding = "tied", [False]
+    return verdict + ("" if all(deciding) else ", within noise")
+
+
 def claim_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[list[str]]:
     """The paper's :data:`CLAIMS`, checked per column (``[claim, verdict per column]``): holds /
-    fails, "within noise" when a deciding difference is below |z| 1.96 (two-proportion z over
-    the pooled episodes), with the numbers; "not measured" while a compared cell has no run."""
+    fails / tied, "within noise" when a deciding difference is below |z| 1.96 (two-proportion z
+    over the pooled episodes), with the numbers; "not measured" while a compared cell has no
+    run."""
     rows = []
     for claim, comparisons in CLAIMS:
         row = [claim]
@@ -135,20 +154,17 @@ def claim_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> li
                 if a is None or b is None:
                     outcomes.append(None)
                     continue
-                holds, z = a[1].mean > b[1].mean, pooled_z(a[1], b[1])
-                outcomes.append((holds, _beyond_noise(z)))
+                gap, z = a[1].mean - b[1].mean, pooled_z(a[1], b[1])
+                sign = (gap > 0) - (gap < 0)  # 1: goes the claim's way, 0: tied, -1: against
+                outcomes.append((sign, _beyond_noise(z)))
                 evidence.append(
-                    f"{a[0]} {a[1].mean:.2f} {'>' if holds else '≤'} {b[0]} {b[1].mean:.2f}"
+                    f"{a[0]} {a[1].mean:.2f} {_sign(a[1].mean, b[1].mean)} {b[0]} {b[1].mean:.2f}"
                     + ("" if z is None else f" (z {z:+.1f})")
                 )
             if None in outcomes:
                 row.append("not measured")
                 continue
-            holds = all(h for h, _ in outcomes)
-            # what decides: every comparison when it holds, the failing ones when it fails
-            deciding = [sure for h, sure in outcomes if holds or not h]
-            verdict = ("holds" if holds else "fails") + ("" if all(deciding) else ", within noise")
-            row.append(f"{verdict}: {'; '.join(evidence)}")
+            row.append(f"{_verdict(outcomes)}: {'; '.join(evidence)}")
         rows.append(row)
     return rows
 
@@ -176,8 +192,7 @@ def column_claim_lines(cells: dict[tuple[str, str], Cell], columns: Sequence[str
             h and _beyond_noise(pooled_z(b, w)) for h, (_, b, w) in zip(held, pairs, strict=True)
         )
         numbers = "; ".join(
-            f"{a} {b.mean:.2f} {'>' if h else '≤'} {w.mean:.2f}"
-            for h, (a, b, w) in zip(held, pairs, strict=True)
+            f"{a} {b.mean:.2f} {_sign(b.mean, w.mean)} {w.mean:.2f}" for a, b, w in pairs
         )
         lines.append(
             f"- {claim} ({column_label(better)} vs {column_label(worse)}): holds for"
