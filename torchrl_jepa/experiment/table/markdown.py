@@ -23,6 +23,7 @@ from torchrl_jepa.experiment.table.cells import (
     is_paper_protocol,
 )
 from torchrl_jepa.experiment.table.claims import (
+    Z_CRITICAL,
     claim_rows,
     column_claim_lines,
     ladder_verdict,
@@ -288,8 +289,9 @@ def claims_section(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -
         "",
         *_md_table(["Claim", *(column_label(c) for c in columns)], claim_rows(cells, columns)),
         "",
-        'A claim holds in a column when every comparison goes its way; "within noise" when a'
-        " deciding difference is below |z| = 1.96 (two-proportion z over the two cells' pooled"
+        "A claim holds in a column when every comparison goes its way, fails when one goes"
+        ' against it, is tied when none does and some are equal; "within noise" when a deciding'
+        f" difference is below |z| = {Z_CRITICAL} (two-proportion z over the two cells' pooled"
         " episodes: more seeds or episodes would be needed to tell).",
         "",
         *column_claim_lines(cells, columns),
