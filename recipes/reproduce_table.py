@@ -47,6 +47,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_jepa.device import available_cores
 from torchrl_jepa.experiment.cli import expected_errors_exit
 from torchrl_jepa.experiment.config import ConfigError, stored_config
 from torchrl_jepa.experiment.table import (
@@ -54,12 +55,12 @@ from torchrl_jepa.experiment.table import (
     Variant,
     finished,
     hydra_run_dir,
+    load_ladder,
     parse_column,
     replace_summary,
     write_table,
 )
 from torchrl_jepa.experiment.table.commands import (
-    available_cores,
     check_extra,
     launcher_overrides,
     override_value,
@@ -325,7 +326,7 @@ def run_ladders(
     failed = []
     for i, job in enumerate(jobs):
         run_dir = job_run_dir(outputs, job, scale_name)
-        if (run_dir / "diagnosis" / "ladder.json").is_file():
+        if load_ladder(run_dir) is not None:
             print(f"ladder {i + 1}/{len(jobs)} ({describe(job)}): present")
             continue
         if not dry_run and not finished(run_dir):

@@ -156,6 +156,11 @@ def _best(by_x: dict[float, list]) -> float:
     return max(by_x, key=score)
 
 
+def pooled(runs: list[dict]) -> tuple[int, int]:
+    """``(successes, episodes)`` of a point's runs, their episodes pooled over seeds."""
+    return sum(round(r["success"] * r["episodes"]) for r in runs), sum(r["episodes"] for r in runs)
+
+
 def runner_up_gap(by_x: dict[float, list]) -> tuple[float, float, float] | None:
     """``(best x, runner-up x, z)`` of a curve: the two-proportion z statistic of their success
     rates with each point's episodes pooled over seeds (None with fewer than two points). With
@@ -163,15 +168,9 @@ def runner_up_gap(by_x: dict[float, list]) -> tuple[float, float, float] | None:
     if len(by_x) < 2:
         return None
 
-    def pooled(x: float) -> tuple[int, int]:
-        runs = by_x[x]
-        return sum(round(r["success"] * r["episodes"]) for r in runs), sum(
-            r["episodes"] for r in runs
-        )
-
     best = _best(by_x)
     second = _best({x: runs for x, runs in by_x.items() if x != best})
-    return best, second, two_proportion_z(*pooled(best), *pooled(second))
+    return best, second, two_proportion_z(*pooled(by_x[best]), *pooled(by_x[second]))
 
 
 def chosen_gammas(records: list[dict]) -> dict[str, float]:
@@ -221,13 +220,7 @@ def plot(records: list[dict], path: Path) -> Path:
                 seeds = f"{fewest}-{most}" if fewest < most else str(most)
                 seeds += " seeds" if most > 1 else " seed"
                 if key == "success":  # the binomial interval of each point's pooled episodes
-                    lo_hi = [
-                        wilson_interval(
-                            sum(round(r["success"] * r["episodes"]) for r in by_x[x]),
-                            sum(r["episodes"] for r in by_x[x]),
-                        )
-                        for x in xs
-                    ]
+                    lo_hi = [wilson_interval(*pooled(by_x[x])) for x in xs]
                     err = np.abs(np.array(lo_hi).T - mean)
                     label = f"{approach} ({seeds}, 95 % CI)"
                 else:  # the spread over seeds (0 for a point of one seed)

@@ -19,9 +19,11 @@ from tensordict import TensorDictBase
 __all__ = [
     "DEVICE_HELP",
     "autocast",
+    "available_cores",
     "configure_device",
     "bf16_is_fast",
     "cpu_isa",
+    "cpu_model",
     "describe_device",
     "machine_record",
     "module_device",
@@ -114,19 +116,28 @@ def cpu_isa() -> str:
     return "other"
 
 
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity on Linux)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``, else what ``platform`` knows)."""
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
+
+
 def machine_record(device: torch.device) -> dict[str, Any]:
     """Where a run computed, for its ``metrics.json``: the device, the CPU model, its ISA
     (:func:`cpu_isa`), the cores available and the torch version; wall-clock times compare
     only between runs of one kind of machine."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
     return {
         "device": describe_device(device),
-        "cpu": _cpuinfo("model name") or platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "isa": cpu_isa(),
-        "cores": cores,
+        "cores": available_cores(),
         "torch": torch.__version__,
     }
 

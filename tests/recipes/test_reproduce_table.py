@@ -273,6 +273,15 @@ def test_ladders_are_shown_with_the_part_they_point_at(tmp_path):
     table = collect_table(outputs, ["wb"], approaches, [0], "cpu")
     assert set(table.cells["VF_quasi", "wb"].ladders) == {0}
     assert table.cells["pred_VCReg", "wb"].ladders == {}
+    # a ladder whose rows do not say how many episodes they had cannot be judged: left out
+    from torchrl_jepa.experiment.table import load_ladder
+
+    bad = fake_run(tmp_path / "bad", "wb", "VF", 0, 0.9, 0.9)
+    fake_ladder(bad, (50, 50, 50, 50))
+    rows = json.loads((bad / "diagnosis" / "ladder.json").read_text())["rows"]
+    del rows[2]["episodes"]
+    (bad / "diagnosis" / "ladder.json").write_text(json.dumps({"rows": rows}))
+    assert load_ladder(bad) is None and load_ladder(run_dir_for(outputs, "wb", "VF", "cpu", 0))
     rows = {
         line.split(" | ")[0][2:]: line
         for line in render_markdown(table)

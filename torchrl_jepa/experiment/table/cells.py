@@ -162,7 +162,10 @@ def load_ladder(run_dir: str | os.PathLike) -> dict[str, dict[str, Any]] | None:
         by_letter = {}
         for row in rows:
             letter = str(row["row"]).split(" ", 1)[0]
-            if not isinstance(row.get("success"), (int, float)):
+            episodes = row.get("episodes")
+            if not isinstance(row.get("success"), (int, float)) or not (
+                isinstance(episodes, int) and not isinstance(episodes, bool) and episodes > 0
+            ):
                 return None
             by_letter.setdefault(letter, row)
     except (OSError, ValueError, KeyError, TypeError):

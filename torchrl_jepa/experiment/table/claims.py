@@ -121,8 +121,12 @@ def _beyond_noise(z: float | None) -> bool:
     return z is not None and abs(z) >= Z_CRITICAL
 
 
-def _sign(x: float, y: float) -> str:
-    return ">" if x > y else ("=" if x == y else "<")
+def _sign(x: float, y: float) -> int:
+    """1 when ``x > y``, 0 when equal, -1 when ``x < y``."""
+    return (x > y) - (x < y)
+
+
+_SYMBOL = {1: ">", 0: "=", -1: "<"}
 
 
 def _verdict(outcomes: list[tuple[int, bool]]) -> str:
@@ -154,11 +158,10 @@ def claim_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> li
                 if a is None or b is None:
                     outcomes.append(None)
                     continue
-                gap, z = a[1].mean - b[1].mean, pooled_z(a[1], b[1])
-                sign = (gap > 0) - (gap < 0)  # 1: goes the claim's way, 0: tied, -1: against
-                outcomes.append((sign, _beyond_noise(z)))
+                sign, z = _sign(a[1].mean, b[1].mean), pooled_z(a[1], b[1])
+                outcomes.append((sign, _beyond_noise(z)))  # sign 1: the claim's way, -1: against
                 evidence.append(
-                    f"{a[0]} {a[1].mean:.2f} {_sign(a[1].mean, b[1].mean)} {b[0]} {b[1].mean:.2f}"
+                    f"{a[0]} {a[1].mean:.2f} {_SYMBOL[sign]} {b[0]} {b[1].mean:.2f}"
                     + ("" if z is None else f" (z {z:+.1f})")
                 )
             if None in outcomes:
@@ -192,7 +195,7 @@ def column_claim_lines(cells: dict[tuple[str, str], Cell], columns: Sequence[str
             h and _beyond_noise(pooled_z(b, w)) for h, (_, b, w) in zip(held, pairs, strict=True)
         )
         numbers = "; ".join(
-            f"{a} {b.mean:.2f} {_sign(b.mean, w.mean)} {w.mean:.2f}" for a, b, w in pairs
+            f"{a} {b.mean:.2f} {_SYMBOL[_sign(b.mean, w.mean)]} {w.mean:.2f}" for a, b, w in pairs
         )
         lines.append(
             f"- {claim} ({column_label(better)} vs {column_label(worse)}): holds for"

@@ -4,7 +4,6 @@ own keys alone."""
 
 from __future__ import annotations
 
-import os
 import shlex
 from collections.abc import Sequence
 from typing import Any
@@ -90,10 +89,3 @@ def thread_env(threads: int) -> dict[str, str]:
 def shell_line(command: Sequence[str], env: dict[str, str]) -> str:
     """The command as one copy-pastable shell line, with its environment variables."""
     return " ".join([*(f"{k}={v}" for k, v in env.items()), shlex.join(command)])
-
-
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1

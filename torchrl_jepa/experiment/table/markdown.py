@@ -4,15 +4,14 @@ left out, the budget and the machine; and the README's short table."""
 
 from __future__ import annotations
 
-import os
 import platform
 import statistics
 import sys
 from collections.abc import Iterable, Sequence
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Any
 
+from torchrl_jepa.device import available_cores, cpu_model
 from torchrl_jepa.experiment.table.cells import (
     LADDER_ROWS,
     WALL_TASKS,
@@ -117,18 +116,6 @@ def budget_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> l
 
 def machine_info() -> str:
     """Platform, CPU model and count, Python and torch versions of this machine."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
     try:
         from importlib.metadata import version
 
@@ -136,7 +123,7 @@ def machine_info() -> str:
     except Exception:  # noqa: BLE001 - not installed: say so
         torch_version = "not installed"
     return (
-        f"{platform.platform()}; {cpu}; {cores} CPU cores available; "
+        f"{platform.platform()}; {cpu_model()}; {available_cores()} CPU cores available; "
         f"Python {sys.version.split()[0]}; torch {torch_version}"
     )
 
