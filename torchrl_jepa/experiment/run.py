@@ -14,12 +14,12 @@ Layout of a run directory::
       logs/                 # torchrl CSV logger (and wandb, offline by default)
       plots/*.png
 
-A run directory belongs to one configuration: re-entering it with settings that change results
-is refused, listing the differing keys (:data:`IGNORED_KEYS` cannot change results), except
-that a change of evaluation settings only (:data:`EVALUATION_KEYS`) re-evaluates the trained
-model from its checkpoint (the earlier ``metrics.json`` joins ``metrics.previous.json``).
-Of the ignored keys, :data:`NOT_BIT_EXACT_KEYS` change the numbers in the last digits: a run
-that continues with other values of them is warned about.
+A run directory belongs to one configuration (its identity:
+:func:`~torchrl_jepa.experiment.identity.result_config`): re-entering it with settings that
+change results is refused, listing the differing keys, except that a change of evaluation
+settings only (``identity.EVALUATION_KEYS``) re-evaluates the trained model from its checkpoint
+(the earlier ``metrics.json`` joins ``metrics.previous.json``). A run that continues with other
+values of ``identity.NOT_BIT_EXACT_KEYS`` (threads, compile, device) is warned about.
 """
 
 from __future__ import annotations
@@ -33,43 +33,18 @@ from typing import Any
 import torch
 
 from torchrl_jepa import compat
+from torchrl_jepa.experiment.identity import (
+    EVALUATION_KEYS,
+    NOT_BIT_EXACT_KEYS,
+    config_differences,
+    differing_keys,
+    flatten,
+    is_under,
+    result_config,
+)
 from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
 from torchrl_jepa.io import atomic_torch_save, atomic_write_bytes, atomic_write_json
 from torchrl_jepa.training import WorldModelTrainer
-
-# settings that cannot change a run's numbers (where it logs, how fast it runs, progress)
-IGNORED_KEYS = (
-    "resume",
-    "force",
-    "run_dir",
-    "device",  # where it computes (a GPU-trained run may be evaluated on a CPU)
-    "hydra",
-    "logger",
-    "data.root",
-    "data.workers",
-    "train.threads",
-    "train.checkpoint_every",
-    "train.compile",
-    "eval.plots",
-)
-
-
-# ignored keys with which float results are reproducible only bit for bit at the same value
-# (thread count and compilation change the order of float reductions; so does another device)
-NOT_BIT_EXACT_KEYS = ("train.threads", "train.compile", "device")
-
-
-# settings that change only the evaluation of a trained model: a finished run whose directory is
-# re-entered with other values of these is re-evaluated from its final checkpoint, not retrained
-EVALUATION_KEYS = (
-    "planner",
-    "eval.seed",
-    "eval.episodes",
-    "eval.replan_every",
-    "eval.chunk",
-    "eval.value_pairs",
-    "eval.probe_frames",
-)
 
 
 class RunDirConflict(ValueError):
@@ -89,68 +64,10 @@ RUN_FOLDERS = ("logs", "wandb", *compat.LEGACY_RUN_FOLDERS)
 RUN_GLOBS = ("plots/*.png", *compat.LEGACY_RUN_GLOBS)
 
 
-def _under(key: str, prefixes: tuple[str, ...]) -> bool:
-    return any(key == k or key.startswith(f"{k}.") for k in prefixes)
-
-
-def _ignored(key: str) -> bool:
-    return _under(key, IGNORED_KEYS)
-
-
-def result_config(config: dict[str, Any]) -> dict[str, Any]:
-    """``config`` (a resolved recipe config) flattened to dotted keys, without
-    :data:`IGNORED_KEYS`."""
-    flat: dict[str, Any] = {}
-
-    def walk(prefix: str, value: Any) -> None:
-        if isinstance(value, dict):
-            for key, sub in value.items():
-                walk(f"{prefix}.{key}" if prefix else str(key), sub)
-        elif not _ignored(prefix):
-            flat[prefix] = list(value) if isinstance(value, tuple) else value
-
-    walk("", config)
-    if not flat.get("eval.curve_steps", True):  # no curve: its episode count is unused
-        flat.pop("eval.curve_episodes", None)
-    return compat.resolved_value_settings(flat)
-
-
-def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """The keys of two :func:`result_config` dicts whose values differ.
-
-    Keys only one side has are skipped: a key added by a later version of the library defaults
-    to the behaviour before it, so a directory written before it still matches.
-    """
-    return [key for key in sorted(old.keys() & new.keys()) if old[key] != new[key]]
-
-
-def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """``"key: old -> new"`` for every :func:`differing_keys` key (a ``bf16`` one says that
-    ``bf16=auto`` resolves per machine)."""
-    lines = []
-    for key in differing_keys(old, new):
-        line = f"{key}: {old[key]!r} -> {new[key]!r}"
-        if key.endswith(".bf16"):
-            line += (
-                f" (bf16=auto picks per CPU/GPU and picked {new[key]} here: pass"
-                f" {key}={str(old[key]).lower()} to continue the run as it was made)"
-            )
-        lines.append(line)
-    return lines
-
-
 def _switch(name: str, value: Any) -> bool:
     if not isinstance(value, bool):
         raise ValueError(f"{name} must be true or false, got {value!r}")
     return value
-
-
-def _flat(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in config.items():
-        name = f"{prefix}.{key}" if prefix else str(key)
-        out.update(_flat(value, name) if isinstance(value, dict) else {name: value})
-    return out
 
 
 class RunDir:
@@ -252,7 +169,9 @@ class RunDir:
             self._discard()
         elif (stored := self.stored_config()) is not None:
             diffs = config_differences(stored, identity)
-            if diffs and all(_under(k, EVALUATION_KEYS) for k in differing_keys(stored, identity)):
+            if diffs and all(
+                is_under(k, EVALUATION_KEYS) for k in differing_keys(stored, identity)
+            ):
                 self._re_evaluate(diffs)
             elif diffs:
                 raise RunDirConflict(
@@ -312,10 +231,10 @@ class RunDir:
         if not self._has_run():
             return  # nothing computed yet
         try:
-            before = _flat(json.loads(self.full_config_path.read_text()))
+            before = flatten(json.loads(self.full_config_path.read_text()))
         except (OSError, ValueError):
             return
-        now = _flat(config)
+        now = flatten(config)
         changed = [
             f"{k} {before[k]} -> {now[k]}"
             for k in NOT_BIT_EXACT_KEYS

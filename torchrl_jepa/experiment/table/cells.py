@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchrl_jepa.experiment.run import config_differences, result_config
+from torchrl_jepa.experiment.identity import config_differences, result_config
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.tasks import TASKS, Task, get_task
 
@@ -287,7 +287,7 @@ ExpectedConfig = Callable[..., dict[str, Any]]
 
 def settings_differences(metrics: dict[str, Any], expected: dict[str, Any]) -> list[str]:
     """``"key: run -> table"`` for every setting that can change results (all but
-    :data:`~torchrl_jepa.experiment.run.IGNORED_KEYS`) in which a finished run differs from the
+    :data:`~torchrl_jepa.experiment.identity.IGNORED_KEYS`) in which a finished run differs from the
     table's config; a run that stored no config differs in ``config``."""
     stored = metrics.get("config")
     if not isinstance(stored, dict) or not stored:

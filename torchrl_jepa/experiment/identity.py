@@ -1,0 +1,98 @@
+"""A run's identity: the settings that make its numbers, and how two runs' settings differ.
+
+A run directory belongs to the :func:`result_config` of the run that made it: every setting of
+the resolved recipe config except :data:`IGNORED_KEYS`, which cannot change results. A change of
+:data:`EVALUATION_KEYS` only re-evaluates a trained model; :data:`NOT_BIT_EXACT_KEYS` change the
+numbers in their last digits only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torchrl_jepa import compat
+
+# settings that cannot change a run's numbers (where it logs, how fast it runs, progress)
+IGNORED_KEYS = (
+    "resume",
+    "force",
+    "run_dir",
+    "device",  # where it computes (a GPU-trained run may be evaluated on a CPU)
+    "hydra",
+    "logger",
+    "data.root",
+    "data.workers",
+    "train.threads",
+    "train.checkpoint_every",
+    "train.compile",
+    "eval.plots",
+)
+
+
+# ignored keys with which float results are reproducible only bit for bit at the same value
+# (thread count and compilation change the order of float reductions; so does another device)
+NOT_BIT_EXACT_KEYS = ("train.threads", "train.compile", "device")
+
+
+# settings that change only the evaluation of a trained model: a finished run whose directory is
+# re-entered with other values of these is re-evaluated from its final checkpoint, not retrained
+EVALUATION_KEYS = (
+    "planner",
+    "eval.seed",
+    "eval.episodes",
+    "eval.replan_every",
+    "eval.chunk",
+    "eval.value_pairs",
+    "eval.probe_frames",
+)
+
+
+def is_under(key: str, prefixes: tuple[str, ...]) -> bool:
+    """Whether dotted ``key`` is one of ``prefixes`` or lies below one."""
+    return any(key == k or key.startswith(f"{k}.") for k in prefixes)
+
+
+def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config as ``{"dotted.key": leaf value}``."""
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}.{key}" if prefix else str(key)
+        out.update(flatten(value, name) if isinstance(value, dict) else {name: value})
+    return out
+
+
+def result_config(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` (a resolved recipe config) flattened to dotted keys, without
+    :data:`IGNORED_KEYS` (tuples as lists, as JSON stores them)."""
+    flat = {
+        key: list(value) if isinstance(value, tuple) else value
+        for key, value in flatten(config).items()
+        if not is_under(key, IGNORED_KEYS)
+    }
+    if not flat.get("eval.curve_steps", True):  # no curve: its episode count is unused
+        flat.pop("eval.curve_episodes", None)
+    return compat.resolved_value_settings(flat)
+
+
+def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The keys of two :func:`result_config` dicts whose values differ.
+
+    Keys only one side has are skipped: a key added by a later version of the library defaults
+    to the behaviour before it, so a directory written before it still matches.
+    """
+    return [key for key in sorted(old.keys() & new.keys()) if old[key] != new[key]]
+
+
+def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """``"key: old -> new"`` for every :func:`differing_keys` key (a ``bf16`` one says that
+    ``bf16=auto`` resolves per machine)."""
+    lines = []
+    for key in differing_keys(old, new):
+        line = f"{key}: {old[key]!r} -> {new[key]!r}"
+        if key.endswith(".bf16"):
+            line += (
+                f" (bf16=auto picks per CPU/GPU and picked {new[key]} here: pass"
+                f" {key}={str(old[key]).lower()} to continue the run as it was made)"
+            )
+        lines.append(line)
+    return lines
