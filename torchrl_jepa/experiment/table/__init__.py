@@ -46,14 +46,10 @@ from torchrl_jepa.experiment.table.cells import (
 )
 from torchrl_jepa.experiment.table.claims import CLAIMS, COLUMN_CLAIMS, kendall_tau
 from torchrl_jepa.experiment.table.figure import render_png
-from torchrl_jepa.experiment.table.markdown import (
-    format_cell,
-    format_measured,
-    machine_info,
-    render_markdown,
-    render_summary,
-    replace_summary,
-)
+from torchrl_jepa.experiment.table.format import format_cell, format_measured
+from torchrl_jepa.experiment.table.markdown import render_markdown
+from torchrl_jepa.experiment.table.sections import machine_info
+from torchrl_jepa.experiment.table.summary import render_summary, replace_summary
 from torchrl_jepa.io import atomic_write_bytes
 
 
