@@ -23,9 +23,6 @@ from pathlib import Path
 from torchrl_jepa.experiment.table.cells import (
     APPROACH_ORDER,
     PAPER_TABLE2,
-    RUN_DIR_TEMPLATE,
-    TASK_ORDER,
-    WALL_TASKS,
     Cell,
     ExpectedConfig,
     Table,
@@ -33,21 +30,24 @@ from torchrl_jepa.experiment.table.cells import (
     collect,
     collect_table,
     collect_variants,
-    column_label,
-    column_task,
-    finished,
-    hydra_run_dir,
-    is_paper_protocol,
-    load_ladder,
-    load_metrics,
-    parse_column,
-    run_dir_for,
     settings_differences,
 )
 from torchrl_jepa.experiment.table.claims import CLAIMS, COLUMN_CLAIMS, kendall_tau
+from torchrl_jepa.experiment.table.columns import (
+    RUN_DIR_TEMPLATE,
+    TASK_ORDER,
+    WALL_TASKS,
+    column_label,
+    column_task,
+    hydra_run_dir,
+    is_paper_protocol,
+    parse_column,
+    run_dir_for,
+)
 from torchrl_jepa.experiment.table.figure import render_png
 from torchrl_jepa.experiment.table.format import format_cell, format_measured
 from torchrl_jepa.experiment.table.markdown import render_markdown
+from torchrl_jepa.experiment.table.run_files import finished, load_ladder, load_metrics
 from torchrl_jepa.experiment.table.sections import machine_info
 from torchrl_jepa.experiment.table.summary import render_summary, replace_summary
 from torchrl_jepa.io import atomic_write_bytes

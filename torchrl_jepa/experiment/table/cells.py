@@ -1,26 +1,24 @@
-"""The cells of Table 2: where each run lives, which finished runs count, and what they say.
+"""The cells of Table 2: which finished runs count, and what they say.
 
-A *column* is a task in its default layout (``"ws"``, ``"wb"``, ``"maze"``: the paper's protocol)
-or a Wall task in another layout mode (``"wb-random"``: random layouts, evaluated on held-out
-ones). A *variant* is a labelled extra row: one approach at the table's settings plus some
-overrides, in its own run directories, never a cell of the table.
+A cell is one approach in one column (a task in a layout mode:
+:mod:`~torchrl_jepa.experiment.table.columns`). A *variant* is a labelled extra row: one
+approach at the table's settings plus some overrides, in its own run directories, never a cell
+of the table.
 """
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import re
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from torchrl_jepa.experiment.identity import config_differences, result_config
+from torchrl_jepa.experiment.table.columns import is_paper_protocol, parse_column, run_dir_for
+from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
 from torchrl_jepa.metrics import wilson_interval
-from torchrl_jepa.tasks import TASKS, Task, get_task
 
 # Table 1 order (the same as torchrl_jepa.approaches.APPROACHES; a test checks it).
 APPROACH_ORDER: tuple[str, ...] = (
@@ -35,8 +33,6 @@ APPROACH_ORDER: tuple[str, ...] = (
     "VF_VCReg",
     "VF_VCReg_pred",
 )
-TASK_ORDER: tuple[str, ...] = ("ws", "wb", "maze")
-WALL_TASKS = ("ws", "wb")  # tasks with ground-truth distances, hence a value-quality metric
 
 # The paper's Table 2: MPC success rates (its protocol: each task in its default layout).
 PAPER_TABLE2: dict[str, dict[str, float]] = {
@@ -51,133 +47,6 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
     "VF_VCReg": {"ws": 0.49, "wb": 0.75, "maze": 0.39},
     "VF_VCReg_pred": {"ws": 0.47, "wb": 0.67, "maze": 0.39},
 }
-
-# The run directory of one job; the reproduction passes the same layout to the recipe as
-# run_dir=<outputs>/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}, where the
-# task's label names its layout mode (wb-fixed, wb-random; maze). A variant's runs put its name
-# after the scale's: <scale>-<variant>-seed<k>.
-RUN_DIR_TEMPLATE = "{outputs}/{task}/{approach}/{scale_name}-seed{seed}"
-
-
-# ------------------------------------------------------------------------------------ columns
-def parse_column(column: str) -> tuple[str, str | None]:
-    """A column's task and layout mode: ``"wb"`` -> ``("wb", None)`` (the task's default),
-    ``"wb-random"`` -> ``("wb", "random")``."""
-    if column in TASKS:
-        return column, None
-    task, _, layout = column.rpartition("-")
-    if task in TASKS and layout in get_task(task).layout_modes:
-        return task, layout
-    raise ValueError(
-        f"unknown table column {column!r}: a task among {sorted(TASKS)}, or <task>-<layout mode>"
-        " for a task with layout modes (e.g. 'wb-random')"
-    )
-
-
-def column_task(column: str) -> Task:
-    """The task (in its layout mode) of a column."""
-    task, layout = parse_column(column)
-    return get_task(task).with_layout(layout)
-
-
-def is_paper_protocol(column: str) -> bool:
-    """True when the column is its task in the default layout, the protocol of the paper's
-    numbers (``"wb"``, ``"wb-fixed"``); False for another layout mode (``"wb-random"``)."""
-    task, _ = parse_column(column)
-    return column_task(column).label == get_task(task).label
-
-
-def column_label(column: str) -> str:
-    """A column's heading: ``WB``, ``Maze``, ``WB (random layouts)``."""
-    task, layout = parse_column(column)
-    label = get_task(task).column
-    return label if is_paper_protocol(column) else f"{label} ({layout} layouts)"
-
-
-def hydra_run_dir(outputs: str | os.PathLike, variant: str | None = None) -> str:
-    """:data:`RUN_DIR_TEMPLATE` in the recipe's interpolations (the recipe's ``run_dir``); with
-    ``variant``, that variant's run directories."""
-    return RUN_DIR_TEMPLATE.format(
-        outputs=outputs,
-        task="${task_attr:label}",
-        approach="${approach.name}",
-        scale_name="${scale_name}" + (f"-{variant}" if variant else ""),
-        seed="${seed}",
-    )
-
-
-def run_dir_for(
-    outputs: str | os.PathLike,
-    column: str,
-    approach: str,
-    scale_name: str,
-    seed: int,
-    variant: str | None = None,
-) -> Path:
-    """The run directory of ``(column, approach, seed)`` at ``scale_name`` under ``outputs``
-    (of ``variant``'s run when given)."""
-    return Path(
-        RUN_DIR_TEMPLATE.format(
-            outputs=outputs,
-            task=column_task(column).label,
-            approach=approach,
-            scale_name=scale_name + (f"-{variant}" if variant else ""),
-            seed=seed,
-        )
-    )
-
-
-# ------------------------------------------------------------------------------------ runs
-def load_metrics(run_dir: str | os.PathLike) -> dict[str, Any] | None:
-    """The run's ``metrics.json`` if it exists, parses and holds a success rate; else None."""
-    try:
-        metrics = json.loads((Path(run_dir) / "metrics.json").read_text())
-    except (OSError, ValueError):  # missing, unreadable, truncated, not UTF-8
-        return None
-    if not isinstance(metrics, dict):
-        return None
-    mpc = metrics.get("mpc")
-    rate = mpc.get("success_rate") if isinstance(mpc, dict) else None
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate):
-        return None
-    return metrics
-
-
-#: The attribution ladder's rows (``recipes/diagnose_planning.py``), in order: what each one
-#: replaces by the truth and so what a drop from the row above it points at.
-LADDER_ROWS: tuple[tuple[str, str], ...] = (
-    ("(a)", "the planner at this budget"),  # true dynamics + true shortest-path cost
-    ("(b)", "the discount's saturation"),  # + the optimal value of the run's γ
-    ("(c)", "the learned distance"),  # + the learned distance (V = -d)
-    ("(d)", "the learned predictor"),  # the run's own loop
-)
-
-
-def load_ladder(run_dir: str | os.PathLike) -> dict[str, dict[str, Any]] | None:
-    """``{"(a)": row, ..., "(d)": row}`` of the run's ``diagnosis/ladder.json`` (each letter's
-    first row: the one at the run's own planner budget), or None when the run has no complete
-    ladder."""
-    try:
-        rows = json.loads((Path(run_dir) / "diagnosis" / "ladder.json").read_text())["rows"]
-        by_letter = {}
-        for row in rows:
-            letter = str(row["row"]).split(" ", 1)[0]
-            episodes = row.get("episodes")
-            if not isinstance(row.get("success"), (int, float)) or not (
-                isinstance(episodes, int) and not isinstance(episodes, bool) and episodes > 0
-            ):
-                return None
-            by_letter.setdefault(letter, row)
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    if any(letter not in by_letter for letter, _ in LADDER_ROWS):
-        return None
-    return {letter: by_letter[letter] for letter, _ in LADDER_ROWS}
-
-
-def finished(run_dir: str | os.PathLike) -> bool:
-    """True when ``run_dir/metrics.json`` is present and parseable (the run is done)."""
-    return load_metrics(run_dir) is not None
 
 
 @dataclass(frozen=True)

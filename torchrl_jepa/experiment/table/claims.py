@@ -8,12 +8,9 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from torchrl_jepa.experiment.table.cells import (
-    APPROACH_ORDER,
-    LADDER_ROWS,
-    Cell,
-    column_label,
-)
+from torchrl_jepa.experiment.table.cells import APPROACH_ORDER, Cell
+from torchrl_jepa.experiment.table.columns import column_label
+from torchrl_jepa.experiment.table.run_files import LADDER_ROWS
 from torchrl_jepa.metrics import two_proportion_z
 
 #: |z| from which a difference of success rates counts as beyond noise (5 % two-sided)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import io
 
-from torchrl_jepa.experiment.table.cells import Table, column_label
+from torchrl_jepa.experiment.table.cells import Table
+from torchrl_jepa.experiment.table.columns import column_label
 
 
 def render_png(table: Table) -> bytes:

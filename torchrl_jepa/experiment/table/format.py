@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from torchrl_jepa.experiment.table.cells import WALL_TASKS, Cell, is_paper_protocol
+from torchrl_jepa.experiment.table.cells import Cell
+from torchrl_jepa.experiment.table.columns import WALL_TASKS, is_paper_protocol
 
 
 def format_measured(cell: Cell) -> str:

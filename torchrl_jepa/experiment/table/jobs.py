@@ -8,15 +8,15 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from torchrl_jepa.experiment.table.cells import (
+from torchrl_jepa.experiment.table.cells import Variant
+from torchrl_jepa.experiment.table.columns import (
     TASK_ORDER,
     WALL_TASKS,
-    Variant,
-    finished,
     is_paper_protocol,
     parse_column,
     run_dir_for,
 )
+from torchrl_jepa.experiment.table.run_files import finished
 from torchrl_jepa.tasks import get_task
 
 

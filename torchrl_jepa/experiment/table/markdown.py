@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from datetime import UTC, datetime
 
-from torchrl_jepa.experiment.table.cells import Table, column_label
+from torchrl_jepa.experiment.table.cells import Table
+from torchrl_jepa.experiment.table.columns import column_label
 from torchrl_jepa.experiment.table.format import format_cell, md_table
 from torchrl_jepa.experiment.table.sections import (
     budget_section,

@@ -11,13 +11,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from torchrl_jepa.device import available_cores, cpu_model
-from torchrl_jepa.experiment.table.cells import (
-    LADDER_ROWS,
-    Cell,
-    Table,
-    column_label,
-    column_task,
-)
+from torchrl_jepa.experiment.table.cells import Cell, Table
 from torchrl_jepa.experiment.table.claims import (
     Z_CRITICAL,
     claim_rows,
@@ -25,7 +19,9 @@ from torchrl_jepa.experiment.table.claims import (
     ladder_verdict,
     ordering_rows,
 )
+from torchrl_jepa.experiment.table.columns import column_label, column_task
 from torchrl_jepa.experiment.table.format import distinct, duration, format_cell, md_table
+from torchrl_jepa.experiment.table.run_files import LADDER_ROWS
 
 
 def ordering_section(

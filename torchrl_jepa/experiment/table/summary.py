@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from torchrl_jepa.experiment.table.cells import Cell, Table, column_label
+from torchrl_jepa.experiment.table.cells import Cell, Table
+from torchrl_jepa.experiment.table.columns import column_label
 from torchrl_jepa.experiment.table.format import md_table
 
 #: The block of a README that :func:`render_summary` fills (``reproduce_table.py readme=...``).
