@@ -82,6 +82,7 @@ from torchrl_jepa.experiment.table.jobs import (
     pending_jobs,
     seed_list,
     table_jobs,
+    variants_asked,
 )
 from torchrl_jepa.tasks import register_config_resolvers
 
@@ -106,6 +107,7 @@ __all__ = [
     "pending_jobs",
     "plan_of",
     "threads_for",
+    "variants_asked",
 ]
 
 
@@ -113,36 +115,6 @@ def known_approaches() -> list[str]:
     """Table 1's approaches in its order, then any other approach config of the recipe."""
     others = sorted(p.stem for p in (CONFIG_DIR / "approach").glob("*.yaml"))
     return [*APPROACH_ORDER, *(a for a in others if a not in APPROACH_ORDER)]
-
-
-def variants_asked(
-    variants: dict[str, dict[str, Any]], columns: Sequence[str], approaches: Sequence[str]
-) -> list[Variant]:
-    """The configured variants (``{name: {approach, label, columns, seeds, overrides}}``) of an
-    approach asked, on the tasks asked (variants left with no column are dropped)."""
-    tasks = {parse_column(c)[0] for c in columns}
-    out = []
-    for name, spec in variants.items():
-        spec = dict(spec)
-        unknown = sorted(set(spec) - {"approach", "label", "columns", "seeds", "overrides"})
-        if unknown or "approach" not in spec:
-            raise ValueError(
-                f"variant {name!r} needs 'approach' and takes 'label', 'columns', 'seeds',"
-                f" 'overrides'; got {sorted(spec)}"
-            )
-        check_extra(spec.get("overrides", ()), f"variants.{name}.overrides")
-        variant = Variant(
-            name=name,
-            approach=spec["approach"],
-            label=spec.get("label") or f"{spec['approach']} ({name})",
-            columns=tuple(ordered_columns(spec.get("columns", ["wb"]))),
-            seeds=tuple(seed_list(spec.get("seeds", 1))),
-            overrides=tuple(map(str, spec.get("overrides", ()))),
-        )
-        kept = tuple(c for c in variant.columns if parse_column(c)[0] in tasks)
-        if variant.approach in approaches and kept:
-            out.append(dataclasses.replace(variant, columns=kept))
-    return out
 
 
 # ------------------------------------------------------------------------------------ commands

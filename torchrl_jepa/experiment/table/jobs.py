@@ -3,10 +3,12 @@ still pending, and how they group into hydra multiruns (one per layout mode and 
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from torchrl_jepa.experiment.table.cells import Variant
 from torchrl_jepa.experiment.table.columns import (
@@ -16,6 +18,7 @@ from torchrl_jepa.experiment.table.columns import (
     parse_column,
     run_dir_for,
 )
+from torchrl_jepa.experiment.table.commands import check_extra
 from torchrl_jepa.experiment.table.run_files import finished
 from torchrl_jepa.tasks import get_task
 
@@ -117,6 +120,36 @@ def extra_columns_asked(
         names = [a for a in approaches if a in set(extra[column])]
         if parse_column(column)[0] in tasks and names and column not in columns:
             out[column] = names
+    return out
+
+
+def variants_asked(
+    variants: dict[str, dict[str, Any]], columns: Sequence[str], approaches: Sequence[str]
+) -> list[Variant]:
+    """The configured variants (``{name: {approach, label, columns, seeds, overrides}}``) of an
+    approach asked, on the tasks asked (variants left with no column are dropped)."""
+    tasks = {parse_column(c)[0] for c in columns}
+    out = []
+    for name, spec in variants.items():
+        spec = dict(spec)
+        unknown = sorted(set(spec) - {"approach", "label", "columns", "seeds", "overrides"})
+        if unknown or "approach" not in spec:
+            raise ValueError(
+                f"variant {name!r} needs 'approach' and takes 'label', 'columns', 'seeds',"
+                f" 'overrides'; got {sorted(spec)}"
+            )
+        check_extra(spec.get("overrides", ()), f"variants.{name}.overrides")
+        variant = Variant(
+            name=name,
+            approach=spec["approach"],
+            label=spec.get("label") or f"{spec['approach']} ({name})",
+            columns=tuple(ordered_columns(spec.get("columns", ["wb"]))),
+            seeds=tuple(seed_list(spec.get("seeds", 1))),
+            overrides=tuple(map(str, spec.get("overrides", ()))),
+        )
+        kept = tuple(c for c in variant.columns if parse_column(c)[0] in tasks)
+        if variant.approach in approaches and kept:
+            out.append(dataclasses.replace(variant, columns=kept))
     return out
 
 
