@@ -531,6 +531,44 @@ def test_dry_run_lists_jobs_and_commands_and_render_only(tmp_path):
     assert (results / "table2.png").read_bytes()[:8] == PNG
 
 
+class RecordingAxes:
+    """The calls a figure makes on a matplotlib axis, by method name."""
+
+    def __init__(self):
+        self.calls = {}
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: self.calls.setdefault(name, []).append((args, kwargs))
+
+
+def test_the_figure_shows_the_pooled_interval_and_each_seed(tmp_path):
+    from torchrl_jepa.experiment.table import collect_table
+    from torchrl_jepa.experiment.table.figure import _measured
+
+    outputs = tmp_path / "outputs"
+    for seed, success in enumerate((0.5, 0.6, 0.7)):
+        fake_run(outputs, "wb", "VF", seed, success, 0.9)
+    fake_run(outputs, "wb", "VF_quasi", 0, 0.9, 0.9)
+    table = collect_table(outputs, ["wb"], ["VF", "VF_quasi"], [0, 1, 2], "cpu")
+
+    ax = RecordingAxes()
+    cell = table.cells["VF", "wb"]
+    _measured(ax, 1.0, cell)
+    ((args, kwargs),) = ax.calls["bar"]
+    assert args[:2] == (1.0, pytest.approx(0.6))
+    low, high = cell.pooled_interval  # 360 of 600 episodes pooled: [0.56, 0.64]
+    assert kwargs["yerr"] == [[pytest.approx(0.6 - low)], [pytest.approx(high - 0.6)]]
+    (xs, ys), _ = ax.calls["scatter"][0]
+    assert ys == [0.5, 0.6, 0.7] and len(set(xs)) == 3  # a dot per seed, side by side
+    assert "text" not in ax.calls  # every seed asked is in
+
+    ax = RecordingAxes()
+    _measured(ax, 0.0, table.cells["VF_quasi", "wb"])
+    assert "scatter" not in ax.calls  # one seed: the bar is that seed
+    ((args, _),) = ax.calls["text"]
+    assert args[2] == "1/3"
+
+
 def test_columns_name_a_task_and_its_layout_mode():
     from torchrl_jepa.experiment.table import column_label, is_paper_protocol, parse_column
 
