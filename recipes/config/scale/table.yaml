@@ -6,7 +6,7 @@
 # curve of VF and VF_quasi on WB (README, "Table budget"): success flattens from P = 900-1500,
 # the 16-step prediction error keeps halving to P = 3000; predictor steps cost ~0.12 s each.
 # The value loss's γ / τ per distance: the appendix's procedure run at this budget (WS data of
-# data.seed=7, 2 seeds at the best points; results/tau_gamma.md, "selected"). They apply to the
+# data.seed=7, 2-3 seeds at the best points; results/tau_gamma.md, "selected"). They apply to the
 # VF family (Euclidean: VF, VF_pred, VF_VCReg, VF_VCReg_pred; IQE: VF_quasi, VF_quasi_pred);
 # train.gamma / train.expectile override them (the paper's: Euclidean 0.98 / 0.8, IQE 0.93 / 0.6).
 # fp32 throughout (bf16 off, not `auto`): the cells are run on whatever CPU a session gets
