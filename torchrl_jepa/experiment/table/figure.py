@@ -18,9 +18,8 @@ def _measured(ax, x: float, cell: Cell) -> None:
     seeds' episodes pooled, a dot per seed, and ``n/asked`` when seeds are missing."""
     interval = cell.pooled_interval
     yerr = None
-    if (
-        interval is not None
-    ):  # clipped: seeds of unequal episode counts move the mean off the pooled rate
+    # clipped at 0: seeds of unequal episode counts move the mean off the pooled rate
+    if interval is not None:
         yerr = [[max(cell.mean - interval[0], 0.0)], [max(interval[1] - cell.mean, 0.0)]]
     ax.bar(x, cell.mean, WIDTH, yerr=yerr, capsize=3, color="tab:blue", ecolor="0.15")
     seeds = cell.success
