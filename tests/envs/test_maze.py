@@ -1,6 +1,7 @@
 """PointMaze: layout helpers, the MuJoCo env (controller, collisions, rendering) and TorchRL."""
 
 import gc
+import tempfile
 from collections import deque
 from pathlib import Path
 
@@ -407,6 +408,17 @@ def test_closing_one_env_does_not_blank_the_frames_of_another(layout):
     after = a.reset(seed=0)[0]["pixels"]
     a.close()
     assert np.array_equal(before, after), f"frame max after closing the other env: {after.max()}"
+
+
+def test_an_env_leaves_no_model_file_in_the_temp_dir(layout):
+    """gymnasium-robotics writes the maze's MJCF to the temp dir for every env; MazeEnv removes it."""
+    a = MazeEnv(layout=layout)
+    path = Path(a._maze.tmp_xml_file_path)
+    frame = a.reset(seed=0)[0]["pixels"]
+    a.close()
+    assert path.parent == Path(tempfile.gettempdir()), path
+    assert not path.exists(), f"{path} is left behind"
+    assert frame.max() > 0  # the env works without its file
 
 
 # ---------------------------------------------------------------------------- TorchRL

@@ -82,6 +82,18 @@ def _release_gl(viewer) -> None:
         viewer.opengl_context.free()
 
 
+def _remove_model_file(path: str) -> None:
+    """Delete the MJCF file gymnasium-robotics writes into the temp dir for every maze env.
+
+    ``Maze.make_maze`` saves the maze's model as ``<tmpdir>/ant_maze<time>.xml`` and never removes
+    it (one file per env: thousands over a Table-2 run); MuJoCo has read it by now.
+    """
+    try:
+        os.remove(path)
+    except FileNotFoundError:
+        pass
+
+
 def _as_layout(layout) -> np.ndarray:
     if layout is None:
         return maze.train_layouts(1)[0]
@@ -145,6 +157,7 @@ class MazeEnv(gym.Env):
             height=IMAGE_SIZE,
             continuing_task=True,
         )
+        _remove_model_file(self._maze.tmp_xml_file_path)
         self._sim = self._maze.point_env
         model = self._sim.model
         model.actuator_ctrlrange[:] = [-ctrl_limit, ctrl_limit]
