@@ -246,25 +246,21 @@ def test_long_actions_are_scaled_to_max_speed(env, layout):
 # ---------------------------------------------------------------------------- collisions
 @pytest.mark.slow
 def test_random_steps_keep_the_ball_in_free_space():
+    """The physics of 10 000 random steps (``move``, no frames: the collisions are the subject)."""
     rng = np.random.default_rng(1)
-    steps = blocked = episodes = 0
+    steps = blocked = 0
     for cells in maze.train_layouts():  # 5 layouts x 2000 steps
         env = MazeEnv(layout=cells)
         env.reset(seed=int(rng.integers(1 << 30)))
         for _ in range(2000):
             target = _random_target(rng)
-            _, _, terminated, truncated, info = env.step(target.astype(np.float32))
+            env.move(target.astype(np.float32))
             steps += 1
             assert maze.is_free(env.position, env.cells), f"ball centre in a wall: {env.position}"
-            assert np.allclose(info["position"], env.position)
             blocked += np.linalg.norm(env.velocity - target) > 0.5  # a wall stopped the ball
-            if terminated or truncated:
-                episodes += 1
-                env.reset()
         env.close()
     assert steps == 10_000
     assert blocked > 100, "walls were hardly ever hit: the collision check was not exercised"
-    assert episodes > 5
 
 
 # ---------------------------------------------------------------------------- rendering
