@@ -3,6 +3,7 @@ launcher configs (no training here)."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +21,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import reproduce_table as rt  # noqa: E402
 
 from torchrl_jepa.approaches import APPROACHES  # noqa: E402
-from torchrl_jepa.experiment.config import stored_config  # noqa: E402
+from torchrl_jepa.experiment.config import ConfigError, stored_config  # noqa: E402
 from torchrl_jepa.experiment.table import (  # noqa: E402
     APPROACH_ORDER,
     PAPER_TABLE2,
@@ -728,25 +729,28 @@ def test_bad_options_exit_2_with_the_problem_named(tmp_path):
     assert out.returncode == 2
     assert "error: unknown table column 'wb-spiral'" in out.stderr
     assert "Traceback" not in out.stderr
-    bad = "+variants.v={approach: VF, overrides: ['seed=3']}"
-    out = _run([SCRIPT, bad, "dry_run=true", f"outputs={tmp_path}"], full_error=False)
-    assert out.returncode == 2 and "variants.v.overrides='seed=3' sets 'seed'" in out.stderr
+    assert not any(tmp_path.iterdir())  # refused before anything is written
+    # the other checks raise the same ConfigError (what the script turns into exit 2), in-process
     for bad, problem in (
+        ("+variants.v={approach: VF, overrides: ['seed=3']}", "variants.v.overrides='seed=3' sets 'seed'"),
         ("+ladders.maze=[VF]", "ladders.maze: the attribution ladder needs a Wall column"),
         ("ladders.wb=[VF_spiral]", "approaches of ladders.wb"),
-    ):
-        out = _run([SCRIPT, bad, "dry_run=true", f"outputs={tmp_path}"], full_error=False)
-        assert out.returncode == 2 and problem in out.stderr, out.stderr
+    ):  # fmt: skip
+        with pytest.raises(ConfigError, match=re.escape(problem)):
+            rt.plan_of(_compose_table(bad))
     (tmp_path / "README.md").write_text("# no table block here\n")
     for readme, problem in (
         (tmp_path / "README.md", "has no <!-- table2:begin --> ... <!-- table2:end --> block"),
         (tmp_path / "missing.md", "No such file or directory"),
     ):
-        out = _run([SCRIPT, f"readme={readme}", "render_only=true", f"outputs={tmp_path}",
-                    f"results={tmp_path}"], full_error=False)  # fmt: skip
-        assert out.returncode == 2 and f"error: readme={readme}: " in out.stderr, out.stderr
-        assert problem in out.stderr
-    assert not (tmp_path / "table2.md").exists()  # refused before anything is written
+        with pytest.raises(ConfigError, match=re.escape(f"readme={readme}: ")) as err:
+            rt.readme_of(str(readme))
+        assert problem in str(err.value)
+    # ... and the script checks the README before it renders anything
+    out = _run([SCRIPT, f"readme={tmp_path / 'README.md'}", "render_only=true",
+                f"outputs={tmp_path}", f"results={tmp_path}"], full_error=False)  # fmt: skip
+    assert out.returncode == 2 and "has no <!-- table2:begin -->" in out.stderr, out.stderr
+    assert not (tmp_path / "table2.md").exists()
 
 
 def test_the_short_table_goes_between_the_readme_markers(tmp_path):
