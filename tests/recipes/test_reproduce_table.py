@@ -203,6 +203,8 @@ def test_the_ordering_section_compares_with_the_paper(tmp_path):
 
 
 def test_the_papers_claims_are_checked_per_column(tmp_path):
+    from torchrl_jepa.experiment.table.claims import _verdict
+
     outputs, results = tmp_path / "outputs", tmp_path / "results"
     for approach, success in (
         ("VF_quasi", 0.9),
@@ -228,6 +230,13 @@ def test_the_papers_claims_are_checked_per_column(tmp_path):
         "| not measured | fails, within noise: VF 0.80 < VF_VCReg 0.85 (z -1.3);"
         " VF_pred 0.70 > VF_VCReg_pred 0.60 (z +2.1) | not measured |"
     )
+    # one comparison beyond noise against a claim refutes it; a claim holds beyond noise only
+    # when every comparison is
+    assert _verdict([(-1, False), (-1, True), (1, True)]) == "fails"
+    assert _verdict([(-1, False), (1, True)]) == "fails, within noise"
+    assert _verdict([(1, True), (1, False)]) == "holds, within noise"
+    assert _verdict([(1, True), (1, True)]) == "holds"
+    assert _verdict([(0, True), (1, True)]) == "tied, within noise"
     # VF_quasi against the best of the other nine: undecided while one of them is not run
     assert rows["VF_quasi is the best of the ten approaches"].endswith(
         "| not measured | not measured | not measured |"

@@ -128,22 +128,23 @@ _SYMBOL = {1: ">", 0: "=", -1: "<"}
 
 def _verdict(outcomes: list[tuple[int, bool]]) -> str:
     """ "holds" (every comparison goes the claim's way), "fails" (one goes against it) or "tied"
-    (none against, some equal), then ", within noise" unless every deciding comparison (all of
-    them when it holds, the ones against it when it fails) is beyond noise; a tie always is."""
+    (none against, some equal), then ", within noise" unless the noise cannot explain it: a
+    claim holds beyond noise when every comparison is beyond noise, fails beyond noise when one
+    comparison against it is; a tie is always within noise."""
     signs = [sign for sign, _ in outcomes]
     if all(sign > 0 for sign in signs):
-        verdict, deciding = "holds", [sure for _, sure in outcomes]
+        verdict, sure = "holds", all(beyond for _, beyond in outcomes)
     elif any(sign < 0 for sign in signs):
-        verdict, deciding = "fails", [sure for sign, sure in outcomes if sign < 0]
+        verdict, sure = "fails", any(beyond for sign, beyond in outcomes if sign < 0)
     else:
-        verdict, deciding = "tied", [False]
-    return verdict + ("" if all(deciding) else ", within noise")
+        verdict, sure = "tied", False
+    return verdict + ("" if sure else ", within noise")
 
 
 def claim_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[list[str]]:
     """The paper's :data:`CLAIMS`, checked per column (``[claim, verdict per column]``): holds /
-    fails / tied, "within noise" when a deciding difference is below |z| 1.96 (two-proportion z
-    over the pooled episodes), with the numbers; "not measured" while a compared cell has no
+    fails / tied, "within noise" when the noise could explain it (:func:`_verdict`; |z| < 1.96,
+    two-proportion z over the pooled episodes), with the numbers; "not measured" while a compared cell has no
     run."""
     rows = []
     for claim, comparisons in CLAIMS:

@@ -48,9 +48,10 @@ def claims_section(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -
         *md_table(["Claim", *(column_label(c) for c in columns)], claim_rows(cells, columns)),
         "",
         "A claim holds in a column when every comparison goes its way, fails when one goes"
-        ' against it, is tied when none does and some are equal; "within noise" when a deciding'
-        f" difference is below |z| = {Z_CRITICAL} (two-proportion z over the two cells' pooled"
-        " episodes: more seeds or episodes would be needed to tell).",
+        " against it, is tied when none does and some are equal. It holds beyond noise when"
+        " every comparison is beyond noise, fails beyond noise when one comparison against it is;"
+        f' otherwise "within noise" (|z| < {Z_CRITICAL}, two-proportion z over the two cells\''
+        " pooled episodes: more seeds or episodes would be needed to tell).",
         "",
         *column_claim_lines(cells, columns),
     ]
