@@ -144,8 +144,8 @@ def _verdict(outcomes: list[tuple[int, bool]]) -> str:
 def claim_rows(cells: dict[tuple[str, str], Cell], columns: Sequence[str]) -> list[list[str]]:
     """The paper's :data:`CLAIMS`, checked per column (``[claim, verdict per column]``): holds /
     fails / tied, "within noise" when the noise could explain it (:func:`_verdict`; |z| < 1.96,
-    two-proportion z over the pooled episodes), with the numbers; "not measured" while a compared cell has no
-    run."""
+    two-proportion z over the pooled episodes), with the numbers; "not measured" while a
+    compared cell has no run."""
     rows = []
     for claim, comparisons in CLAIMS:
         row = [claim]
