@@ -246,7 +246,7 @@ def test_long_actions_are_scaled_to_max_speed(env, layout):
 # ---------------------------------------------------------------------------- collisions
 @pytest.mark.slow
 def test_random_steps_keep_the_ball_in_free_space():
-    """The physics of 10 000 random steps (``move``, no frames: the collisions are the subject)."""
+    """10 000 random steps of the physics (``move``, no frames), then 1 400 through ``step``."""
     rng = np.random.default_rng(1)
     steps = blocked = 0
     for cells in maze.train_layouts():  # 5 layouts x 2000 steps
@@ -261,6 +261,19 @@ def test_random_steps_keep_the_ball_in_free_space():
         env.close()
     assert steps == 10_000
     assert blocked > 100, "walls were hardly ever hit: the collision check was not exercised"
+    # and through step() (with frames, so fewer steps): its info and the episodes' ends
+    env = MazeEnv(layout=maze.train_layouts()[0])
+    env.reset(seed=0)
+    episodes = 0
+    for _ in range(1400):
+        _, _, terminated, truncated, info = env.step(_random_target(rng).astype(np.float32))
+        assert maze.is_free(env.position, env.cells), f"ball centre in a wall: {env.position}"
+        assert np.allclose(info["position"], env.position)
+        if terminated or truncated:
+            episodes += 1
+            env.reset()
+    env.close()
+    assert episodes > 5
 
 
 # ---------------------------------------------------------------------------- rendering

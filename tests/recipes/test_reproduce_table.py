@@ -740,11 +740,12 @@ def test_bad_options_exit_2_with_the_problem_named(tmp_path):
     assert "Traceback" not in out.stderr
     assert not any(tmp_path.iterdir())  # refused before anything is written
     # the other checks raise the same ConfigError (what the script turns into exit 2), in-process
+    variant = "+variants.v={approach: VF, overrides: ['seed=3']}"
     for bad, problem in (
-        ("+variants.v={approach: VF, overrides: ['seed=3']}", "variants.v.overrides='seed=3' sets 'seed'"),
+        (variant, "variants.v.overrides='seed=3' sets 'seed'"),
         ("+ladders.maze=[VF]", "ladders.maze: the attribution ladder needs a Wall column"),
         ("ladders.wb=[VF_spiral]", "approaches of ladders.wb"),
-    ):  # fmt: skip
+    ):
         with pytest.raises(ConfigError, match=re.escape(problem)):
             rt.plan_of(_compose_table(bad))
     (tmp_path / "README.md").write_text("# no table block here\n")
@@ -756,9 +757,11 @@ def test_bad_options_exit_2_with_the_problem_named(tmp_path):
             rt.readme_of(str(readme))
         assert problem in str(err.value)
     # ... and the script checks the README before it renders anything
-    out = _run([SCRIPT, f"readme={tmp_path / 'README.md'}", "render_only=true",
-                f"outputs={tmp_path}", f"results={tmp_path}"], full_error=False)  # fmt: skip
-    assert out.returncode == 2 and "has no <!-- table2:begin -->" in out.stderr, out.stderr
+    readme = tmp_path / "README.md"
+    out = _run([SCRIPT, f"readme={readme}", "render_only=true", f"outputs={tmp_path}",
+                f"results={tmp_path}"], full_error=False)  # fmt: skip
+    assert out.returncode == 2 and f"error: readme={readme}: " in out.stderr, out.stderr
+    assert "has no <!-- table2:begin -->" in out.stderr
     assert not (tmp_path / "table2.md").exists()
 
 
