@@ -31,6 +31,7 @@ from torchrl_jepa.experiment.table import (  # noqa: E402
     run_dir_for,
     write_table,
 )
+from torchrl_jepa.experiment.table.claims import _verdict  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -203,8 +204,6 @@ def test_the_ordering_section_compares_with_the_paper(tmp_path):
 
 
 def test_the_papers_claims_are_checked_per_column(tmp_path):
-    from torchrl_jepa.experiment.table.claims import _verdict
-
     outputs, results = tmp_path / "outputs", tmp_path / "results"
     for approach, success in (
         ("VF_quasi", 0.9),
