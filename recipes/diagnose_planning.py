@@ -1,7 +1,8 @@
-"""Where does a Wall run's success go? An attribution ladder on the run's evaluation problems.
+"""Where does a run's success go? An attribution ladder on the run's evaluation problems.
 
     python recipes/diagnose_planning.py outputs/wb-fixed/VF_quasi/default-seed0
     python recipes/diagnose_planning.py RUN_DIR --episodes 100 --budgets 200:1 500:2 2000:4
+    python recipes/diagnose_planning.py outputs/maze/VF/table-seed0
 
 Each row replaces learned parts of the loop by the truth, on the same problems (the run's task,
 ``eval.seed``), with the run's planner budget unless the row names another:
@@ -15,6 +16,13 @@ Each row replaces learned parts of the loop by the truth, on the same problems (
 * (d) the learned predictor + the learned distance: the run's own evaluation, then at the budgets
   ``--budgets K:replan_every`` and with fp32 instead of bf16 imagined states.
 
+Wall runs (WS, WB, either layout mode) use :mod:`torchrl_jepa.diagnostics.wall`: the simulator
+itself and exact geodesics. Maze runs use :mod:`torchrl_jepa.diagnostics.maze`: the ball's exact
+free-space step with walls as sliding contacts (MuJoCo's contacts to first order, so row (a) is
+the ceiling of a near-true model), the geodesic through the doorways between open cells, ℓ the
+mean free-space step, and a row-(c) table of the learned latents over a 0.1-unit position grid
+(≈ 1 px) plus the encoder's velocity term.
+
 Writes ``diagnosis/ladder.md``, ``diagnosis/ladder.json`` and ``diagnosis/ladder.png`` into the
 run directory. The drops between rows say whether the planner, γ, the value or the predictor
 holds success back.
@@ -26,19 +34,17 @@ import argparse
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from torch import nn
 
-from torchrl_jepa.diagnostics import (
-    STATE_DIM,
-    DiscountedValueCost,
-    GeodesicCost,
-    LearnedDistanceTable,
-    TrueWallDynamics,
-    read_wall_state,
-)
+from torchrl_jepa.diagnostics import maze as maze_oracles
+from torchrl_jepa.diagnostics import wall as wall_oracles
+from torchrl_jepa.envs import maze as maze_layouts
 from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.envs.maze_env import MazeEnv
 from torchrl_jepa.experiment import (
     make_dataset,
     make_encode,
@@ -51,7 +57,7 @@ from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.planners.mppi import MPPIPlanner
-from torchrl_jepa.tasks import WallTask
+from torchrl_jepa.tasks import MazeTask, WallTask
 
 
 def load_run(run_dir: Path):
@@ -66,12 +72,64 @@ def load_run(run_dir: Path):
     return run, models, trainer
 
 
-def oracle_planner(task: WallTask, cost, run, seed: int) -> MPPIPlanner:
+@dataclasses.dataclass
+class Oracles:
+    """The truth that replaces the learned parts of one task's loop, row by row."""
+
+    read_state: Callable  # the oracle encoder: observation -> true-state latent
+    dynamics: nn.Module  # true dynamics on those latents
+    state_dim: int
+    geodesic: nn.Module  # (a) the true shortest-path cost
+    discounted: nn.Module  # (b) the optimal discounted value of the run's γ
+    table: nn.Module  # (c) the learned distance on true states
+    table_error: dict[str, float]  # the table against exact encodings
+    units: str  # of positions and distances
+
+
+def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> Oracles:
+    """The task's oracles (Wall or Maze); ``grid_step`` None: the task's default."""
+    task = run.task
+    action_norm = make_dataset(run, progress=False).meta["action_norm_mean"]
+    problems = task.evaluation_problems(1, run.eval.seed)
+    if isinstance(task, WallTask):
+        table = wall_oracles.LearnedDistanceTable(encode, distance, grid_step=grid_step or 1.0)
+        layout = tuple(problems.layouts[0].tolist())
+        return Oracles(
+            wall_oracles.read_wall_state,
+            wall_oracles.TrueWallDynamics(task.action_bound),
+            wall_oracles.STATE_DIM,
+            wall_oracles.GeodesicCost(),
+            wall_oracles.DiscountedValueCost(gamma, action_norm),  # an action is a step, in px
+            table,
+            table.interpolation_error(problems.goal[0], layout),
+            "px",
+        )
+    if isinstance(task, MazeTask):
+        env = MazeEnv(maze_layouts.train_layouts()[0])
+        alpha, beta = env.free_space_step()
+        env.close()
+        table = maze_oracles.LearnedMazeDistanceTable(encode, distance, grid_step=grid_step or 0.1)
+        return Oracles(
+            maze_oracles.read_maze_state,
+            maze_oracles.TrueMazeDynamics(task.action_bound, alpha, beta),
+            maze_oracles.STATE_DIM,
+            maze_oracles.MazeGeodesicCost(),
+            # steady speed |a|: a step moves (alpha + beta) |a|
+            maze_oracles.MazeDiscountedValueCost(gamma, (alpha + beta) * action_norm),
+            table,
+            table.interpolation_error(problems.layouts[0], problems.goal[0]),
+            "cell units",
+        )
+    raise SystemExit(f"the ladder has no oracles for the {task.name} task")
+
+
+def oracle_planner(oracles: Oracles, cost: nn.Module, run, seed: int) -> MPPIPlanner:
     env = LatentGoalEnv(
-        TrueWallDynamics(task.action_bound),
+        oracles.dynamics,
         cost,
-        latent_dim=STATE_DIM,
-        action_bound=task.action_bound,
+        latent_dim=oracles.state_dim,
+        action_dim=run.task.action_dim,
+        action_bound=run.task.action_bound,
     )
     return MPPIPlanner(env, run.planner.preset, seed=seed, **run.planner.overrides())
 
@@ -95,21 +153,19 @@ def ladder(
     run_dir: Path,
     episodes: int | None,
     budgets: list[tuple[int, int]],
-    grid_step: float,
+    grid_step: float | None,
     fp32: bool,
-) -> list[dict]:
+) -> tuple[list[dict], str]:
+    """The ladder's rows, and the units of its distances."""
     run, models, trainer = load_run(run_dir)
     task = run.task
-    if not isinstance(task, WallTask):
-        raise SystemExit(f"the ladder needs Wall ground truth; {run_dir} is a {task.name} run")
     torch.set_num_threads(run.train.threads)
     replan = run.eval.replan_every
     common = dict(episodes=episodes or run.eval.episodes, seed=run.eval.seed, chunk=run.eval.chunk)
     encode = make_encode(models.encoder, run.train.bf16)
     distance = models.planning_distance
     gamma = trainer.value_gamma or 0.98
-    step_length = make_dataset(run, progress=False).meta["action_norm_mean"]
-    table = LearnedDistanceTable(encode, distance, grid_step=grid_step)
+    oracles = oracles_of(run, encode, distance, gamma, grid_step)
     rows = []
 
     def measure(name, planner, encoder, replan_every=replan, **extra):
@@ -122,22 +178,20 @@ def ladder(
     budget = f"K={p.num_samples} H={p.horizon} replan {replan}"
     measure(
         f"(a) true dynamics + true geodesic [{budget}]",
-        oracle_planner(task, GeodesicCost(), run, run.seed),
-        read_wall_state,
+        oracle_planner(oracles, oracles.geodesic, run, run.seed),
+        oracles.read_state,
     )
     measure(
         f"(b) true dynamics + optimal value, gamma {gamma} [{budget}]",
-        oracle_planner(task, DiscountedValueCost(gamma, step_length), run, run.seed),
-        read_wall_state,
+        oracle_planner(oracles, oracles.discounted, run, run.seed),
+        oracles.read_state,
     )
-    problems = task.evaluation_problems(1, run.eval.seed)
-    exactness = table.interpolation_error(problems.goal[0], tuple(problems.layouts[0].tolist()))
     measure(
         f"(c) true dynamics + learned distance [{budget}]",
-        oracle_planner(task, table, run, run.seed),
-        read_wall_state,
-        table_error=exactness,
-        grid_step=grid_step,
+        oracle_planner(oracles, oracles.table, run, run.seed),
+        oracles.read_state,
+        table_error=oracles.table_error,
+        grid_step=oracles.table.grid_step,
     )
     measure(
         f"(d) learned predictor + learned distance [{budget}]",
@@ -160,10 +214,10 @@ def ladder(
             make_planner(run_32, models.predictor, distance, seed=run.seed),
             encode,
         )
-    return rows
+    return rows, oracles.units
 
 
-def write_report(run_dir: Path, rows: list[dict]) -> Path:
+def write_report(run_dir: Path, rows: list[dict], units: str = "px") -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -175,7 +229,7 @@ def write_report(run_dir: Path, rows: list[dict]) -> Path:
     lines = [
         f"# Planning ladder of `{run_dir}`",
         "",
-        "| row | success (95 % CI) | final distance (px) | seconds |",
+        f"| row | success (95 % CI) | final distance ({units}) | seconds |",
         "|---|---|---|---|",
     ]
     for r in rows:
@@ -187,10 +241,10 @@ def write_report(run_dir: Path, rows: list[dict]) -> Path:
     if err:
         lines += [
             "",
-            f"Row (c) table: grid {next(r['grid_step'] for r in rows if 'grid_step' in r)} px, bilinear;"
-            f" |table − exact| mean {err['mean_abs_error']:.3f}, max {err['max_abs_error']:.3f}"
-            f" at a mean learned distance of {err['mean_distance']:.2f} (500 random free positions,"
-            " first problem's goal).",
+            f"Row (c) table: grid {next(r['grid_step'] for r in rows if 'grid_step' in r)} {units},"
+            f" bilinear; |table − exact| mean {err['mean_abs_error']:.3f}, max"
+            f" {err['max_abs_error']:.3f} at a mean learned distance of {err['mean_distance']:.2f}"
+            f" ({err['positions']} random free positions, first problem's goal).",
         ]
     (out / "ladder.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(8, 0.45 * len(rows) + 1.2))
@@ -235,13 +289,20 @@ def main(argv: list[str] | None = None) -> None:
         default=[],
         help="extra (d) rows, K:replan_every (paper's grid: 200:1 200:2 200:4 500:1 ... 2000:4)",
     )
-    parser.add_argument("--grid-step", type=float, default=1.0, help="row (c) table spacing (px)")
+    parser.add_argument(
+        "--grid-step",
+        type=float,
+        default=None,
+        help="row (c) table spacing (default: Wall 1 px, Maze 0.1 units)",
+    )
     parser.add_argument("--no-fp32", action="store_true", help="skip the fp32 row")
     args = parser.parse_args(argv)
     if not (args.run_dir / "checkpoints" / "last.pt").is_file():
         raise SystemExit(f"{args.run_dir} has no checkpoints/last.pt")
-    rows = ladder(args.run_dir, args.episodes, args.budgets, args.grid_step, not args.no_fp32)
-    out = write_report(args.run_dir, rows)
+    rows, units = ladder(
+        args.run_dir, args.episodes, args.budgets, args.grid_step, not args.no_fp32
+    )
+    out = write_report(args.run_dir, rows, units)
     print(json.dumps({"written": str(out)}))
 
 

@@ -47,7 +47,7 @@ variants:
     seeds: 1
     overrides: [train.steps=3000]
 # attribution ladders (recipes/diagnose_planning.py), run after the runs on seed `ladder_seed`
-# of {column: [approaches]} (Wall columns; null for none); table2.md shows them
+# of {column: [approaches]} (any column; null for none); table2.md shows them
 ladders:
   wb: [VF_quasi, VF, pred_VCReg]
 ladder_seed: 0

@@ -7,9 +7,12 @@ import pytest
 import torch
 from torch import nn
 
+from torchrl_jepa.diagnostics.maze import MazeGeodesicCost as MazeGeodesic
+from torchrl_jepa.diagnostics.maze import pixels_to_position
+from torchrl_jepa.diagnostics.maze import read_maze_state as oracle_encode
 from torchrl_jepa.envs import maze
 from torchrl_jepa.envs.latent import LatentGoalEnv, project_actions
-from torchrl_jepa.envs.maze_env import IMAGE_SIZE, MAX_SPEED, MazeBatchEnv, to_pixel
+from torchrl_jepa.envs.maze_env import MAX_SPEED, MazeBatchEnv
 from torchrl_jepa.models.distances import EuclideanDistance
 from torchrl_jepa.models.encoders import StateEncoder
 from torchrl_jepa.models.predictor import Predictor
@@ -145,8 +148,8 @@ def test_evaluate_maze_runs_a_tiny_random_model_end_to_end():
     goal_calls = [v for p, v in calls if (v == 0).all()]
     assert len(goal_calls) >= 2
     # the chunk's first call encodes the goal frames, its second the start frames
-    assert np.allclose(_pixels_to_world(calls[0][0]), goal[:2].numpy(), atol=0.1)
-    assert np.allclose(_pixels_to_world(calls[1][0]), start[:2].numpy(), atol=0.1)
+    assert np.allclose(pixels_to_position(calls[0][0]), goal[:2].numpy(), atol=0.1)
+    assert np.allclose(pixels_to_position(calls[1][0]), start[:2].numpy(), atol=0.1)
     assert any((v != 0).any() for _, v in calls), "current velocities are passed, not zeros"
     if not result.success.any():
         assert result.planner_calls == 2 * (steps // k) and len(calls) == 2 * (1 + steps // k)
@@ -167,78 +170,12 @@ def test_evaluate_maze_is_deterministic_and_validates():
 
 
 # ------------------------------------------------------------------------------ oracle
-# Latent of an observation: (x, y, vx, vy, G[24], open[16]). G is, for the observed ball
-# position taken as a goal, the shortest-path length from every portal (midpoint of an edge
-# between two open neighbouring cells) to it through portal midpoints; open = the layout read
-# from the frame. The distance d(z, g) is the geodesic from z's position to g's: straight inside
-# the goal cell, else via the best portal of z's cell. It is continuous and has no local minimum
-# but the goal, so a free-space predictor with MPPI is enough to solve the maze.
-PORTALS = [((r, c), (r, c + 1)) for r in range(4) for c in range(3)] + [
-    ((r, c), (r + 1, c)) for r in range(3) for c in range(4)
-]
-MIDPOINTS = np.array([(maze.cell_center(a) + maze.cell_center(b)) / 2 for a, b in PORTALS])
-
-
-def _sides() -> np.ndarray:
-    """The portals on the (up to) 4 sides of each cell, int [16, 4], -1 padded."""
-    sides = np.full((16, 4), -1)
-    for p, cells in enumerate(PORTALS):
-        for r, c in cells:
-            sides[r * 4 + c, int(np.argmax(sides[r * 4 + c] < 0))] = p
-    return sides
-
-
-SIDES = _sides()
-FAR = 1e3
+# The oracle latent of an observation, (x, y, vx, vy, G[24], open[16]), and the maze geodesic
+# are the ladder's (torchrl_jepa.diagnostics.maze). The distance d(z, g) is the geodesic from
+# z's position to g's: straight inside the goal cell, else via the best portal of z's cell. It is
+# continuous and has no local minimum but the goal, so a free-space predictor with MPPI is
+# enough to solve the maze.
 DT_V, DT_A = 0.015, 0.025  # free-space displacement per step: 0.015 v + 0.025 a (from data)
-
-
-def _portal_geodesic(cells: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Dijkstra on portal midpoints from ``goal``: lengths [24] (FAR where closed/unreachable)."""
-    open_p = np.array([cells[a] and cells[b] for a, b in PORTALS])
-    dist = np.full(len(PORTALS), np.inf)
-    gcell = tuple(maze.cell_of(goal))
-    for p, (a, b) in enumerate(PORTALS):
-        if open_p[p] and gcell in (a, b):
-            dist[p] = np.linalg.norm(MIDPOINTS[p] - goal)
-    done = np.zeros(len(PORTALS), dtype=bool)
-    while True:
-        cand = np.where(done | ~np.isfinite(dist), np.inf, dist)
-        p = int(np.argmin(cand))
-        if not np.isfinite(cand[p]):
-            break
-        done[p] = True
-        for q, (a, b) in enumerate(PORTALS):
-            if open_p[q] and not done[q] and {a, b} & set(PORTALS[p]):
-                dist[q] = min(dist[q], dist[p] + np.linalg.norm(MIDPOINTS[p] - MIDPOINTS[q]))
-    return np.where(np.isfinite(dist), dist, FAR)
-
-
-def _pixels_to_world(pixels: torch.Tensor) -> np.ndarray:
-    """World ``(x, y)`` of the green ball's centroid, inverting :func:`to_pixel`."""
-    f = pixels.numpy().astype(int)
-    mask = (f[:, 1] - f[:, 0] > 30) & (f[:, 1] - f[:, 2] > 30)
-    grid = np.arange(IMAGE_SIZE)
-    count = mask.sum((1, 2))
-    assert (count > 0).all(), "no ball in a frame"
-    col = (mask.sum(1) * grid).sum(1) / count
-    row = (mask.sum(2) * grid).sum(1) / count
-    scale = IMAGE_SIZE / maze.MAP_SIZE
-    return np.stack([(col + 0.5) / scale - maze.HALF, maze.HALF - (row + 0.5) / scale], -1)
-
-
-def _pixels_to_cells(pixels: torch.Tensor) -> np.ndarray:
-    """The layout [E, 4, 4] from the frames: wall cells render orange (red > 150)."""
-    centres = np.round(to_pixel(maze.cell_center(np.argwhere(np.ones((4, 4)))))).astype(int)
-    red = pixels[:, 0, centres[:, 1], centres[:, 0]].numpy()
-    return (red <= 150).reshape(-1, 4, 4)
-
-
-def oracle_encode(pixels: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
-    pos, cells = _pixels_to_world(pixels), _pixels_to_cells(pixels)
-    geo = np.stack([_portal_geodesic(c, p) for c, p in zip(cells, pos, strict=True)])
-    parts = [pos, velocity.double().numpy(), geo, cells.reshape(-1, 16)]
-    return torch.from_numpy(np.concatenate(parts, -1)).float()
 
 
 class FreeSpaceDynamics(nn.Module):
@@ -248,33 +185,6 @@ class FreeSpaceDynamics(nn.Module):
         a = project_actions(a, MAX_SPEED)
         pos = z[..., :2] + DT_V * z[..., 2:4] + DT_A * a
         return torch.cat([pos, a, z[..., 4:]], -1)
-
-
-class MazeGeodesic(nn.Module):
-    """Shortest-path length from ``z``'s position to ``g``'s through portal midpoints (walls and
-    the border cost ``100 +`` the straight distance)."""
-
-    def __init__(self):
-        super().__init__()
-        self.register_buffer("mid", torch.tensor(MIDPOINTS, dtype=torch.float32))
-        self.register_buffer("sides", torch.tensor(SIDES))
-
-    def forward(self, z, g):
-        p, gp = z[..., :2], g[..., :2]
-        geo, open_ = g[..., 4:28], g[..., 28:44] > 0.5
-        straight = torch.linalg.vector_norm(p - gp, dim=-1)
-        col = torch.floor(p[..., 0] + maze.HALF).long() - 1
-        row = torch.floor(maze.HALF - p[..., 1]).long() - 1
-        inside = (row >= 0) & (row < 4) & (col >= 0) & (col < 4)
-        k = (row.clamp(0, 3) * 4 + col.clamp(0, 3))[..., None]
-        free = inside & torch.gather(open_.expand(*k.shape[:-1], 16), -1, k)[..., 0]
-        gk = (torch.floor(maze.HALF - gp[..., 1]) - 1) * 4 + torch.floor(gp[..., 0] + maze.HALF) - 1
-        side = self.sides[k[..., 0]]  # [..., 4]
-        via = torch.gather(geo.expand(*side.shape[:-1], 24), -1, side.clamp_min(0))
-        via = via + torch.linalg.vector_norm(p[..., None, :] - self.mid[side.clamp_min(0)], dim=-1)
-        via = torch.where(side >= 0, via, torch.inf).amin(-1)
-        d = torch.where(k[..., 0] == gk.long(), straight, via)
-        return torch.where(free, d, 100.0 + straight)
 
 
 def test_oracle_encoder_reads_the_state_back():

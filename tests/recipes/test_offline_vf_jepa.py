@@ -141,6 +141,17 @@ def test_maze_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
     assert task.in_channels == 3 and task.proprio_dim == 2
     assert config["train"]["vcreg_over"] == "batch_time"
     assert config["planner"]["preset"] == "maze"
+    if approach == "pred_VCReg":  # the attribution ladder runs on a Maze run (Maze oracles)
+        import diagnose_planning
+
+        diagnose_planning.main([str(run_dir), "--grid-step", "0.5", "--no-fp32"])
+        rows = json.loads((run_dir / "diagnosis" / "ladder.json").read_text())["rows"]
+        assert [r["row"][:3] for r in rows] == ["(a)", "(b)", "(c)", "(d)"]
+        assert all(0 <= r["success"] <= 1 and r["episodes"] == 2 for r in rows)
+        error = rows[2]["table_error"]  # a 0.5 grid: exact at its points, close between
+        assert error["mean_abs_error"] < 0.25 * error["mean_distance"]
+        report = (run_dir / "diagnosis" / "ladder.md").read_text()
+        assert "final distance (cell units)" in report and "grid 0.5 cell units" in report
 
 
 def test_finished_run_is_reported_not_redone(data_root, tmp_path, capsys):

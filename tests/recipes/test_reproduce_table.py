@@ -742,11 +742,15 @@ def test_bad_options_exit_2_with_the_problem_named(tmp_path):
     variant = "+variants.v={approach: VF, overrides: ['seed=3']}"
     for bad, problem in (
         (variant, "variants.v.overrides='seed=3' sets 'seed'"),
-        ("+ladders.maze=[VF]", "ladders.maze: the attribution ladder needs a Wall column"),
         ("ladders.wb=[VF_spiral]", "approaches of ladders.wb"),
     ):
         with pytest.raises(ConfigError, match=re.escape(problem)):
             rt.plan_of(_compose_table(bad))
+    # every column has oracles (Wall and Maze): a Maze ladder is asked like a Wall one
+    plan = rt.plan_of(_compose_table("+ladders.maze=[VF,pred_VCReg]"))
+    assert (
+        rt.Job("maze", "VF", 0) in plan.ladders and rt.Job("maze", "pred_VCReg", 0) in plan.ladders
+    )
     (tmp_path / "README.md").write_text("# no table block here\n")
     for readme, problem in (
         (tmp_path / "README.md", "has no <!-- table2:begin --> ... <!-- table2:end --> block"),

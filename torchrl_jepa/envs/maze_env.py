@@ -205,6 +205,19 @@ class MazeEnv(gym.Env):
         mujoco.mj_step(model, data)
         return decay, data.qvel.copy()
 
+    def free_space_step(self) -> tuple[float, float]:
+        """``(alpha, beta)`` of one free-space step: ``x' = x + alpha v + beta a`` and ``v' = a``
+        for a target velocity ``a`` within reach (the positions integrate the ``substeps``
+        intermediate velocities of the constant-command control)."""
+        decay, gain = (float(x[0]) for x in self._identify_dynamics())
+        dt, n = float(self._sim.model.opt.timestep), self.substeps
+        ks = np.arange(1, n + 1)
+        geometric = ks.astype(float) if np.isclose(decay, 1) else (1 - decay**ks) / (1 - decay)
+        # v_k = decay^k v + gain geometric_k u, with u = (a - decay^n v) / (gain geometric_n)
+        beta = dt * float(geometric.sum()) / float(geometric[-1])
+        alpha = dt * float((decay**ks).sum()) - beta * decay**n
+        return alpha, beta
+
     def control(self, velocity: np.ndarray, target: np.ndarray) -> np.ndarray:
         """The constant ctrl that takes ``velocity`` to ``target`` in ``substeps`` free steps."""
         ctrl = (target - self._decay_n * velocity) / self._gain_n
@@ -222,7 +235,7 @@ class MazeEnv(gym.Env):
         self._goal = self._checked_position(options.get("goal", goal), "goal")
         velocity = np.asarray(options.get("velocity", np.zeros(2)), dtype=float)
         self.set_state(start, velocity)
-        self._goal_pixels = self._render_at(self._goal, np.zeros(2))
+        self._goal_pixels = self.frame_at(self._goal)
         self._t = 0
         return self._obs(), self._info()
 
@@ -291,7 +304,9 @@ class MazeEnv(gym.Env):
             raise ValueError(f"{name} {xy.tolist()} is not free space of this maze")
         return xy
 
-    def _render_at(self, position, velocity) -> np.ndarray:
+    def frame_at(self, position, velocity=(0.0, 0.0)) -> np.ndarray:
+        """The frame uint8 [3, 64, 64] of the ball at ``position [2]`` (anywhere on the map);
+        the current state is restored."""
         qpos, qvel = self._sim.data.qpos.copy(), self._sim.data.qvel.copy()
         self._sim.set_state(np.asarray(position, dtype=float), np.asarray(velocity, dtype=float))
         frame = self.frame()

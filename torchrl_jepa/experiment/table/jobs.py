@@ -13,7 +13,6 @@ from typing import Any
 from torchrl_jepa.experiment.table.cells import Variant
 from torchrl_jepa.experiment.table.columns import (
     TASK_ORDER,
-    WALL_TASKS,
     is_paper_protocol,
     parse_column,
     run_dir_for,
@@ -156,16 +155,10 @@ def variants_asked(
 def ladders_asked(ladders: dict[str, Sequence[str]], jobs: Sequence[Job], seed: int) -> list[Job]:
     """The runs whose attribution ladder (``recipes/diagnose_planning.py``) the table asks:
     ``{column: [approaches]}`` at one ``seed``, kept where that run is among the table's
-    ``jobs``. Wall columns only: the ladder puts the Wall's true dynamics and distances in place
-    of the learned parts."""
+    ``jobs`` (any column: the ladder has Wall and Maze oracles, :mod:`torchrl_jepa.diagnostics`)."""
     asked = set(jobs)
     out = []
     for column in ordered_columns(ladders) if ladders else []:
-        if parse_column(column)[0] not in WALL_TASKS:
-            raise ValueError(
-                f"ladders.{column}: the attribution ladder needs a Wall column (true dynamics"
-                f" and shortest-path distances), one of {list(WALL_TASKS)} or their layouts"
-            )
         out += [
             job for a in dict.fromkeys(ladders[column]) if (job := Job(column, a, seed)) in asked
         ]

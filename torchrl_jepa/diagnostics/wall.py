@@ -212,4 +212,5 @@ class LearnedDistanceTable(nn.Module):
             "mean_abs_error": float(err.mean()),
             "max_abs_error": float(err.max()),
             "mean_distance": float(exact.mean()),
+            "positions": num,
         }
