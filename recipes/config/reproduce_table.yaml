@@ -50,6 +50,7 @@ variants:
 # of {column: [approaches]} (any column; null for none); table2.md shows them
 ladders:
   wb: [VF_quasi, VF, pred_VCReg]
+  maze: [VF_quasi, pred_VCReg]
 ladder_seed: 0
 jobs: 2  # parallel runs of the joblib launcher (hydra.launcher.n_jobs)
 threads_per_job: null  # train.threads of each run; null: the launcher's (joblib: max(1, cores // jobs))

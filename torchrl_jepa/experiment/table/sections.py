@@ -105,7 +105,9 @@ def ladders_section(table: Table) -> list[str]:
         " the optimal discounted value of the run's γ, (c) true dynamics + the learned distance,"
         " (d) the learned predictor + the learned distance (the run's own loop; it differs from"
         " the cell by the planner's sampling noise only). The largest drop names the part that"
-        " holds success back.",
+        " holds success back. On the Maze the true dynamics are the ball's exact free-space step"
+        " with walls as sliding contacts (MuJoCo's to first order,"
+        " `torchrl_jepa.diagnostics.maze`).",
         "",
         *md_table(
             ["Row", "Column", "seed", "(a)", "(b)", "(c)", "(d)", "the largest drop points at"],
