@@ -19,9 +19,9 @@ Each row replaces learned parts of the loop by the truth, on the same problems (
 Wall runs (WS, WB, either layout mode) use :mod:`torchrl_jepa.diagnostics.wall`: the simulator
 itself and exact geodesics. Maze runs use :mod:`torchrl_jepa.diagnostics.maze`: the ball's exact
 free-space step with walls as sliding contacts (MuJoCo's contacts to first order, so row (a) is
-the ceiling of a near-true model), the geodesic through the doorways between open cells, ℓ the
-mean free-space step, and a row-(c) table of the learned latents over a 0.1-unit position grid
-(≈ 1 px) plus the encoder's velocity term.
+the ceiling of a near-true model), the path through the doorways' midpoints (the geodesic up to
+corner cutting), ℓ the mean free-space step, and a row-(c) table of the learned latents over a
+0.1-unit position grid (≈ 1 px) plus the encoder's velocity term.
 
 Writes ``diagnosis/ladder.md``, ``diagnosis/ladder.json`` and ``diagnosis/ladder.png`` into the
 run directory. The drops between rows say whether the planner, γ, the value or the predictor

@@ -9,8 +9,9 @@ position, used when the observation is a goal.
 * :func:`read_maze_state` — the oracle "encoder": ``(pixels, velocity) -> latent``;
 * :class:`TrueMazeDynamics` — the ball's exact free-space step (the env's target-velocity
   control, :meth:`~torchrl_jepa.envs.maze_env.MazeEnv.free_space_step`) with walls as axis-wise sliding contacts;
-* :class:`MazeGeodesicCost` — the true shortest-path length to the goal (straight inside the
-  goal's cell, else through the best portal of the ball's cell);
+* :class:`MazeGeodesicCost` — the shortest path to the goal through the doorways' midpoints
+  (straight inside the goal's cell): the true geodesic along a corridor, an upper bound of it
+  (by at most a few tenths of a cell) where the best path would cut a doorway's corner;
 * :class:`MazeDiscountedValueCost` — the optimal discounted value of the reaching cost;
 * :class:`LearnedMazeDistanceTable` — a learned ``d(E(render(s), v), E(render(g), 0))`` on true
   states: the latents of a position grid per layout, bilinear, plus the encoder's (affine,
@@ -196,9 +197,10 @@ class TrueMazeDynamics(nn.Module):
 
 
 class MazeGeodesicCost(nn.Module):
-    """Shortest-path length from ``z``'s position to the goal ``g``'s: straight inside the goal's
-    cell, else through the best portal of ``z``'s cell (the goal latent carries ``G``); a
-    position outside the open cells costs ``OFF_MAP +`` the straight distance."""
+    """Path length from ``z``'s position to the goal ``g``'s through the portals' midpoints:
+    straight inside the goal's cell, else via the best portal of ``z``'s cell (the goal latent
+    carries ``G``). Continuous, with no local minimum but the goal; a position outside the open
+    cells costs ``OFF_MAP +`` the straight distance."""
 
     def __init__(self):
         super().__init__()
