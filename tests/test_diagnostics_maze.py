@@ -25,11 +25,8 @@ def env():
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+def _one_thread(one_thread):
+    """Tiny tensors: one intra-op thread (conftest)."""
 
 
 def _latent(pos, vel, cells=CELLS) -> torch.Tensor:

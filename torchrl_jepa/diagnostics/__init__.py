@@ -1,5 +1,6 @@
 """Oracle world models and costs for the planning attribution ladder
-(``recipes/diagnose_planning.py``), one module per task: :mod:`.wall` and :mod:`.maze`.
+(``recipes/diagnose_planning.py``), one module per task, :mod:`.wall` and :mod:`.maze`, and the
+optimal discounted value they share, :mod:`.value`.
 
 Each piece replaces one learned part of the planner's loop by the truth (an oracle encoder that
 reads the state back from the frame, the true dynamics, the true shortest-path cost, its

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from torchrl_jepa.diagnostics.value import check_discount, discounted_cost
 from torchrl_jepa.envs import maze
 from torchrl_jepa.envs.latent import project_actions
 from torchrl_jepa.envs.maze_env import IMAGE_SIZE, MazeEnv, to_pixel
@@ -232,15 +233,10 @@ class MazeDiscountedValueCost(MazeGeodesicCost):
 
     def __init__(self, gamma: float, step_length: float):
         super().__init__()
-        if not 0 < gamma < 1:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        if step_length <= 0:
-            raise ValueError(f"step_length must be > 0, got {step_length}")
-        self.gamma, self.step_length = float(gamma), float(step_length)
+        self.gamma, self.step_length = check_discount(gamma, step_length)
 
     def forward(self, z: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        steps = super().forward(z, g) / self.step_length
-        return (1 - self.gamma**steps) / (1 - self.gamma)
+        return discounted_cost(super().forward(z, g), self.gamma, self.step_length)
 
 
 def render_positions(cells: np.ndarray, positions: np.ndarray) -> torch.Tensor:

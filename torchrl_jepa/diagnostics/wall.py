@@ -22,6 +22,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from torchrl_jepa.diagnostics.value import check_discount, discounted_cost
 from torchrl_jepa.envs import wall
 
 STATE_DIM = 8  # (x, y, wall_x, door_y, c2g_0..3)
@@ -115,15 +116,10 @@ class DiscountedValueCost(GeodesicCost):
 
     def __init__(self, gamma: float, step_length: float):
         super().__init__()
-        if not 0 < gamma < 1:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        if step_length <= 0:
-            raise ValueError(f"step_length must be > 0, got {step_length}")
-        self.gamma, self.step_length = float(gamma), float(step_length)
+        self.gamma, self.step_length = check_discount(gamma, step_length)
 
     def forward(self, z: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        steps = super().forward(z, g) / self.step_length
-        return (1 - self.gamma**steps) / (1 - self.gamma)
+        return discounted_cost(super().forward(z, g), self.gamma, self.step_length)
 
 
 class LearnedDistanceTable(nn.Module):
