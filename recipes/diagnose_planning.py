@@ -46,6 +46,7 @@ from torchrl_jepa.envs import maze as maze_layouts
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.envs.maze_env import MazeEnv
 from torchrl_jepa.experiment import (
+    dataset_path,
     make_dataset,
     make_encode,
     make_models,
@@ -155,9 +156,19 @@ def ladder(
     budgets: list[tuple[int, int]],
     grid_step: float | None,
     fp32: bool,
+    data_root: Path | None = None,
 ) -> tuple[list[dict], str]:
-    """The ladder's rows, and the units of its distances."""
+    """The ladder's rows, and the units of its distances. The run's dataset (for its mean step
+    length) is looked up under ``data_root`` (default: the run's ``data.root``, relative to the
+    working directory), and generated there if it is missing, as the recipe does."""
     run, models, trainer = load_run(run_dir)
+    if data_root is not None:
+        run = dataclasses.replace(run, data=dataclasses.replace(run.data, root=str(data_root)))
+    if not dataset_path(run).exists():
+        print(
+            f"no dataset at {dataset_path(run)}: generating it (the run's; pass --data-root DIR"
+            " to use the one it was trained on)"
+        )
     task = run.task
     torch.set_num_threads(run.train.threads)
     replan = run.eval.replan_every
@@ -296,11 +307,17 @@ def main(argv: list[str] | None = None) -> None:
         help="row (c) table spacing (default: Wall 1 px, Maze 0.1 units)",
     )
     parser.add_argument("--no-fp32", action="store_true", help="skip the fp32 row")
+    parser.add_argument(
+        "--data-root",
+        type=Path,
+        default=None,
+        help="where the run's dataset is cached (default: its data.root, from the working dir)",
+    )
     args = parser.parse_args(argv)
     if not (args.run_dir / "checkpoints" / "last.pt").is_file():
         raise SystemExit(f"{args.run_dir} has no checkpoints/last.pt")
     rows, units = ladder(
-        args.run_dir, args.episodes, args.budgets, args.grid_step, not args.no_fp32
+        args.run_dir, args.episodes, args.budgets, args.grid_step, not args.no_fp32, args.data_root
     )
     out = write_report(args.run_dir, rows, units)
     print(json.dumps({"written": str(out)}))

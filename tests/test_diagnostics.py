@@ -130,6 +130,8 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
             "32:4",
             "--grid-step",
             "4",
+            "--data-root",
+            str(tmp_path / "elsewhere"),  # not the run's: said, then generated there
         ],
         check=True,
         cwd=tmp_path,
@@ -137,6 +139,8 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
         capture_output=True,
         text=True,
     )
+    assert f"no dataset at {tmp_path / 'elsewhere'}" in out.stdout
+    assert any((tmp_path / "elsewhere").iterdir())
     # the fp32 row exists where the run planned in bf16 (planner.bf16=auto: CPUs with bf16 units)
     bf16 = json.loads((run_dir / "config.json").read_text())["planner.bf16"]
     names = ["(a) true dynamics", "(b) true dynamics", "(c) true dynamics", "(d) learned", "K=32"]
