@@ -116,20 +116,6 @@ def read_maze_state(pixels: torch.Tensor, velocity: torch.Tensor) -> torch.Tenso
     return torch.from_numpy(np.concatenate(parts, -1)).float()
 
 
-def position_is_free(xy: torch.Tensor, open_cells: torch.Tensor, radius: float) -> torch.Tensor:
-    """bool [...]: the square of half-side ``radius`` around ``xy [..., 2]`` lies in open cells
-    (``open_cells bool [..., 16]``, row-major), as :func:`torchrl_jepa.envs.maze.is_free`."""
-    free = torch.ones(xy.shape[:-1], dtype=torch.bool, device=xy.device)
-    for dx in (-radius, radius):
-        for dy in (-radius, radius):
-            col = torch.floor(xy[..., 0] + dx + maze.HALF).long() - 1
-            row = torch.floor(maze.HALF - xy[..., 1] - dy).long() - 1
-            inside = (row >= 0) & (row < maze.GRID) & (col >= 0) & (col < maze.GRID)
-            k = (row.clamp(0, maze.GRID - 1) * maze.GRID + col.clamp(0, maze.GRID - 1))[..., None]
-            free &= inside & torch.gather(open_cells, -1, k)[..., 0]
-    return free
-
-
 def _in_wall(xy: torch.Tensor, open_cells: torch.Tensor) -> torch.Tensor:
     """bool [...]: the point ``xy [..., 2]`` lies in a wall cell or outside the interior."""
     col = torch.floor(xy[..., 0] + maze.HALF).long() - 1
@@ -137,6 +123,16 @@ def _in_wall(xy: torch.Tensor, open_cells: torch.Tensor) -> torch.Tensor:
     inside = (row >= 0) & (row < maze.GRID) & (col >= 0) & (col < maze.GRID)
     k = (row.clamp(0, maze.GRID - 1) * maze.GRID + col.clamp(0, maze.GRID - 1))[..., None]
     return ~(inside & torch.gather(open_cells, -1, k)[..., 0])
+
+
+def position_is_free(xy: torch.Tensor, open_cells: torch.Tensor, radius: float) -> torch.Tensor:
+    """bool [...]: the square of half-side ``radius`` around ``xy [..., 2]`` lies in open cells
+    (``open_cells bool [..., 16]``, row-major), as :func:`torchrl_jepa.envs.maze.is_free`."""
+    free = torch.ones(xy.shape[:-1], dtype=torch.bool, device=xy.device)
+    for dx in (-radius, radius):
+        for dy in (-radius, radius):
+            free &= ~_in_wall(xy + xy.new_tensor([dx, dy]), open_cells)
+    return free
 
 
 class TrueMazeDynamics(nn.Module):
@@ -148,7 +144,7 @@ class TrueMazeDynamics(nn.Module):
     cell stops it at the wall's face and zeroes that velocity component. MuJoCo's contacts are
     soft (the ball may sink a few hundredths into a wall), so the ball's span across the motion
     is narrowed by ``tolerance``. Against MuJoCo on random actions (``tests``): one-step position
-    error 0.003 on average, 30-step open-loop rollouts 0.01 (max ~0.1, at corners). The goal
+    error 0.002 on average, 30-step open-loop rollouts 0.01 (max ~0.1, at corners). The goal
     part of the latent is passed through.
     """
 
