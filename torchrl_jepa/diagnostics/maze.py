@@ -143,7 +143,8 @@ class TrueMazeDynamics(nn.Module):
     MuJoCo's contacts to first order: a step that would take the ball's leading edge into a wall
     cell stops it at the wall's face and zeroes that velocity component. MuJoCo's contacts are
     soft (the ball may sink a few hundredths into a wall), so the ball's span across the motion
-    is narrowed by ``tolerance``. Against MuJoCo on random actions (``tests``): one-step position
+    is narrowed by ``tolerance``. Against MuJoCo on random actions
+    (``benchmarks/maze_oracle_dynamics.py``): one-step position
     error 0.002 on average, 30-step open-loop rollouts 0.01 (max ~0.1, at corners). The goal
     part of the latent is passed through.
     """
