@@ -109,7 +109,10 @@ def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> 
         env = MazeEnv(maze_layouts.train_layouts()[0])
         alpha, beta = env.free_space_step()
         env.close()
-        table = maze_oracles.LearnedMazeDistanceTable(encode, distance, grid_step=grid_step or 0.1)
+        rtol = maze_oracles.BF16_AFFINE_RTOL if run.train.bf16 else 1e-3
+        table = maze_oracles.LearnedMazeDistanceTable(
+            encode, distance, grid_step=grid_step or 0.1, affine_rtol=rtol
+        )
         return Oracles(
             maze_oracles.read_maze_state,
             maze_oracles.TrueMazeDynamics(task.action_bound, alpha, beta),

@@ -139,9 +139,32 @@ def test_distance_table_is_exact_on_the_grid_with_velocity_and_close_between(env
     def not_affine(pixels, velocity):
         return encode(pixels, velocity**2)
 
-    bad = oracles.LearnedMazeDistanceTable(not_affine, EuclideanDistance(), grid_step=0.5)
-    with pytest.raises(ValueError, match="affine in the velocity"):
-        bad(_latent(pts, vel), gz.expand(3, -1))
+    for rtol in (1e-3, oracles.BF16_AFFINE_RTOL):
+        bad = oracles.LearnedMazeDistanceTable(
+            not_affine, EuclideanDistance(), grid_step=0.5, affine_rtol=rtol
+        )
+        with pytest.raises(ValueError, match="affine in the velocity.*relative error"):
+            bad(_latent(pts, vel), gz.expand(3, -1))
+
+
+def test_distance_table_of_a_bf16_encoder_needs_the_bf16_tolerance():
+    encoder = _tiny_encoder()
+
+    def encode(pixels, velocity):  # as a run with train.bf16 encodes (AMX / AVX-512 BF16 CPUs)
+        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16):
+            return encoder(pixels, velocity).float()
+
+    pts, vel = torch.tensor([[-1.0, -1.0]]), torch.tensor([[0.5, -0.3]])
+    goal = _latent(torch.tensor([[1.0, 1.0]]), torch.zeros(1, 2))
+    strict = oracles.LearnedMazeDistanceTable(encode, EuclideanDistance(), grid_step=0.5)
+    with pytest.raises(ValueError, match="a bf16 encoder needs"):
+        strict(_latent(pts, vel), goal)
+    table = oracles.LearnedMazeDistanceTable(
+        encode, EuclideanDistance(), grid_step=0.5, affine_rtol=oracles.BF16_AFFINE_RTOL
+    )
+    assert torch.isfinite(table(_latent(pts, vel), goal)).all()
+    with pytest.raises(ValueError, match="affine_rtol must be > 0"):
+        oracles.LearnedMazeDistanceTable(encode, EuclideanDistance(), affine_rtol=0.0)
 
 
 def test_row_a_true_dynamics_and_geodesic_solve_unseen_mazes(env):

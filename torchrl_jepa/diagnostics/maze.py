@@ -36,6 +36,8 @@ GEO = slice(4, 28)
 OPEN = slice(28, 44)
 FAR = 1e3  # G of a closed or unreachable portal
 OFF_MAP = 100.0  # extra cost of a position outside the open cells
+# the affinity check's tolerance for a bf16 autocast encoder (its rounding: ~6e-3 measured)
+BF16_AFFINE_RTOL = 5e-2
 
 PORTALS = [((r, c), (r, c + 1)) for r in range(maze.GRID) for c in range(maze.GRID - 1)] + [
     ((r, c), (r + 1, c)) for r in range(maze.GRID - 1) for c in range(maze.GRID)
@@ -253,14 +255,17 @@ class LearnedMazeDistanceTable(nn.Module):
     interior) are encoded once at rest; a state's latent is their bilinear interpolation at its
     position plus ``J v``, the encoder's velocity term. The encoder must be affine in the velocity
     (:class:`~torchrl_jepa.models.encoders.StateEncoder` is: the velocity enters the final
-    Linear); that is checked on the first table and a ``ValueError`` raised otherwise. Goals are
-    encoded exactly from their own frame.
+    Linear); that is checked on the first table, to ``affine_rtol`` of the latents' largest
+    magnitude, and a ``ValueError`` raised otherwise. Goals are encoded exactly from their own frame.
 
     Args:
         encode: ``(pixels uint8 [N, 3, 64, 64], velocity [N, 2]) -> z [N, D]``.
         distance: the learned planning distance ``(z_s [..., D], z_g [..., D]) -> [...]``.
         grid_step: spacing of the position grid (world units; 0.1 ≈ one pixel).
         render: ``(cells bool [4, 4], positions [N, 2]) -> pixels`` (default: the MuJoCo env).
+        affine_rtol: tolerance of the affinity check. fp32 encoders are affine to ~1e-7; a bf16
+            autocast encoder only to its rounding, ~1e-2: pass ``BF16_AFFINE_RTOL`` for one (a
+            velocity through a nonlinearity, e.g. ``v**2``, errs by ~1).
     """
 
     def __init__(
@@ -269,10 +274,14 @@ class LearnedMazeDistanceTable(nn.Module):
         distance: Callable,
         grid_step: float = 0.1,
         render: Callable = render_positions,
+        affine_rtol: float = 1e-3,
     ):
         super().__init__()
         if grid_step <= 0:
             raise ValueError(f"grid_step must be > 0, got {grid_step}")
+        if affine_rtol <= 0:
+            raise ValueError(f"affine_rtol must be > 0, got {affine_rtol}")
+        self.affine_rtol = float(affine_rtol)
         self.encode, self.distance, self.render = encode, distance, render
         self.grid_step = float(grid_step)
         half = maze.GRID / 2
@@ -299,12 +308,12 @@ class LearnedMazeDistanceTable(nn.Module):
         jac = z[:, 1:3] - z[:, :1]  # [2 frames, 2 axes, D]
         predicted = z[:, 0] + torch.einsum("fa,fad->fd", velocity[3::4], jac)
         scale = z.abs().amax().clamp_min(1e-6)
-        if (predicted - z[:, 3]).abs().amax() > 1e-3 * scale or (jac[0] - jac[1]).abs().amax() > (
-            1e-3 * scale
-        ):
+        error = max((predicted - z[:, 3]).abs().amax(), (jac[0] - jac[1]).abs().amax()) / scale
+        if error > self.affine_rtol:
             raise ValueError(
                 "the learned-distance table needs an encoder affine in the velocity "
-                "(E(p, v) = E(p, 0) + J v); this encoder is not"
+                f"(E(p, v) = E(p, 0) + J v); this encoder is not: relative error {float(error):.2g}"
+                f" > affine_rtol {self.affine_rtol:g} (a bf16 encoder needs ~{BF16_AFFINE_RTOL:g})"
             )
         return jac[0]
 
