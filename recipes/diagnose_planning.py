@@ -109,7 +109,7 @@ def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> 
         env = MazeEnv(maze_layouts.train_layouts()[0])
         alpha, beta = env.free_space_step()
         env.close()
-        rtol = maze_oracles.BF16_AFFINE_RTOL if run.train.bf16 else 1e-3
+        rtol = maze_oracles.BF16_AFFINE_RTOL if run.train.bf16 else maze_oracles.FP32_AFFINE_RTOL
         table = maze_oracles.LearnedMazeDistanceTable(
             encode, distance, grid_step=grid_step or 0.1, affine_rtol=rtol
         )

@@ -139,7 +139,7 @@ def test_distance_table_is_exact_on_the_grid_with_velocity_and_close_between(env
     def not_affine(pixels, velocity):
         return encode(pixels, velocity**2)
 
-    for rtol in (1e-3, oracles.BF16_AFFINE_RTOL):
+    for rtol in (oracles.FP32_AFFINE_RTOL, oracles.BF16_AFFINE_RTOL):
         bad = oracles.LearnedMazeDistanceTable(
             not_affine, EuclideanDistance(), grid_step=0.5, affine_rtol=rtol
         )

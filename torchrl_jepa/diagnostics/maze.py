@@ -36,8 +36,9 @@ GEO = slice(4, 28)
 OPEN = slice(28, 44)
 FAR = 1e3  # G of a closed or unreachable portal
 OFF_MAP = 100.0  # extra cost of a position outside the open cells
-# the affinity check's tolerance for a bf16 autocast encoder (its rounding: ~6e-3 measured)
-BF16_AFFINE_RTOL = 5e-2
+# the affinity check's tolerance: fp32 encoders are affine to ~1e-7, bf16 autocast ones only to
+# their rounding (~6e-3 measured); a velocity through a nonlinearity errs by ~1
+FP32_AFFINE_RTOL, BF16_AFFINE_RTOL = 1e-3, 5e-2
 
 PORTALS = [((r, c), (r, c + 1)) for r in range(maze.GRID) for c in range(maze.GRID - 1)] + [
     ((r, c), (r + 1, c)) for r in range(maze.GRID - 1) for c in range(maze.GRID)
@@ -274,7 +275,7 @@ class LearnedMazeDistanceTable(nn.Module):
         distance: Callable,
         grid_step: float = 0.1,
         render: Callable = render_positions,
-        affine_rtol: float = 1e-3,
+        affine_rtol: float = FP32_AFFINE_RTOL,
     ):
         super().__init__()
         if grid_step <= 0:
