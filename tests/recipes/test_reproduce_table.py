@@ -135,6 +135,11 @@ def test_table_renders_from_fake_finished_runs(tmp_path):
     assert lines.index(rows["pred_VCReg"]) < lines.index(rows["VF"]) < lines.index(rows["VF_quasi"])
     assert "| Approach | WB | Maze |" in text
     assert "6/18 runs finished" in text
+    assert (
+        "Runs finished per column: WB 5/9 (seed 0: 2 of 3, all but pred_VCReg; seed 1: 2 of 3,"
+        " all but pred_VCReg; seed 2: 1 of 3, VF) · Maze 1/9 (seed 0: 1 of 3, VF; seed 1: none;"
+        " seed 2: none)." in text
+    )
     # the budget, from the runs' metrics
     assert (
         "| WB | 5 | fixed | cpu | 1000 | big | 2000 | 64 | 200 | K=500 H=64 I=1 replan every 2 |"
@@ -668,6 +673,7 @@ def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
     text = md.read_text()
     rows = table_rows(text)
     assert "| Approach | WB | WB (random layouts) |" in text and "2/3 runs finished" in text
+    assert "per column: WB 1/2 (seed 0: 1 of 2, VF_quasi) · WB (random layouts) 1/1." in text
     assert rows["VF"] == "| VF | not run · paper 0.94 | – |"  # not asked in the extra column
     assert rows["VF_quasi"].endswith("| 0.400 ± n/a [0.33, 0.47] (1 seed) · Spearman 0.60 |")
     assert table.cells["VF_quasi", "wb"].success == [0.9]  # the variant's runs are not cells
@@ -784,6 +790,7 @@ def test_the_short_table_goes_between_the_readme_markers(tmp_path):
     assert "| VF | **0.80** ± 0.14 (2 seeds) · paper 0.94 |" in text
     assert "| VF_quasi | not run · paper 0.96 |" in text
     assert "2 of 4 runs (seeds [0, 1]) finished" in text
+    assert "Runs finished per column: WB 2/4 (seed 0: 1 of 2, VF; seed 1: 1 of 2, VF)." in text
     assert "[results/table2.md](results/table2.md)" in text
     with pytest.raises(ValueError, match="no <!-- table2:begin --> ... <!-- table2:end --> block"):
         replace_summary("no block", "x")

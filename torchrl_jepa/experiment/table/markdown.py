@@ -15,6 +15,7 @@ from torchrl_jepa.experiment.table.sections import (
     machines_section,
     off_settings_section,
     ordering_section,
+    progress_line,
     runs_section,
     variants_section,
 )
@@ -34,6 +35,8 @@ def render_markdown(table: Table, machine: str | None = None, command: str | Non
         "",
         f"Scale `{table.scale_name}`, seeds {list(table.seeds)}:"
         f" {table.runs_finished}/{table.runs_asked} runs finished.",
+        "",
+        progress_line(table),
         "",
         *md_table(["Approach", *labels], rows),
         "",

@@ -24,6 +24,34 @@ from torchrl_jepa.experiment.table.format import distinct, duration, format_cell
 from torchrl_jepa.experiment.table.run_files import LADDER_ROWS
 
 
+def progress_line(table: Table) -> str:
+    """The runs finished per column; for a column not complete, which approaches each seed has
+    (``Maze 12/30 (seed 0: all 10; seed 1: 2 of 10, VF, VF_quasi; seed 2: none)``)."""
+    parts = []
+    for column in table.columns:
+        cells = [cell for (_, c), cell in table.cells.items() if c == column]
+        finished, asked = sum(c.n for c in cells), sum(len(c.seeds_asked) for c in cells)
+        part = f"{column_label(column)} {finished}/{asked}"
+        if finished < asked:
+            seeds = sorted({s for c in cells for s in c.seeds_asked})
+            part += f" ({'; '.join(_seed_progress(cells, seed) for seed in seeds)})"
+        parts.append(part)
+    return "Runs finished per column: " + " · ".join(parts) + "."
+
+
+def _seed_progress(cells: Sequence[Cell], seed: int) -> str:
+    asked = [c for c in cells if seed in c.seeds_asked]
+    done = [c.approach for c in asked if seed in c.runs]
+    if len(done) == len(asked):
+        return f"seed {seed}: all {len(asked)}"
+    if not done:
+        return f"seed {seed}: none"
+    if 2 * len(done) > len(asked):
+        missing = [c.approach for c in asked if seed not in c.runs]
+        return f"seed {seed}: {len(done)} of {len(asked)}, all but {', '.join(missing)}"
+    return f"seed {seed}: {len(done)} of {len(asked)}, {', '.join(done)}"
+
+
 def ordering_section(
     cells: dict[tuple[str, str], Cell], columns: Sequence[str], approaches: Sequence[str]
 ) -> list[str]:

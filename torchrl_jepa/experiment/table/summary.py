@@ -5,6 +5,7 @@ from __future__ import annotations
 from torchrl_jepa.experiment.table.cells import Cell, Table
 from torchrl_jepa.experiment.table.columns import column_label
 from torchrl_jepa.experiment.table.format import md_table
+from torchrl_jepa.experiment.table.sections import progress_line
 
 #: The block of a README that :func:`render_summary` fills (``reproduce_table.py readme=...``).
 SUMMARY_BEGIN = "<!-- table2:begin -->"
@@ -37,6 +38,8 @@ def render_summary(table: Table, full: str = "results/table2.md") -> str:
         f"MPC success rate, scale `{table.scale_name}`, {table.runs_finished} of"
         f" {table.runs_asked} runs (seeds {list(table.seeds)}) finished; the 95 % intervals,"
         f" value quality, the paper's claims checked, the ladders and the budget: [{full}]({full}).",
+        "",
+        progress_line(table),
     ]
     return "\n".join(lines)
 
