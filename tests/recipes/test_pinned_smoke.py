@@ -4,13 +4,13 @@ A smoke run is chaotic: one rounding difference early in training moves its MPC 
 several px. fp32 alone does not make it reproducible across the CPUs this project runs on (Intel
 AMX, AMD AVX-512, AMD AVX2-only): the vectorized kernels that torch, MKL and oneDNN pick per CPU
 round differently (the first pins, which held on an AVX2-only AMD CPU, missed the final
-distance by 15 % on an AMX Intel one). So the run is made in a subprocess with the CPU-independent code paths only:
-ATen's scalar kernels (``ATEN_CPU_CAPABILITY=default``), MKL's conditional numerical
-reproducibility (``MKL_CBWR=COMPATIBLE``), no oneDNN and no NNPACK (``torch.backends``) and one
-thread. Re-pinned so at commit "Maze learned-distance table: the affinity check's tolerance
-follows ..." on an AMX CPU, where the numbers came out bit-identical under every ISA cap of MKL
-and oneDNN tried (SSE4.2, AVX2, AVX-512/AMX). A deliberate change of behaviour updates them in its own commit and
-says why.
+distance by 15 % on an AMX Intel one). So the run is made in a subprocess with the
+CPU-independent code paths only: ATen's scalar kernels (``ATEN_CPU_CAPABILITY=default``), MKL's
+conditional numerical reproducibility (``MKL_CBWR=COMPATIBLE``), no oneDNN and no NNPACK
+(``torch.backends``) and one thread. Re-pinned so at commit "Maze learned-distance table: the
+affinity check's tolerance follows ..." on an AMX CPU, where the numbers came out bit-identical
+under every ISA cap of MKL and oneDNN tried (SSE4.2, AVX2, AVX-512/AMX). A deliberate change of
+behaviour updates them in its own commit and says why.
 """
 
 import json

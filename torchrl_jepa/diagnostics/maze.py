@@ -265,7 +265,7 @@ class LearnedMazeDistanceTable(nn.Module):
         grid_step: spacing of the position grid (world units; 0.1 ≈ one pixel).
         render: ``(cells bool [4, 4], positions [N, 2]) -> pixels`` (default: the MuJoCo env).
         affine_rtol: tolerance of the affinity check. fp32 encoders are affine to ~1e-7; a bf16
-            autocast encoder only to its rounding, ~1e-2: pass ``BF16_AFFINE_RTOL`` for one (a
+            autocast encoder only to its rounding (~6e-3 measured): pass ``BF16_AFFINE_RTOL`` for one (a
             velocity through a nonlinearity, e.g. ``v**2``, errs by ~1).
     """
 
