@@ -47,6 +47,23 @@ def test_layout_pools():
     assert torch.equal(held_out, wall.layout_pool("random", "eval")), "the split is fixed"
 
 
+def test_validation_split_is_carved_from_the_train_layouts_only():
+    train, held_out = wall.layout_pool("random", "train"), wall.layout_pool("random", "eval")
+    fit, val = wall.layout_pool("validation", "train"), wall.layout_pool("validation", "eval")
+    assert not _layout_set(fit) & _layout_set(val)
+    assert _layout_set(fit) | _layout_set(val) == _layout_set(train)
+    assert not (_layout_set(fit) | _layout_set(val)) & _layout_set(held_out)
+    assert len(val) == round(wall.VALIDATION_LAYOUT_FRACTION * len(train))
+    task = get_task("wb", layout="validation")
+    data, meta = task.generate(300, seed=0, progress=False)
+    seen = _layout_set(data["layout"])
+    assert meta["layout_mode"] == "validation" and seen <= _layout_set(fit)
+    problems = _layout_set(task.evaluation_problems(200, seed=1_000_003).layouts)
+    assert problems <= _layout_set(val) and not problems & seen
+    assert task.label == "wb-validation"
+    assert task.dataset_name(10, 64, 0) != get_task("wb", layout="random").dataset_name(10, 64, 0)
+
+
 def test_fixed_mode_uses_one_layout_for_data_problems_and_value_quality():
     task = get_task("wb", layout="fixed")
     data, meta = task.generate(40, seed=3, progress=False)

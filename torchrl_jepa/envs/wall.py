@@ -85,11 +85,16 @@ def get_preset(preset: str | WallPreset) -> WallPreset:
 #   layout (``fix_wall: true`` in PLDM's ``configs/wall/``: wall x = 32, door y = 10);
 # * ``random``: a layout per trajectory drawn from the *train* layouts, evaluation on the
 #   *held-out* layouts (a fixed seeded split of all 24 x 44), so the problems test generalisation
-#   to layouts the dataset never shows.
-LAYOUT_MODES = ("fixed", "random")
+#   to layouts the dataset never shows;
+# * ``validation``: the model-selection protocol of ``random``: a validation part of the *train*
+#   layouts (``VALIDATION_LAYOUT_FRACTION`` of them, seeded) is evaluated on, the rest is the data.
+#   The held-out layouts are in neither, so choices made on it never look at the held-out split.
+LAYOUT_MODES = ("fixed", "random", "validation")
 PLDM_LAYOUT = (32, 10)
 HELDOUT_LAYOUT_FRACTION = 0.2
+VALIDATION_LAYOUT_FRACTION = 0.15  # of the train layouts
 _LAYOUT_SPLIT_SEED = 20_261_214
+_VALIDATION_SPLIT_SEED = 20_261_218
 
 
 def all_layouts() -> torch.Tensor:
@@ -103,7 +108,9 @@ def layout_pool(mode: str, split: str = "train") -> torch.Tensor:
 
     ``fixed``: ``[PLDM_LAYOUT]`` for both splits. ``random``: ``split="train"`` (data) and
     ``split="eval"`` (evaluation problems, value quality) are disjoint; the held-out part is
-    ``HELDOUT_LAYOUT_FRACTION`` of all layouts, the same on every machine.
+    ``HELDOUT_LAYOUT_FRACTION`` of all layouts, the same on every machine. ``validation``: the
+    train layouts of ``random`` split again, ``VALIDATION_LAYOUT_FRACTION`` of them for
+    ``"eval"`` and the rest for ``"train"``; neither holds a held-out layout.
     """
     if mode not in LAYOUT_MODES:
         raise ValueError(f"layout mode must be one of {list(LAYOUT_MODES)}, got {mode!r}")
@@ -116,6 +123,12 @@ def layout_pool(mode: str, split: str = "train") -> torch.Tensor:
         len(layouts), generator=torch.Generator().manual_seed(_LAYOUT_SPLIT_SEED)
     )
     n_eval = round(HELDOUT_LAYOUT_FRACTION * len(layouts))
+    if mode == "validation":
+        train = order[n_eval:].sort().values
+        inner = torch.randperm(
+            len(train), generator=torch.Generator().manual_seed(_VALIDATION_SPLIT_SEED)
+        )
+        order, n_eval = train[inner], round(VALIDATION_LAYOUT_FRACTION * len(train))
     chosen = order[:n_eval] if split == "eval" else order[n_eval:]
     return layouts[chosen.sort().values]
 

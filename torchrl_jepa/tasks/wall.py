@@ -85,8 +85,9 @@ class WallTask(Task):
     """Wall WS / WB: a 64 x 64 arena split by a wall with a door (see :mod:`~torchrl_jepa.envs.wall`).
 
     ``layout="fixed"`` uses PLDM's single layout everywhere; ``layout="random"`` gives every
-    trajectory its own layout from the train layouts and evaluates on held-out layouts
-    (:func:`~torchrl_jepa.envs.wall.layout_pool`).
+    trajectory its own layout from the train layouts and evaluates on held-out layouts;
+    ``layout="validation"`` is ``random``'s model-selection split: data from part of the train
+    layouts, evaluation on the rest of them (:func:`~torchrl_jepa.envs.wall.layout_pool`).
     """
 
     layout: str = "fixed"
@@ -171,7 +172,7 @@ class WallTask(Task):
         return wall_value_quality(encode, distance, num_pairs, seed, layouts=self.layouts("eval"))
 
     def probe_targets(self) -> tuple[str, ...]:
-        return ("position", "layout") if self.layout == "random" else ("position",)
+        return ("position",) if self.layout == "fixed" else ("position", "layout")
 
     def plot_trajectories(self, result, path, title=""):
         from torchrl_jepa.viz import plot_wall_trajectories

@@ -1,5 +1,5 @@
 # Wall, big actions (paper WB). Everything else about the task (action bound 3.6, 64-step
 # episodes, planner preset, ...) is written once, in torchrl_jepa.tasks (get_task("wb")).
 name: wb
-layout: fixed  # fixed: PLDM's single layout (wall x 32, door y 10) | random: a layout per trajectory, evaluated on held-out layouts
+layout: fixed  # fixed: PLDM's single layout (wall x 32, door y 10) | random: a layout per trajectory, evaluated on held-out layouts | validation: random's selection split (evaluated on train layouts kept out of the data)
 episode_length: null  # null: the task's (WB 64)
