@@ -121,3 +121,89 @@ def test_a_checkpoint_write_on_a_full_disk_names_the_file(small_disk):
     assert str(target) in str(err.value) and "No space left" in str(err.value)
     assert err.value.errno == 28
     assert list(small_disk.rglob("*")) == [], "refused before anything was written"
+
+
+# ---- 10. a replacement removes only the dataset's own files; meta.json points nowhere else
+
+
+def _copy_dataset(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_overwrite_refuses_a_folder_whose_meta_json_is_not_ours(tmp_path):
+    folder = tmp_path / "project"
+    (folder / "data" / "raw").mkdir(parents=True)
+    (folder / "meta.json").write_text('{"name": "my project", "version": 3}')
+    (folder / "data" / "results.csv").write_text("a,b\n1,2\n")
+    (folder / "data" / "raw" / "a.bin").write_bytes(b"\x00" * 16)
+    with pytest.raises(FileExistsError, match="not a dataset written by torchrl_jepa"):
+        generate_dataset("ws", folder, num_trajectories=2, overwrite=True, progress=False)
+    assert (folder / "data" / "results.csv").read_text() == "a,b\n1,2\n"
+    assert (folder / "data" / "raw" / "a.bin").stat().st_size == 16
+
+
+def test_overwrite_refuses_a_dataset_holding_a_user_file_deep_inside(tiny_ws, tmp_path):
+    out = _copy_dataset(tiny_ws.path, tmp_path / "ws")
+    (out / "data" / "next" / "my-notes.txt").write_text("keep me")
+    with pytest.raises(FileExistsError, match=r"data/next/my-notes\.txt"):
+        generate_dataset("ws", out, num_trajectories=2, overwrite=True, progress=False)
+    result = _cli("generate", "--task", "ws", "--num-trajectories", 2, "--out", out,
+                  "--overwrite", "--no-progress")  # fmt: skip
+    assert result.returncode == 2 and "my-notes.txt" in result.stderr
+    assert (out / "data" / "next" / "my-notes.txt").read_text() == "keep me"
+    assert load_dataset(out).num_trajectories == tiny_ws.num_trajectories, "left as it was"
+
+
+def test_a_replaced_dataset_leaves_no_file_of_its_own_behind(tiny_ws, tmp_path):
+    out = _copy_dataset(tiny_ws.path, tmp_path / "ws")
+    generate_dataset("ws", out, num_trajectories=3, seed=1, overwrite=True, progress=False)
+    assert load_dataset(out).num_trajectories == 3
+    assert [p.name for p in tmp_path.iterdir()] == ["ws"], "no .old-* leftover"
+
+
+def _point_an_array_at(out: Path, target: str) -> None:
+    import json
+
+    meta = json.loads((out / "meta.json").read_text())
+    meta["arrays"]["action"]["file"] = target
+    (out / "meta.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize("target", ["data/../../secret.memmap", "/etc/hostname", "action"])
+def test_meta_json_cannot_point_an_array_outside_the_dataset(tiny_ws, tmp_path, target):
+    secret = tmp_path / "secret.memmap"
+    secret.write_bytes(b"\x01" * 64)
+    out = _copy_dataset(tiny_ws.path, tmp_path / "sub" / "ws")
+    _point_an_array_at(out, target)
+    with pytest.raises(DatasetError, match="array 'action'"):
+        load_dataset(out)
+    result = _cli("verify", out)
+    assert result.returncode == 1 and "array 'action'" in result.stderr, result.stderr
+    assert "OK" not in result.stdout
+    with pytest.raises(FileExistsError, match="array 'action'"):
+        generate_dataset("ws", out, num_trajectories=2, overwrite=True, progress=False)
+    assert secret.read_bytes() == b"\x01" * 64
+
+
+def test_a_link_out_of_the_data_folder_is_refused(tiny_ws, tmp_path):
+    outside = tmp_path / "elsewhere.memmap"
+    out = _copy_dataset(tiny_ws.path, tmp_path / "ws")
+    (out / "data" / "action.memmap").rename(outside)
+    (out / "data" / "action.memmap").symlink_to(outside)
+    with pytest.raises(DatasetError, match="outside the dataset"):
+        load_dataset(out)
+
+
+@pytest.mark.parametrize("value", [None, "1000", -3, 2.5, True])
+def test_a_count_in_meta_json_that_is_not_a_count_is_a_dataset_error(tiny_ws, tmp_path, value):
+    import json
+
+    out = _copy_dataset(tiny_ws.path, tmp_path / "ws")
+    meta = json.loads((out / "meta.json").read_text())
+    meta["num_trajectories"] = value
+    (out / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"'num_trajectories' as .*not a count"):
+        load_dataset(out)

@@ -166,14 +166,51 @@ def read_meta(path: Path) -> dict[str, Any]:
     for field in ("num_frames", "num_trajectories", "frames_per_trajectory", "arrays"):
         if field not in meta:
             raise dataset_error(path, f"{meta_path} lacks {field!r}", meta)
+    for field in ("num_frames", "num_trajectories", "frames_per_trajectory"):
+        value = meta[field]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise dataset_error(
+                path, f"{meta_path} gives {field!r} as {value!r}, not a count", _safe(meta)
+            )
     return meta
+
+
+def _safe(meta: dict[str, Any]) -> dict[str, Any]:
+    """``meta`` without the counts that are not counts (for :func:`regenerate_command`)."""
+    counts = ("num_trajectories", "frames_per_trajectory", "seed")
+    return {
+        k: v
+        for k, v in meta.items()
+        if k not in counts or (isinstance(v, int) and not isinstance(v, bool))
+    }
+
+
+def array_file(path: Path, name: str, record: dict[str, Any], meta: dict | None = None) -> Path:
+    """The file of the array ``name`` of the dataset ``path``: its record's ``file``, which must
+    lie inside the dataset's ``data/`` folder (a ``meta.json`` cannot point a reader, or a
+    replacement, at a file anywhere else: ``..``, absolute paths and links out are refused)."""
+    rel = record.get("file")
+    if not isinstance(rel, str) or not rel.startswith(f"{DATA_DIR}/") or rel.endswith("/"):
+        raise dataset_error(
+            path, f"{META_FILE} gives the array {name!r} the file {rel!r}, not one in {DATA_DIR}/"
+        )
+    parts = Path(rel).parts
+    root = (path / DATA_DIR).resolve()
+    file = path / rel
+    if os.path.isabs(rel) or ".." in parts or not file.resolve().is_relative_to(root):
+        raise dataset_error(
+            path,
+            f"{META_FILE} points the array {name!r} outside the dataset's {DATA_DIR}/ folder"
+            f" ({rel!r}); refusing to read it",
+        )
+    return file
 
 
 def open_array(
     path: Path, name: str, record: dict[str, Any], verify: str, meta: dict
 ) -> torch.Tensor:
     """Map one array read-only after checking it against its ``record``."""
-    file = path / record["file"]
+    file = array_file(path, name, record, meta)
     if not file.is_file():
         raise dataset_error(path, f"{file} is missing", meta)
     size = file.stat().st_size

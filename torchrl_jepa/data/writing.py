@@ -7,6 +7,7 @@ writers that are gone are removed by the next write.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -19,7 +20,14 @@ from typing import Any
 
 from tensordict import TensorDict
 
-from torchrl_jepa.data.format import DATA_DIR, FORMAT_VERSION, META_FILE, array_records
+from torchrl_jepa.data.format import (
+    DATA_DIR,
+    FORMAT_VERSION,
+    META_FILE,
+    DatasetError,
+    array_file,
+    array_records,
+)
 
 
 def _writer_tag() -> str:
@@ -107,32 +115,97 @@ def dataset_bytes(data: TensorDict) -> int:
     return sum(t.numel() * t.element_size() for t in data.values(True, True))
 
 
+def _refuse(path: Path, why: str) -> FileExistsError:
+    return FileExistsError(f"refusing to overwrite {path}: {why}")
+
+
+def dataset_files(path: str | os.PathLike) -> list[Path]:
+    """The files of the dataset ``path`` that this library wrote: ``meta.json``, each array file
+    its integrity records list (inside ``data/``) and tensordict's ``meta.json`` beside them.
+
+    Raises:
+        FileExistsError: ``path`` is not a dataset this library wrote (no ``meta.json`` of
+            ours), its records point outside ``data/``, or it holds any other file (named): a
+            replacement would delete it.
+    """
+    path = Path(path)
+    if not path.is_dir() or path.is_symlink():
+        kind = "a link" if path.is_symlink() else "a file"
+        raise _refuse(
+            path,
+            f"it is {kind}, not a dataset folder (remove it yourself if it should go, or write"
+            " the dataset elsewhere)",
+        )
+    try:
+        meta = json.loads((path / META_FILE).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        meta = None
+    version = meta.get("format_version") if isinstance(meta, dict) else None
+    if isinstance(version, bool) or not isinstance(version, int) or "num_frames" not in meta:
+        entries = sorted(p.name + ("/" if p.is_dir() else "") for p in path.iterdir())
+        listing = ", ".join(entries[:8]) + (f" and {len(entries) - 8} more" if entries[8:] else "")
+        raise _refuse(
+            path,
+            f"it is not a dataset written by torchrl_jepa (no {META_FILE} of ours); it holds"
+            f" {listing}. Write the dataset elsewhere",
+        )
+    own = {path / META_FILE}
+    records = meta.get("arrays")
+    if version >= 2:  # every array file is listed
+        if not isinstance(records, dict):
+            raise _refuse(path, f"its {META_FILE} has no integrity records")
+        for name, record in records.items():
+            try:
+                own.add(array_file(path, name, record if isinstance(record, dict) else {}))
+            except DatasetError as err:
+                raise _refuse(path, str(err)) from None
+    else:  # format 1 had no records: its arrays are the .memmap files under data/
+        own |= set((path / DATA_DIR).rglob("*.memmap"))
+    own |= {f.parent / META_FILE for f in own if f.parent != path}  # tensordict's own
+    foreign = sorted(
+        str(f.relative_to(path))
+        for f in path.rglob("*")
+        if (f.is_file() or f.is_symlink()) and f not in own
+    )
+    if foreign:
+        more = f" and {len(foreign) - 8} more" if foreign[8:] else ""
+        raise _refuse(
+            path,
+            f"it also holds files that are not the dataset's: {', '.join(foreign[:8])}{more}."
+            " Move them out first",
+        )
+    return sorted(f for f in own if f.is_file())
+
+
 def check_replaceable(path: str | os.PathLike) -> None:
     """Raise ``FileExistsError`` unless ``path`` is missing, an empty folder or a dataset this
-    library wrote (a folder holding only ``meta.json`` and ``data/``): ``overwrite`` never
-    deletes anything else."""
+    library wrote and holding nothing else (:func:`dataset_files`): ``overwrite`` never deletes
+    anything else."""
     path = Path(path)
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return
-    if not path.is_dir():
-        raise FileExistsError(
-            f"refusing to overwrite {path}: it is a file, not a dataset folder (remove it"
-            " yourself if it should go, or write the dataset elsewhere)"
-        )
-    entries = sorted(p.name + ("/" if p.is_dir() else "") for p in path.iterdir())
-    ours = {META_FILE, f"{DATA_DIR}/"}
-    listing = ", ".join(entries[:8]) + (f" and {len(entries) - 8} more" if len(entries) > 8 else "")
-    if entries and META_FILE not in entries:
-        raise FileExistsError(
-            f"refusing to overwrite {path}: it is not a dataset written by torchrl_jepa (no"
-            f" {META_FILE}); it holds {listing}. Write the dataset elsewhere"
-        )
-    foreign = [e for e in entries if e not in ours]
-    if foreign:
-        raise FileExistsError(
-            f"refusing to overwrite the dataset {path}: it also holds files that are not the"
-            f" dataset's: {', '.join(foreign)}. Move them out first"
-        )
+    if path.is_dir() and not path.is_symlink() and not any(path.iterdir()):
+        return
+    dataset_files(path)
+
+
+def _remove_dataset(path: Path) -> None:
+    """Remove the files :func:`dataset_files` lists, then the folders they leave empty; a file
+    that appeared meanwhile keeps its folder (warned)."""
+    try:
+        files = dataset_files(path)
+    except FileExistsError as err:
+        warnings.warn(f"{path} kept: {err}", stacklevel=3)
+        return
+    for file in files:
+        file.unlink(missing_ok=True)
+    for folder in sorted((p for p in path.rglob("*") if p.is_dir()), key=lambda p: -len(p.parts)):
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+    try:
+        path.rmdir()
+    except OSError:
+        warnings.warn(f"{path} kept: files appeared in it while it was replaced", stacklevel=3)
 
 
 def save_dataset(
@@ -151,7 +224,8 @@ def save_dataset(
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(
-            f"dataset directory {path} already exists (pass overwrite=True to replace it)"
+            f"dataset directory {path} already exists (overwrite=True, or --overwrite on the"
+            " command line, replaces it)"
         )
     check_replaceable(path)
     check_writable(path, dataset_bytes(data))
@@ -171,6 +245,8 @@ def save_dataset(
             json.dump(meta, f, indent=2, sort_keys=True)
             f.flush()
             os.fsync(f.fileno())
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
         if path.exists() or path.is_symlink():
             old = path.parent / f".{path.name}.old-{_writer_tag()}"
             os.replace(path, old)
@@ -179,7 +255,7 @@ def save_dataset(
             except BaseException:
                 os.replace(old, path)  # put the previous dataset back
                 raise
-            _remove(old)
+            _remove_dataset(old)
         else:
             os.replace(tmp, path)
     except OSError as err:
