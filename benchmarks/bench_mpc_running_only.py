@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from torchrl_jepa.experiment import make_encode, make_models, make_planner, make_trainer
-from torchrl_jepa.experiment.run import load_run_config
+from torchrl_jepa.experiment.tools import open_run
 from torchrl_jepa.planners import mpc
 
 
@@ -37,10 +37,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    run = load_run_config(args.run_dir, device="cpu")
+    run, state = open_run(args.run_dir)
     models = make_models(run)
     trainer = make_trainer(run, models)
-    state = torch.load(args.run_dir / "checkpoints" / "last.pt", weights_only=False)
     trainer.load_state_dict(state["trainer"])
     encode = make_encode(models.encoder, run.train.bf16)
 

@@ -46,14 +46,13 @@ from torchrl_jepa.envs import maze as maze_layouts
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.envs.maze_env import MazeEnv
 from torchrl_jepa.experiment import (
-    dataset_path,
-    make_dataset,
     make_encode,
     make_models,
     make_planner,
     make_trainer,
 )
-from torchrl_jepa.experiment.run import load_run_config
+from torchrl_jepa.experiment.run import CheckpointError
+from torchrl_jepa.experiment.tools import open_run, read_dataset, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.planners.mpc import evaluate
@@ -61,15 +60,18 @@ from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.tasks import MazeTask, WallTask
 
 
-def load_run(run_dir: Path):
-    """The run's validated config and its trained models and trainer."""
-    run = load_run_config(run_dir, device="cpu")  # the oracle models of the ladder are CPU tensors
+def load_run(run_dir: Path, data_root: Path | None = None):
+    """The run's validated config (on the CPU: the oracle models of the ladder are CPU tensors)
+    and its trained models and trainer, from its checkpoint loaded as data."""
+    run, state = open_run(run_dir, data_root)
     models = make_models(run)
     trainer = make_trainer(run, models)
-    ckpt = run_dir / "checkpoints" / "last.pt"
-    trainer.load_state_dict(torch.load(ckpt, weights_only=False, map_location="cpu")["trainer"])
+    trainer.load_state_dict(state["trainer"])
     if not trainer.done:
-        raise SystemExit(f"{ckpt} is not a finished training ({trainer.global_step} steps)")
+        raise CheckpointError(
+            f"{run_dir / 'checkpoints' / 'last.pt'} is not a finished training"
+            f" ({trainer.global_step} of {trainer.total_steps} steps): finish the run first"
+        )
     return run, models, trainer
 
 
@@ -90,7 +92,7 @@ class Oracles:
 def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> Oracles:
     """The task's oracles (Wall or Maze); ``grid_step`` None: the task's default."""
     task = run.task
-    action_norm = make_dataset(run, progress=False).meta["action_norm_mean"]
+    action_norm = read_dataset(run).meta["action_norm_mean"]
     problems = task.evaluation_problems(1, run.eval.seed)
     if isinstance(task, WallTask):
         table = wall_oracles.LearnedDistanceTable(encode, distance, grid_step=grid_step or 1.0)
@@ -162,16 +164,9 @@ def ladder(
     data_root: Path | None = None,
 ) -> tuple[list[dict], str]:
     """The ladder's rows, and the units of its distances. The run's dataset (for its mean step
-    length) is looked up under ``data_root`` (default: the run's ``data.root``, relative to the
-    working directory), and generated there if it is missing, as the recipe does."""
-    run, models, trainer = load_run(run_dir)
-    if data_root is not None:
-        run = dataclasses.replace(run, data=dataclasses.replace(run.data, root=str(data_root)))
-    if not dataset_path(run).exists():
-        print(
-            f"no dataset at {dataset_path(run)}: generating it (the run's; pass --data-root DIR"
-            " to use the one it was trained on)"
-        )
+    length) is read from ``data_root`` (default: the run's ``data.root``, relative to the
+    working directory); it must exist (the tool never generates one)."""
+    run, models, trainer = load_run(run_dir, data_root)
     task = run.task
     torch.set_num_threads(run.train.threads)
     replan = run.eval.replan_every
@@ -288,6 +283,7 @@ def parse_budget(text: str) -> tuple[int, int]:
         ) from err
 
 
+@tool_errors_exit
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -317,8 +313,6 @@ def main(argv: list[str] | None = None) -> None:
         help="where the run's dataset is cached (default: its data.root, from the working dir)",
     )
     args = parser.parse_args(argv)
-    if not (args.run_dir / "checkpoints" / "last.pt").is_file():
-        raise SystemExit(f"{args.run_dir} has no checkpoints/last.pt")
     rows, units = ladder(
         args.run_dir, args.episodes, args.budgets, args.grid_step, not args.no_fp32, args.data_root
     )

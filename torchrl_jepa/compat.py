@@ -15,13 +15,6 @@ from typing import Any
 # ---- run directories
 
 
-# Written by runs made before 2026-12-16: hydra's own files (``hydra/``, ``offline_vf_jepa.log``)
-# in the run directory; ``resume=false`` discards them with the run. Remove once no run
-# directory of that time is resumed.
-LEGACY_RUN_FOLDERS = ("hydra",)
-LEGACY_RUN_GLOBS = ("*.log",)
-
-
 def config_from_metrics(metrics_path: Path) -> dict[str, Any] | None:
     """The resolved config a finished run's ``metrics.json`` holds: the owner of a directory
     written before ``config.json`` existed (2026-11). Remove once every run directory in use has

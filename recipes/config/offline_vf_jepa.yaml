@@ -35,7 +35,7 @@ planner:
 
 hydra:
   run:
-    dir: ${run_dir}
+    dir: .  # hydra creates no folder: RunDir creates run_dir once the settings are accepted
   job:
     chdir: false
   # hydra writes nothing into the run directory: a refused run leaves it as it was, and the

@@ -101,6 +101,7 @@ def test_a_cache_of_other_generation_settings_is_regenerated(tmp_path, capsys):
 def test_parallel_runs_wait_for_the_one_generating_their_dataset(tmp_path, capsys):
     """A run whose dataset another live process is writing (it holds ``.NAME.lock``) waits, then
     loads that process's dataset instead of generating (and replacing) its own."""
+    import fcntl
     import socket
     import threading
 
@@ -110,7 +111,9 @@ def test_parallel_runs_wait_for_the_one_generating_their_dataset(tmp_path, capsy
     path = dataset_path(run)
     lock = path.parent / f".{path.name}.lock"
     holder = {"host": socket.gethostname(), "pid": os.getppid(), "since": time.time()}
-    lock.write_text(json.dumps(holder))  # a live process (this one's parent) holds the lock
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)  # another open file: locked as by another process
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    os.write(fd, json.dumps(holder).encode())  # a live process (this one's parent) holds it
     written = []
 
     def other_process():  # the holder: writes the dataset, then releases the lock
@@ -119,6 +122,7 @@ def test_parallel_runs_wait_for_the_one_generating_their_dataset(tmp_path, capsy
         generate_dataset(run.task, path, d.num_trajectories, d.seed, d.length, progress=False)
         written.append((path / "meta.json").stat().st_ino)
         lock.unlink()
+        os.close(fd)
 
     thread = threading.Thread(target=other_process)
     thread.start()
@@ -312,6 +316,7 @@ def test_re_evaluations_keep_every_earlier_result(tmp_path):
         config["planner"]["num_samples"] = k
         run = RunDir(tmp_path / "run", config=config)
         run.write_metrics({"mpc": {"success_rate": rate}, "budget": {}, "seconds": {}})
+        run.checkpoint_path.write_bytes(b"the trained model")
         run.release()
     history = json.loads(run.previous_metrics_path.read_text())
     assert [m["mpc"]["success_rate"] for m in history] == [0.1, 0.2]
@@ -387,3 +392,187 @@ def test_reporting_a_finished_run_changes_nothing_in_its_directory(finished):
     made_with = json.loads((run / "config.full.json").read_text())["train"]["threads"]
     _run([*finished, "train.threads=2", "logger=none"])
     assert _snapshot(run) == before and made_with == 1
+
+
+# ---- run folders from someone else run no code; nothing of the user's is deleted
+
+
+class _Payload:
+    """Unpickling it runs a shell command (what a crafted checkpoint does)."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def _tool(name: str, *args, timeout=300):
+    environ = {**os.environ, "MUJOCO_GL": "egl"}
+    return subprocess.run([sys.executable, str(ROOT / "recipes" / name), *map(str, args)],
+                          env=environ, capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)  # fmt: skip
+
+
+def test_a_crafted_checkpoint_runs_no_code_in_the_recipe_nor_the_tools(finished, tmp_path):
+    import shutil
+
+    copy, marker = tmp_path / "run", tmp_path / "PWNED"
+    shutil.copytree(_run_dir(finished), copy)
+    (copy / "metrics.json").unlink()  # an unfinished run: the recipe resumes from last.pt
+    (copy / "checkpoints" / "prev.pt").unlink(missing_ok=True)
+    torch.save({"trainer": _Payload(marker), "sampler_rng": torch.zeros(1)},
+               copy / "checkpoints" / "last.pt")  # fmt: skip
+    overrides = [o for o in finished if not o.startswith("run_dir=")] + [f"run_dir={copy}"]
+    result = _cli(*overrides)
+    assert result.returncode == 2 and not marker.exists(), result.stderr[-800:]
+    assert "holds objects other than tensors" in result.stderr
+    assert "Traceback" not in result.stderr
+    for tool in ("probe_latents.py", "diagnose_planning.py"):
+        result = _tool(tool, copy)
+        assert result.returncode == 2 and not marker.exists(), (tool, result.stderr[-800:])
+        assert result.stderr.startswith("error: ") and "holds objects other than" in result.stderr
+        assert "Traceback" not in result.stderr
+
+
+def test_the_tools_end_a_damaged_or_foreign_run_folder_in_one_line(tmp_path):
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    truncated = tmp_path / "truncated"
+    truncated.mkdir()
+    (truncated / "config.full.json").write_text('{"task": {"name": "wb"')
+    for tool in ("probe_latents.py", "diagnose_planning.py"):
+        for folder, why in ((bare, "no config.full.json"), (truncated, "is not readable")):
+            result = _tool(tool, folder)
+            assert result.returncode == 2, (tool, result.stderr[-600:])
+            assert result.stderr.startswith("error: ") and why in result.stderr, result.stderr
+            assert "Traceback" not in result.stderr and len(result.stderr.splitlines()) == 1
+
+
+def test_the_tools_never_write_a_dataset(finished, tmp_path):
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(_run_dir(finished), copy)
+    elsewhere = tmp_path / "somewhere"
+    result = _tool("probe_latents.py", copy, "--data-root", elsewhere)
+    assert result.returncode == 2 and "missing" in result.stderr, result.stderr[-600:]
+    assert not elsewhere.exists(), "nothing generated, not even a folder"
+
+
+def test_resume_false_removes_only_the_files_the_run_wrote_and_says_which(finished, tmp_path,
+                                                                          capsys):  # fmt: skip
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(_run_dir(finished), copy)
+    mine = {
+        "stdout.log": "the output of this very command",
+        "logs/notes.log": "mine",
+        "hydra/my-overrides.yaml": "a: 1",
+        "plots/my-figure.png": "png",
+        "analysis/table.csv": "a,b",
+    }
+    for name, text in mine.items():
+        (copy / name).parent.mkdir(parents=True, exist_ok=True)
+        (copy / name).write_text(text)
+    wrote = json.loads((copy / "run-files.json").read_text())
+    assert any(f.startswith("logs/") for f in wrote), "the CSV logger's files are recorded"
+    RunDir(copy, resume=False, config={"seed": 1}).release()
+    out = capsys.readouterr().out
+    assert "discarded the earlier run" in out and "metrics.json" in out and "nothing else" in out
+    assert "logs/ (" in out and "checkpoints/ (" in out
+    for name, text in mine.items():
+        assert (copy / name).read_text() == text, name
+    assert not (copy / "metrics.json").exists() and not (copy / "checkpoints" / "last.pt").exists()
+    assert not any((copy / f).exists() for f in wrote), "every recorded file went"
+
+
+def test_resume_false_in_a_folder_holding_no_run_touches_nothing(tmp_path, capsys):
+    folder = tmp_path / "not-a-run"
+    files = ["logs/a.csv", "plots/trajectories.png", "b.log", "hydra/config.yaml", "wandb/x"]
+    for name in files:
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_text("keep")
+    RunDir(folder, resume=False, config={"seed": 1}).release()
+    assert "discarded" not in capsys.readouterr().out
+    assert all((folder / name).read_text() == "keep" for name in files)
+
+
+def test_run_files_json_cannot_point_resume_false_outside_the_run(finished, tmp_path):
+    import shutil
+
+    copy, outside = tmp_path / "run", tmp_path / "precious.txt"
+    outside.write_text("keep")
+    shutil.copytree(_run_dir(finished), copy)
+    (copy / "run-files.json").write_text(json.dumps(["../precious.txt", str(outside)]))
+    RunDir(copy, resume=False, config={"seed": 1}).release()
+    assert outside.read_text() == "keep"
+
+
+def test_an_evaluation_change_without_checkpoints_refuses_to_retrain(tmp_path):
+    config = {"seed": 0, "planner": {"num_samples": 8}}
+    RunDir(tmp_path / "run", config=config).write_metrics({"mpc": {}, "budget": {}, "seconds": {}})
+    config["planner"]["num_samples"] = 16
+    with pytest.raises(RunDirConflict, match="checkpoints are gone.*resume=false"):
+        RunDir(tmp_path / "run", config=config)
+    assert (tmp_path / "run" / "metrics.json").exists(), "the finished run is left as it was"
+
+
+@pytest.mark.parametrize("damage", ["missing", "empty", "{}"])
+def test_a_lost_config_json_is_replaced_by_config_full_json(tmp_path, damage):
+    config = {"seed": 0, "train": {"steps": 4}}
+    run = RunDir(tmp_path / "run", config=config)
+    run.checkpoint_path.write_bytes(b"a checkpoint")
+    run.release()
+    if damage == "missing":
+        run.config_path.unlink()
+    else:
+        run.config_path.write_text("" if damage == "empty" else damage)
+    with pytest.raises(RunDirConflict, match=r"train\.steps: 4 -> 8"):
+        RunDir(tmp_path / "run", config={"seed": 0, "train": {"steps": 8}})
+
+
+def test_a_damaged_metrics_previous_json_is_kept_aside(tmp_path):
+    config = {"seed": 0, "planner": {"num_samples": 8}}
+    run = RunDir(tmp_path / "run", config=config)
+    run.write_metrics({"mpc": {"success_rate": 0.1}, "budget": {}, "seconds": {}})
+    run.checkpoint_path.write_bytes(b"a checkpoint")
+    run.previous_metrics_path.write_text('[{"mpc": ')
+    run.release()
+    config["planner"]["num_samples"] = 16
+    with pytest.warns(UserWarning, match="damaged.*kept as metrics.previous.damaged"):
+        RunDir(tmp_path / "run", config=config).release()
+    (aside,) = (tmp_path / "run").glob("metrics.previous.damaged-*.json")
+    assert aside.read_text() == '[{"mpc": '
+
+
+def test_a_truncated_metrics_json_with_an_evaluation_change_re_evaluates(tmp_path, capsys):
+    config = {"seed": 0, "planner": {"num_samples": 8}}
+    run = RunDir(tmp_path / "run", config=config)
+    run.checkpoint_path.write_bytes(b"a checkpoint")
+    run.metrics_path.write_text('{"mpc": {"succ')
+    run.release()
+    config["planner"]["num_samples"] = 16
+    again = RunDir(tmp_path / "run", config=config)
+    assert again.finished_metrics() is None and "unreadable" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("key", ["seed", "eval.seed", "data.seed"])
+def test_a_seed_beyond_64_bits_is_refused_by_name(key):
+    from torchrl_jepa.experiment import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match=rf"^{key.replace('.', '[.]')} must lie in \[0, "):
+        load_config(_compose("scale=smoke", f"{key}={2**64}"))
+
+
+def test_run_dir_that_is_a_file_or_unwritable_is_one_line_and_leaves_nothing(tmp_path):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("x")
+    result = _cli("scale=smoke", f"run_dir={a_file}", "logger=none")
+    assert result.returncode == 2 and "is a file, not a folder" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr
+    refused = tmp_path / "new-run"
+    result = _cli("scale=smoke", f"run_dir={refused}", "planner.num_samples=0", "logger=none")
+    assert result.returncode == 2 and "planner.num_samples" in result.stderr
+    assert not refused.exists(), "a refused setting leaves no folder behind"

@@ -60,6 +60,7 @@ def test_re_entering_with_a_changed_setting_lists_the_keys(tmp_path):
 def test_changed_evaluation_settings_re_evaluate_and_keep_the_earlier_numbers(tmp_path, capsys):
     run = RunDir(tmp_path / "run", config=CONFIG)
     run.write_metrics({"mpc": {"success_rate": 0.5}, "budget": {}, "seconds": {}})
+    run.checkpoint_path.write_bytes(b"the trained model")
     again = RunDir(tmp_path / "run", config=_changed(planner__num_samples=50))
     assert again.finished_metrics() is None, "the run is evaluated again"
     assert "re-evaluating" in capsys.readouterr().out
@@ -74,7 +75,8 @@ def test_resume_false_discards_the_earlier_run(tmp_path, capsys):
     run.checkpoint_path.write_bytes(b"old")
     run = RunDir(tmp_path / "run", resume=False, config=_changed(train__steps=600))
     assert not run.metrics_path.exists() and not run.checkpoint_path.exists()
-    assert "discarding the earlier run" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "discarded the earlier run" in out and "removed the 2 files" in out, out
     assert json.loads(run.config_path.read_text())["train.steps"] == 600
     assert RunDir(tmp_path / "run", config=_changed(train__steps=600)).finished_metrics() is None
 

@@ -26,9 +26,11 @@ from torchrl_jepa.data import (
 )
 from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.experiment.config import RunConfig
+from torchrl_jepa.experiment.config import ConfigError, RunConfig
 from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
+from torchrl_jepa.models.encoders import ENCODER_SIZES
+from torchrl_jepa.models.spatial import SpatialEncoder, SpatialHead, SpatialPredictor
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.planners.registry import get_planner
 from torchrl_jepa.training import WindowSampler, WorldModelTrainer
@@ -48,7 +50,7 @@ def _check_settings(run: RunConfig, dataset: OfflineDataset, path: Path) -> None
     )
 
 
-def _cached_dataset(run: RunConfig, path: Path, say: bool = True) -> OfflineDataset | None:
+def cached_dataset(run: RunConfig, path: Path, say: bool = True) -> OfflineDataset | None:
     """The cached dataset at ``path`` if it is the run's; None when it is missing, written in
     an older format or generated with other settings (with ``say``, it prints which); a corrupt
     cache, or one of another task or layout mode, raises
@@ -101,12 +103,12 @@ def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
     task or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`). Parallel runs
     that need the same dataset generate it once: the others wait, then load it."""
     task, d, path = run.task, run.data, dataset_path(run)
-    dataset = _cached_dataset(run, path, say=False)
+    dataset = cached_dataset(run, path, say=False)
     if dataset is not None:
         return dataset
     check_writable(path, task.dataset_bytes(d.num_trajectories, d.length))  # before minutes
     with _generation_lock(path):
-        dataset = _cached_dataset(run, path)  # another process may have written it meanwhile
+        dataset = cached_dataset(run, path)  # another process may have written it meanwhile
         if dataset is None:
             if path.exists():
                 check_replaceable(path)
@@ -138,9 +140,48 @@ class Models:
         return self
 
 
-def make_models(run: RunConfig) -> Models:
-    """The encoder(s), predictor, value distance of L_VF and planning distance of the approach."""
+def _make_spatial_models(run: RunConfig) -> Models:
+    """``model.kind=spatial``: the fully convolutional encoder, the conv predictor, and the value
+    distance (and so the VF family's planning distance) measured on a head over the map."""
     m, task, approach = run.model, run.task, run.approach
+    if approach.two_level:
+        raise ConfigError(
+            f"model.kind=spatial does not support the two-level approach {approach.name} (its"
+            " latent map h is an MLP over a flat latent): use model.kind=flat"
+        )
+    encoder = SpatialEncoder(
+        task.in_channels, ENCODER_SIZES[m.encoder], m.map_channels, m.map_size, task.proprio_dim
+    )
+    shape = encoder.latent_shape
+    value_distance = None
+    if approach.value_distance is not None:
+        kwargs = {}
+        if approach.value_distance == "iqe":
+            if m.spatial_head_dim % m.iqe_dim_per_component:
+                raise ConfigError(
+                    f"model.spatial_head_dim ({m.spatial_head_dim}) must be a multiple of"
+                    f" model.iqe_dim_per_component ({m.iqe_dim_per_component}) for the IQE of"
+                    f" {approach.name}"
+                )
+            kwargs = {"dim_per_component": m.iqe_dim_per_component}
+        distance = make_distance(approach.value_distance, m.spatial_head_dim, **kwargs)
+        value_distance = MappedDistance(SpatialHead(shape, m.spatial_head_dim), distance)
+    if approach.planning_distance == "squared":
+        planning_distance = make_distance("squared", encoder.latent_dim)
+    else:
+        planning_distance = value_distance or make_distance("euclidean", encoder.latent_dim)
+    predictor = SpatialPredictor(
+        shape, task.action_dim, m.spatial_predictor_channels, residual=m.predictor_residual
+    )
+    return Models(encoder, predictor, value_distance, planning_distance).to(run.device)
+
+
+def make_models(run: RunConfig) -> Models:
+    """The encoder(s), predictor, value distance of L_VF and planning distance of the approach
+    (``model.kind``: the flat model, or the spatial one of :mod:`torchrl_jepa.models.spatial`)."""
+    m, task, approach = run.model, run.task, run.approach
+    if m.kind == "spatial":
+        return _make_spatial_models(run)
     d = m.latent_dim
 
     def encoder() -> nn.Module:
@@ -216,7 +257,7 @@ def make_planner(
     env = LatentGoalEnv(
         predictor,
         planning_distance,
-        latent_dim=run.model.latent_dim,
+        latent_dim=run.model.latent_size,
         action_dim=run.task.action_dim,
         action_bound=run.task.action_bound,
         device=run.device,

@@ -18,11 +18,15 @@ import torch
 from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.device import resolve_bf16, resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
+from torchrl_jepa.models.spatial import SPATIAL_MAP_SIZES
 from torchrl_jepa.planners.config import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.registry import PLANNERS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
 from torchrl_jepa.validation import FieldError, check_range, check_types
+
+#: the largest seed: torch.Generator.manual_seed takes at most 64 bits (seed + offsets stay below)
+MAX_SEED = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -37,15 +41,28 @@ class DataConfig:
 
     def __post_init__(self):
         check_types(self)
-        check_range("seed", self.seed, 0)
+        check_range("seed", self.seed, 0, MAX_SEED)
         check_range("num_trajectories", self.num_trajectories, 2)
         check_range("length", self.length, 1)
         check_range("workers", self.workers, 0)
 
 
+#: ``model.kind``: the paper's flat world model, or PLDM's spatial one
+MODEL_KINDS = ("flat", "spatial")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
-    """``model``: encoder size, latent size, predictor MLP, IQE shape, two-level map."""
+    """``model``: encoder size, latent size, predictor MLP, IQE shape, two-level map.
+
+    ``kind`` picks the world model: ``"flat"`` (the paper's: a conv encoder into a flat
+    ``latent_dim`` vector, an MLP predictor) or ``"spatial"`` (PLDM's shape,
+    :mod:`torchrl_jepa.models.spatial`: a fully convolutional encoder into a ``map_channels x
+    map_size x map_size`` map, flattened, so ``latent_dim`` is unused and :attr:`latent_size`
+    is the map's size; a conv predictor of ``spatial_predictor_channels`` hidden channels; the
+    value distance on a ``spatial_head_dim`` head over the map). The ``encoder`` size gives the
+    spatial encoder's conv widths too; ``predictor_hidden`` is the flat model's only.
+    """
 
     encoder: str = "small"
     latent_dim: int = 512
@@ -53,6 +70,11 @@ class ModelConfig:
     predictor_residual: bool = True
     iqe_dim_per_component: int = 8
     latent_map_hidden: int = 1024
+    kind: str = "flat"
+    map_channels: int = 16
+    map_size: int = 16
+    spatial_predictor_channels: int = 32
+    spatial_head_dim: int = 512
 
     def __post_init__(self):
         object.__setattr__(self, "predictor_hidden", tuple(self.predictor_hidden))
@@ -65,6 +87,23 @@ class ModelConfig:
             check_range(name, getattr(self, name), 1)
         for width in self.predictor_hidden:
             check_range("predictor_hidden", width, 1)  # each width
+        if self.kind not in MODEL_KINDS:
+            raise ValueError(f"kind must be one of {list(MODEL_KINDS)}, got {self.kind!r}")
+        for name in ("map_channels", "spatial_predictor_channels", "spatial_head_dim"):
+            check_range(name, getattr(self, name), 1)
+        if self.map_size not in SPATIAL_MAP_SIZES:
+            raise ValueError(
+                f"map_size must be one of {list(SPATIAL_MAP_SIZES)} (64x64 frames), got"
+                f" {self.map_size!r}"
+            )
+
+    @property
+    def latent_size(self) -> int:
+        """D, the size of the flat latent: ``latent_dim``, or the spatial map's
+        ``map_channels * map_size**2``."""
+        if self.kind == "spatial":
+            return self.map_channels * self.map_size**2
+        return self.latent_dim
 
 
 @dataclass(frozen=True)
@@ -114,7 +153,7 @@ class EvalConfig:
     def __post_init__(self):
         object.__setattr__(self, "curve_steps", tuple(self.curve_steps))
         check_types(self)
-        check_range("seed", self.seed, 0)
+        check_range("seed", self.seed, 0, MAX_SEED)
         for name in ("episodes", "replan_every", "chunk", "curve_episodes"):
             check_range(name, getattr(self, name), 1)
         check_range("value_pairs", self.value_pairs, 2)
@@ -294,5 +333,5 @@ def _check_run_keys(raw: dict[str, Any]) -> None:
 def _seed(value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"seed must be an integer, got {value!r}")
-    check_range("seed", value, 0)
+    check_range("seed", value, 0, MAX_SEED)
     return value

@@ -47,6 +47,20 @@ EVALUATION_KEYS = (
 )
 
 
+# keys added after runs were stored, each with the value that behaves as the library did before
+# it: a stored config without one is compared as if it held that value, so that a directory of
+# the flat model never passes for a spatial run's (keys missing on one side are skipped otherwise)
+ADDED_KEY_DEFAULTS: dict[str, Any] = {"model.kind": "flat"}
+
+# keys that only the spatial model reads: dropped from a flat run's identity (they change nothing)
+SPATIAL_MODEL_KEYS = (
+    "model.map_channels",
+    "model.map_size",
+    "model.spatial_predictor_channels",
+    "model.spatial_head_dim",
+)
+
+
 def is_under(key: str, prefixes: tuple[str, ...]) -> bool:
     """Whether dotted ``key`` is one of ``prefixes`` or lies below one."""
     return any(key == k or key.startswith(f"{k}.") for k in prefixes)
@@ -71,6 +85,9 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
     }
     if not flat.get("eval.curve_steps", True):  # no curve: its episode count is unused
         flat.pop("eval.curve_episodes", None)
+    if flat.get("model.kind", "flat") == "flat":  # the spatial model's settings are unused
+        for key in SPATIAL_MODEL_KEYS:
+            flat.pop(key, None)
     return compat.resolved_value_settings(flat)
 
 
@@ -78,8 +95,11 @@ def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """The keys of two :func:`result_config` dicts whose values differ.
 
     Keys only one side has are skipped: a key added by a later version of the library defaults
-    to the behaviour before it, so a directory written before it still matches.
+    to the behaviour before it, so a directory written before it still matches. A key of
+    :data:`ADDED_KEY_DEFAULTS` that one side lacks is compared at its default value.
     """
+    old = {**{k: v for k, v in ADDED_KEY_DEFAULTS.items() if k in new}, **old}
+    new = {**{k: v for k, v in ADDED_KEY_DEFAULTS.items() if k in old}, **new}
     return [key for key in sorted(old.keys() & new.keys()) if old[key] != new[key]]
 
 

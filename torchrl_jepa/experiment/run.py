@@ -13,6 +13,7 @@ Layout of a run directory::
       checkpoints/prev.pt   # the checkpoint before it (the fallback of a corrupt last.pt)
       logs/                 # torchrl CSV logger (and wandb, offline by default)
       plots/*.png
+      run-files.json        # every file the run wrote (what ``resume=false`` may remove)
 
 A run directory belongs to one configuration (its identity:
 :func:`~torchrl_jepa.experiment.identity.result_config`): re-entering it with settings that
@@ -25,7 +26,7 @@ values of ``identity.NOT_BIT_EXACT_KEYS`` (threads, compile, device) is warned a
 from __future__ import annotations
 
 import json
-import shutil
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -58,10 +59,24 @@ class CheckpointError(RuntimeError):
     """No checkpoint of a run directory can be loaded."""
 
 
-# files a run writes (all a ``resume=false`` discards; anything else in the directory is left)
-RUN_FILES = ("metrics.json", "metrics.previous.json", "checkpoints/last.pt", "checkpoints/prev.pt")
-RUN_FOLDERS = ("logs", "wandb", *compat.LEGACY_RUN_FOLDERS)
-RUN_GLOBS = ("plots/*.png", *compat.LEGACY_RUN_GLOBS)
+# files a run writes under fixed names: ``resume=false`` discards them, and every file that
+# ``run-files.json`` records (logs, wandb); anything else in the directory is left
+RUN_FILES = (
+    "metrics.json",
+    "metrics.previous.json",
+    "checkpoints/last.pt",
+    "checkpoints/prev.pt",
+    "plots/trajectories.png",
+    "plots/value_landscape.png",
+    "plots/training_curves.png",
+    "plots/training_length_curve.png",
+    "diagnosis/ladder.md",  # recipes/diagnose_planning.py, of the model being discarded
+    "diagnosis/ladder.json",
+    "diagnosis/ladder.png",
+)
+# where a run's loggers write files of names it does not choose (recorded as they appear)
+OUTPUT_FOLDERS = ("logs", "wandb")
+MANIFEST = "run-files.json"
 
 
 def _switch(name: str, value: Any) -> bool:
@@ -105,15 +120,29 @@ class RunDir:
         self.previous_checkpoint_path = self.path / "checkpoints" / "prev.pt"
         self.curve: list[dict] = []  # training-length curve points, kept in the checkpoint
         self.train_seconds_before = 0.0  # training time of earlier processes (resumed runs)
-        self.path.mkdir(parents=True, exist_ok=True)
+        self.manifest_path = self.path / MANIFEST
+        if self.path.exists() and not self.path.is_dir():
+            raise RunDirConflict(
+                f"run_dir {self.path} is a file, not a folder: pass another run_dir"
+            )
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise OSError(
+                err.errno,
+                f"cannot create the run directory {self.path}: {err.strerror or err}"
+                " (pass run_dir=<a folder you can write>)",
+            ) from None
         self._lock = DirectoryLock(self.path / ".lock", f"run directory {self.path}")
         self._lock.acquire()
+        self._before: set[Path] = set()  # the output folders' files before this process wrote
         try:
             if config is not None:
                 self._claim(config)
             (self.path / "checkpoints").mkdir(exist_ok=True)
             for leftover in (self.path / "checkpoints").glob(".*.tmp"):  # a write killed midway
                 leftover.unlink(missing_ok=True)
+            self._before = self._output_files() - self.written_files()
         except BaseException:
             self.release()
             raise
@@ -145,27 +174,36 @@ class RunDir:
         if self.config_path.exists():
             try:
                 stored = json.loads(self.config_path.read_text())
-                if not isinstance(stored, dict):
-                    raise ValueError("not a JSON object")
+                if not isinstance(stored, dict) or not stored:
+                    raise ValueError("not a JSON object" if stored else "empty")
             except (OSError, ValueError) as err:
                 if not self._has_run():
                     return None  # nothing to protect: the new run's config replaces it
+                if (full := self._full_config()) is not None:
+                    return result_config(full)
                 raise RunDirConflict(
                     f"{self.config_path} is not readable ({err}): the run in {self.path} cannot"
                     " be checked against this run's settings. Pass resume=false to discard"
                     f" that run and start over, or pass run_dir=<another directory>"
                 ) from None
             return compat.resolved_value_settings(stored)
+        if self._has_run() and (full := self._full_config()) is not None:
+            return result_config(full)  # config.json lost: config.full.json says the same
         stored = compat.config_from_metrics(self.metrics_path)
         return None if stored is None else result_config(stored)
+
+    def _full_config(self) -> dict[str, Any] | None:
+        try:
+            full = json.loads(self.full_config_path.read_text())
+        except (OSError, ValueError):
+            return None
+        return full if isinstance(full, dict) and full else None
 
     def _claim(self, config: dict[str, Any]) -> None:
         """Check ``config`` against the directory's owner, then record it (``config.json``,
         ``config.full.json``) unless the process only reports a finished run of it."""
         identity = result_config(config)
         if not self.resume:
-            if self._has_run():
-                print(f"resume=false: discarding the earlier run in {self.path}")
             self._discard()
         elif (stored := self.stored_config()) is not None:
             diffs = config_differences(stored, identity)
@@ -192,39 +230,130 @@ class RunDir:
         atomic_write_json(self.config_path, identity)
         atomic_write_json(self.full_config_path, config)
 
+    # ---- the files the run wrote
+    def _inside(self, rel: Any) -> Path | None:
+        """``self.path / rel`` if ``rel`` names a file inside the directory, else None."""
+        if (
+            not isinstance(rel, str)
+            or not rel
+            or Path(rel).is_absolute()
+            or ".." in Path(rel).parts
+        ):
+            return None
+        path = self.path / rel
+        root = self.path.resolve()
+        return path if path.resolve().is_relative_to(root) and path.resolve() != root else None
+
+    def written_files(self) -> set[Path]:
+        """The files ``run-files.json`` records (this run's own; entries that point outside the
+        directory are ignored)."""
+        try:
+            listed = json.loads(self.manifest_path.read_text())
+        except (OSError, ValueError):
+            return set()
+        if not isinstance(listed, list):
+            return set()
+        return {p for p in map(self._inside, listed) if p is not None}
+
+    def _output_files(self) -> set[Path]:
+        return {
+            f
+            for folder in OUTPUT_FOLDERS
+            for f in (self.path / folder).rglob("*")
+            if f.is_file() and not f.is_symlink()
+        }
+
+    def record_outputs(self, *paths: Path) -> None:
+        """Add ``paths`` and the files the run's loggers wrote since this process claimed the
+        directory (:data:`OUTPUT_FOLDERS`) to ``run-files.json``."""
+        written = self.written_files()
+        new = {Path(p) for p in paths} | (self._output_files() - self._before)
+        if new - written:
+            listed = sorted({p.relative_to(self.path).as_posix() for p in written | new})
+            atomic_write_bytes(self.manifest_path, json.dumps(listed, indent=1).encode())
+
     def _discard(self) -> None:
-        """Remove the files of an earlier run (:data:`RUN_FILES` ...), nothing else."""
-        for name in RUN_FILES:
-            (self.path / name).unlink(missing_ok=True)
-        for name in RUN_FOLDERS:
-            if (self.path / name).is_dir():
-                shutil.rmtree(self.path / name)
-        for pattern in RUN_GLOBS:
-            for file in self.path.glob(pattern):
-                file.unlink()
+        """Remove the files of an earlier run (:data:`RUN_FILES` and what ``run-files.json``
+        records), nothing else, and say what went; a directory holding no run is left as it
+        is."""
+        if not self._has_run():
+            return
+        files = {self.path / name for name in RUN_FILES} | self.written_files()
+        files = sorted(f for f in files if f.is_file() or f.is_symlink())
+        for file in files:
+            file.unlink()
+        for folder in sorted({f.parent for f in files}, key=lambda p: -len(p.parts)):
+            while folder != self.path and folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
+                folder = folder.parent
+        self.manifest_path.unlink(missing_ok=True)
+        groups: dict[str, int] = {}
+        for f in files:
+            top = f.relative_to(self.path).parts
+            key = top[0] + ("/" if len(top) > 1 else "")
+            groups[key] = groups.get(key, 0) + 1
+        what = ", ".join(
+            k + (f" ({n} files)" if k.endswith("/") else "") for k, n in groups.items()
+        )
+        print(
+            f"resume=false: discarded the earlier run in {self.path}: removed the {len(files)}"
+            f" files it wrote ({what}); nothing else was touched"
+        )
 
     def _re_evaluate(self, diffs: list[str]) -> None:
+        checkpoints = [
+            p for p in (self.checkpoint_path, self.previous_checkpoint_path) if p.exists()
+        ]
         if not self.metrics_path.exists():  # interrupted: training has not finished
             print(
                 f"{self.path}: the evaluation settings changed ({'; '.join(diffs)}); training"
                 " resumes from its checkpoint, then the new settings evaluate it"
             )
             return
-        print(
-            f"re-evaluating {self.path} (training is kept): {'; '.join(diffs)}; the earlier"
-            f" numbers join {self.previous_metrics_path.name}"
-        )
-        history = self.previous_metrics()
-        history.append(json.loads(self.metrics_path.read_text()))
-        atomic_write_bytes(self.previous_metrics_path, json.dumps(history, indent=2).encode())
+        if not checkpoints:
+            raise RunDirConflict(
+                f"{self.path} cannot be re-evaluated with {'; '.join(diffs)}: its checkpoints"
+                " are gone, so its trained model is too (re-evaluating would train it again"
+                " from scratch). Pass resume=false to train and evaluate it anew, or keep its"
+                " evaluation settings to report it as it is"
+            )
+        try:
+            earlier = json.loads(self.metrics_path.read_text())
+        except (OSError, ValueError):
+            earlier = None
+        if not isinstance(earlier, dict):
+            print(
+                f"{self.metrics_path} is unreadable; re-evaluating {self.path} from its"
+                f" checkpoint with {'; '.join(diffs)}"
+            )
+        else:
+            print(
+                f"re-evaluating {self.path} (training is kept): {'; '.join(diffs)}; the earlier"
+                f" numbers join {self.previous_metrics_path.name}"
+            )
+            history = self.previous_metrics()
+            history.append(earlier)
+            atomic_write_bytes(self.previous_metrics_path, json.dumps(history, indent=2).encode())
         self.metrics_path.unlink()
 
     def previous_metrics(self) -> list[dict]:
         """The metrics of each earlier evaluation, oldest first (``metrics.previous.json``; a
         directory written before it was a list holds one)."""
+        if not self.previous_metrics_path.exists():
+            return []
         try:
-            return compat.metrics_history(json.loads(self.previous_metrics_path.read_text()))
-        except (OSError, ValueError):
+            history = compat.metrics_history(json.loads(self.previous_metrics_path.read_text()))
+            if not all(isinstance(m, dict) for m in history):
+                raise ValueError("not a list of metrics")
+            return history
+        except (OSError, ValueError) as err:  # damaged: kept aside, never overwritten
+            aside = self.path / f"metrics.previous.damaged-{time.strftime('%Y%m%d-%H%M%S')}.json"
+            self.previous_metrics_path.rename(aside)
+            warnings.warn(
+                f"{self.previous_metrics_path} is damaged ({err}); it is kept as {aside.name}"
+                " and a new history starts",
+                stacklevel=3,
+            )
             return []
 
     def _warn_not_bit_exact(self, config: dict[str, Any]) -> None:
@@ -280,11 +409,12 @@ class RunDir:
             if not path.exists():
                 continue
             try:
-                state = torch.load(path, weights_only=False, map_location="cpu")
-                if not isinstance(state, dict) or not {"trainer", "sampler_rng"} <= state.keys():
-                    raise ValueError("not a checkpoint of this recipe")
+                state = load_checkpoint(path)
                 trainer.load_state_dict(state["trainer"])
                 sampler_rng.set_state(state["sampler_rng"])
+            except CheckpointError as err:
+                errors.append((path, str(err).removeprefix(f"{path} ")))
+                continue
             except Exception as err:  # noqa: BLE001 - any file that does not fit: try the next
                 errors.append((path, f"{type(err).__name__}: {_reason(err)}"))
                 continue
@@ -316,9 +446,42 @@ class RunDir:
             "curve": self.curve,
         }
         atomic_torch_save(state, self.checkpoint_path, keep_previous=self.previous_checkpoint_path)
+        self.record_outputs(self.checkpoint_path)
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         atomic_write_json(self.metrics_path, metrics)
+        self.record_outputs(self.metrics_path)
+
+
+CHECKPOINT_KEYS = ("trainer", "sampler_rng")
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A recipe checkpoint (``checkpoints/last.pt``), loaded as data only: tensors, numbers,
+    strings and containers (``torch.load(weights_only=True)``); a file that holds any other
+    object, which unpickling would construct (and could run code with), is refused.
+
+    Raises:
+        CheckpointError: the file is missing, unreadable, holds other objects, or is not a
+            checkpoint of the recipe (the message names the file).
+    """
+    import pickle
+
+    path = Path(path)
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            f"{path} holds objects other than tensors and plain data, refused: a checkpoint of"
+            f" this library never does, and loading one could run code ({_reason(err)[:160]})"
+        ) from None
+    except Exception as err:  # noqa: BLE001 - torch raises many kinds for a damaged file
+        raise CheckpointError(
+            f"{path} cannot be loaded ({type(err).__name__}: {_reason(err)})"
+        ) from None
+    if not isinstance(state, dict) or not set(CHECKPOINT_KEYS) <= state.keys():
+        raise CheckpointError(f"{path} is not a checkpoint of this recipe")
+    return state
 
 
 def _reason(err: BaseException) -> str:
@@ -341,12 +504,21 @@ def load_run_config(
 
     run_dir = Path(run_dir)
     full = run_dir / "config.full.json"
+    if not run_dir.is_dir():
+        raise RunDirConflict(f"{run_dir} is not a run directory (no such folder)")
     if full.exists():
         try:
             config = json.loads(full.read_text())
+            if not isinstance(config, dict):
+                raise ValueError("not a JSON object")
         except (OSError, ValueError) as err:
             raise RunDirConflict(f"{full} is not readable ({err})") from None
         if device is not None:
             config["device"] = device
         return load_config(config)
+    if not (run_dir / "hydra" / "overrides.yaml").is_file():
+        raise RunDirConflict(
+            f"{run_dir} is not a run directory of this library: it has no config.full.json"
+            " (nor the hydra/overrides.yaml of runs made before it existed)"
+        )
     return compat.load_hydra_run_config(run_dir, config_dir, device)

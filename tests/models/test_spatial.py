@@ -1,0 +1,218 @@
+"""The spatial world model (``model.kind=spatial``): shapes and errors, the conv predictor learns
+the Wall step, and the recipe's builders, trainer, LatentGoalEnv and MPPI run on it."""
+
+from pathlib import Path
+
+import pytest
+import torch
+import torch.nn.functional as F
+from hydra import compose, initialize_config_dir
+
+from torchrl_jepa.envs import wall
+from torchrl_jepa.experiment import ModelConfig, load_config, make_models, make_planner
+from torchrl_jepa.experiment.identity import differing_keys, result_config
+from torchrl_jepa.models import MappedDistance
+from torchrl_jepa.models.spatial import SpatialEncoder, SpatialHead, SpatialPredictor
+from torchrl_jepa.tasks import register_config_resolvers
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "recipes" / "config"
+
+
+def _run(*overrides):
+    register_config_resolvers()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(config_name="offline_vf_jepa", overrides=["scale=smoke", *overrides])
+    return load_config(cfg)
+
+
+@pytest.mark.parametrize("map_size", [16, 8])
+def test_encoder_predictor_head_shapes(map_size, one_thread):
+    enc = SpatialEncoder(in_channels=2, map_size=map_size)
+    assert enc.latent_shape == (16, map_size, map_size)
+    assert enc.latent_dim == enc.out_dim == 16 * map_size**2
+    pixels = torch.randint(0, 256, (2, 3, 2, 64, 64), dtype=torch.uint8)
+    z = enc(pixels)
+    assert z.shape == (2, 3, enc.latent_dim) and z.dtype == torch.float32
+    pred = SpatialPredictor(enc.latent_shape, action_dim=2, hidden_channels=8)
+    assert pred.latent_dim == enc.latent_dim and pred.action_dim == 2 and pred.residual
+    assert pred(z, torch.zeros(2, 3, 2)).shape == z.shape
+    assert pred.rollout(z[:, 0], torch.zeros(2, 5, 2)).shape == (2, 5, enc.latent_dim)
+    assert pred.rollout(z[:, 0], torch.zeros(2, 0, 2)).shape == (2, 0, enc.latent_dim)
+    bf16 = pred.to(torch.bfloat16)  # the planner's low-precision copy: float32 out
+    assert bf16(z[:, 0].bfloat16(), torch.zeros(2, 2, dtype=torch.bfloat16)).dtype == torch.float32
+    head = SpatialHead(enc.latent_shape, out_dim=32)
+    assert head(z).shape == (2, 3, 32)
+    assert head(z[:, :, None]).shape == (2, 3, 1, 32)  # any leading dims (random-goal pairs)
+
+
+def test_encoder_takes_proprio_as_map_channels(one_thread):
+    """The Maze encoder gets the velocity: tiled over the map, it changes every cell."""
+    enc = SpatialEncoder(in_channels=3, proprio_dim=2, map_size=8, widths=(8, 8, 8)).eval()
+    pixels = torch.randint(0, 256, (4, 3, 64, 64), dtype=torch.uint8)
+    z0, z1 = enc(pixels, torch.zeros(4, 2)), enc(pixels, torch.ones(4, 2))
+    assert z0.shape == (4, 8 * 8 * 16)
+    assert (z0 - z1).reshape(4, 16, 8, 8).abs().amax(dim=(0, 1)).min() > 0
+    with pytest.raises(ValueError, match=r"proprio is missing.*\[\.\.\., 2\]"):
+        enc(pixels)
+
+
+def test_clear_errors(one_thread):
+    enc = SpatialEncoder(in_channels=2, map_size=8, widths=(8, 8, 8))
+    with pytest.raises(ValueError, match=r"pixels must have shape \[\.\.\., 2, 64, 64\]"):
+        enc(torch.zeros(2, 3, 64, 64, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="look like"):  # the pixel contract of StateEncoder
+        enc(torch.rand(2, 2, 64, 64))
+    with pytest.raises(ValueError, match=r"map_size must be image_size \(64\) / 2\*\*k"):
+        SpatialEncoder(map_size=12)
+    pred = SpatialPredictor((4, 8, 8), action_dim=2, hidden_channels=4)
+    with pytest.raises(ValueError, match=r"z must have shape \[\.\.\., 256\] \(a flattened 4x8x8"):
+        pred(torch.zeros(3, 255), torch.zeros(3, 2))
+    with pytest.raises(ValueError, match=r"action must have shape \[\.\.\., 2\]"):
+        pred(torch.zeros(3, 256), torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="share leading dims"):
+        pred(torch.zeros(3, 256), torch.zeros(4, 2))
+    with pytest.raises(ValueError, match=r"actions must have shape \[\.\.\., T, 2\]"):
+        pred.rollout(torch.zeros(256), torch.zeros(2))
+    with pytest.raises(ValueError, match="latent_shape must be 3 positive ints"):
+        SpatialPredictor((4, 8))
+    with pytest.raises(ValueError, match=r"z must have shape \[\.\.\., 256\]"):
+        SpatialHead((4, 8, 8), 16)(torch.zeros(2, 64))
+
+
+def _wall_pairs(n: int, generator: torch.Generator):
+    """``(z_t, a_t, z_{t+1})`` of the WB dynamics (fixed layout) through a fixed encoder: both
+    channels of the true frame average-pooled 4x4 to a 2 x 16 x 16 map (x4 to unit scale)."""
+    layouts = torch.tensor(wall.PLDM_LAYOUT).expand(n, 2).clone()
+    start = wall.sample_free_positions(layouts, generator, margin=1.0)
+    angle = torch.rand(n, generator=generator) * 2 * torch.pi
+    norm = (2.0 + 0.8 * torch.randn(n, generator=generator)).clamp(0.4, 3.6)
+    action = torch.stack([angle.cos(), angle.sin()], -1) * norm[:, None]
+    end = wall.step_positions(start, action, layouts, 3.6)
+
+    def encode(p):
+        return 4 * F.avg_pool2d(wall.render(p, layouts).float() / 255, 4).flatten(1)
+
+    return encode(start), action / 3.6, encode(end)
+
+
+def test_spatial_predictor_learns_the_wall_step(one_thread):
+    """Trained alone (300 Adam steps of 32 pairs, ~5 s), the conv predictor's one-step error on
+    held-out pairs falls to a small fraction of the copy-the-input baseline (measured at
+    torch.manual_seed(0): 0.063 of it; 0.063-0.17 over seeds 0-2)."""
+    g = torch.Generator().manual_seed(0)
+    z, a, z_next = _wall_pairs(4096, g)
+    zt, at, zt_next = _wall_pairs(1024, g)
+    torch.manual_seed(0)
+    pred = SpatialPredictor((2, 16, 16), action_dim=2, hidden_channels=16)
+    optim = torch.optim.Adam(pred.parameters(), lr=2e-3)
+    for _ in range(300):
+        i = torch.randint(len(z), (32,), generator=g)
+        loss = F.mse_loss(pred(z[i], a[i]), z_next[i])
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    with torch.no_grad():
+        error = F.mse_loss(pred(zt, at), zt_next).item()
+    copy = F.mse_loss(zt, zt_next).item()
+    assert copy > 2e-3  # the agent moves: copying the input is a real baseline
+    assert error < 0.25 * copy and error < 6e-4, (error, copy)
+
+
+def test_config_kind_and_spatial_fields_are_validated():
+    assert ModelConfig().kind == "flat" and ModelConfig().latent_size == 512
+    assert ModelConfig(kind="spatial", map_size=8).latent_size == 16 * 8 * 8
+    with pytest.raises(ValueError, match=r"kind must be one of \['flat', 'spatial'\], got 'grid'"):
+        ModelConfig(kind="grid")
+    with pytest.raises(ValueError, match=r"map_size must be one of \[8, 16\]"):
+        ModelConfig(map_size=4)
+    with pytest.raises(ValueError, match="spatial_head_dim must be >= 1"):
+        ModelConfig(spatial_head_dim=0)
+
+
+def test_identity_of_runs_stored_before_model_kind():
+    """A stored config without ``model.kind`` is the flat model's: it matches a flat run (whose
+    identity drops the unused spatial keys) and is refused for a spatial one."""
+    old = {"approach.name": "VF", "model.latent_dim": 512}
+    flat = result_config({"approach": {"name": "VF"}, "model": ModelConfig().__dict__})
+    assert "model.kind" in flat and "model.map_size" not in flat
+    assert differing_keys(old, flat) == []
+    spatial = result_config(
+        {"approach": {"name": "VF"}, "model": ModelConfig(kind="spatial").__dict__}
+    )
+    assert differing_keys(old, spatial) == ["model.kind"]
+    assert differing_keys(spatial, old) == ["model.kind"]
+
+
+@pytest.mark.parametrize("approach", ["VF_quasi", "pred_VCReg"])
+def test_make_models_trainer_and_planner_on_the_spatial_model(approach, window, one_thread):
+    """Built by the recipe's builders: a VF approach's value (and planning) distance is measured
+    on the head over the map, whose parameters the trainer updates; MPPI plans on the flat view."""
+    from torchrl_jepa.experiment import make_trainer
+
+    run = _run(
+        "task=ws", f"approach={approach}", "model.kind=spatial", "model.map_size=8", "device=cpu"
+    )
+    models = make_models(run)
+    d = run.model.latent_size
+    assert models.encoder.latent_dim == models.predictor.latent_dim == d == 1024
+    if approach == "VF_quasi":
+        assert isinstance(models.value_distance, MappedDistance)
+        assert isinstance(models.value_distance.latent_map, SpatialHead)
+        assert models.planning_distance is models.value_distance
+        head = models.value_distance.latent_map
+        before = [p.detach().clone() for p in head.parameters()]
+        make_trainer(run, models).train_step(window)  # the encoder phase: L_VF through the head
+        assert all((p != b).any() for p, b in zip(head.parameters(), before, strict=True))
+    else:
+        assert models.value_distance is None
+    planner = make_planner(run, models.predictor, models.planning_distance, seed=0)
+    assert planner.env.latent_dim == d
+    z = models.encoder.eval()(window["pixels"][:3, 0])
+    plan = planner.plan(z, z.flip(0))
+    assert plan.shape == (3, planner.config.horizon, 2) and torch.isfinite(plan).all()
+
+
+def test_maze_spatial_encoder_gets_the_velocity(one_thread):
+    run = _run("task=maze", "approach=VF", "model.kind=spatial", "model.map_size=8", "device=cpu")
+    encoder = make_models(run).encoder.eval()
+    assert (encoder.in_channels, encoder.proprio_dim) == (3, 2)
+    pixels = torch.randint(0, 256, (2, 3, 64, 64), dtype=torch.uint8)
+    assert encoder(pixels, torch.zeros(2, 2)).shape == (2, run.model.latent_size)
+
+
+def test_spatial_refuses_two_level():
+    from torchrl_jepa.experiment.config import ConfigError
+
+    with pytest.raises(ConfigError, match="model.kind=spatial does not support the two-level"):
+        make_models(_run("approach=two_level", "model.kind=spatial", "device=cpu"))
+
+
+def test_smoke_recipe_runs_with_the_spatial_model(tmp_path):
+    """``model.kind=spatial`` through the main recipe at smoke scale (~10 s, no plots)."""
+    import json
+    import sys
+
+    sys.path.insert(0, str(CONFIG_DIR.parent))
+    import offline_vf_jepa
+
+    register_config_resolvers()
+    run_dir = tmp_path / "run"
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(
+            config_name="offline_vf_jepa",
+            overrides=[
+                "task=wb",
+                "approach=VF",
+                "scale=smoke",
+                "logger=none",
+                "model.kind=spatial",
+                "model.map_size=8",
+                "eval.plots=false",
+                f"run_dir={run_dir}",
+                f"data.root={tmp_path / 'data'}",
+            ],
+        )
+    metrics = offline_vf_jepa.train_and_evaluate(cfg)
+    assert 0.0 <= metrics["mpc"]["success_rate"] <= 1.0
+    stored = json.loads((run_dir / "config.json").read_text())
+    assert stored["model.kind"] == "spatial" and stored["model.map_size"] == 8

@@ -1,0 +1,290 @@
+"""A spatial world model (PLDM's shape): a latent *map* ``[C, h, w]`` seen as a flat vector.
+
+:class:`SpatialEncoder` is fully convolutional: a 64x64 frame becomes a ``map_channels x
+map_size x map_size`` feature map (default 16 x 16 x 16 = 4096 numbers), returned flattened as
+``z [..., D]`` with ``D = map_channels * map_size**2``. :class:`SpatialPredictor` reshapes ``z``
+to the map, appends the action as constant channels and predicts the map's increment with three
+3x3 convolutions. Both keep the flat interface of :class:`~torchrl_jepa.models.StateEncoder` and
+:class:`~torchrl_jepa.models.Predictor`, so the losses, VCReg, ``LatentGoalEnv`` and MPPI work on
+the flat view unchanged. :class:`SpatialHead` maps the map to a small flat vector on which a value
+distance is measured (``MappedDistance(SpatialHead(...), distance)``), since a Euclidean or IQE
+distance over 4096 map entries is not what L_VF should shape.
+
+Example:
+    >>> enc = SpatialEncoder(in_channels=2, map_size=16)
+    >>> pred = SpatialPredictor(enc.latent_shape, action_dim=2)
+    >>> z = enc(torch.randint(0, 256, (4, 2, 64, 64), dtype=torch.uint8))
+    >>> z.shape, pred(z, torch.zeros(4, 2)).shape
+    (torch.Size([4, 4096]), torch.Size([4, 4096]))
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from torchrl_jepa.models.encoders import ENCODER_SIZES, ResBlock, StateEncoder
+
+__all__ = ["SPATIAL_MAP_SIZES", "SpatialEncoder", "SpatialHead", "SpatialPredictor"]
+
+#: The map sizes a 64x64 frame can be encoded to (the stem halves it, each block halves it again).
+SPATIAL_MAP_SIZES = (8, 16)
+
+
+def _check_latent_shape(latent_shape: Sequence[int]) -> tuple[int, int, int]:
+    shape = tuple(int(s) for s in latent_shape)
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"latent_shape must be 3 positive ints (C, h, w), got {latent_shape}")
+    return shape  # type: ignore[return-value]
+
+
+def _check_flat(name: str, z: torch.Tensor, shape: tuple[int, int, int]) -> None:
+    dim = math.prod(shape)
+    if z.ndim < 1 or z.shape[-1] != dim:
+        got = f"[..., {z.shape[-1]}]" if z.ndim else "a 0-d tensor"
+        raise ValueError(
+            f"{name} must have shape [..., {dim}] (a flattened {shape[0]}x{shape[1]}x{shape[2]}"
+            f" map), got {got}"
+        )
+
+
+class SpatialEncoder(nn.Module):
+    """Fully convolutional state encoder ``E(pixels[, proprio]) -> z`` (a flattened map).
+
+    Architecture: stem conv3x3/2 (C -> w_0)-BN-ReLU, then ``n`` stride-2 ``ResBlock`` (to
+    ``image_size / map_size``: one block for 16x16, two for 8x8, widths ``w_1 .. w_n``), one
+    stride-1 ``ResBlock`` at the map's size, and a 1x1 conv to ``map_channels``. Nothing follows
+    the 1x1 conv (the latent scale stays free, as in ``StateEncoder``).
+
+    Args:
+        in_channels: image channels C.
+        widths: the conv widths, stem first (``ENCODER_SIZES[size]``: its first ``n + 1`` are
+            used; the last one again if it has fewer).
+        map_channels: channels of the latent map.
+        map_size: height = width of the latent map (``image_size / 2**k``, ``k >= 1``).
+        proprio_dim: size of the proprioceptive input (the Maze velocity, 2); 0 for none. It is
+            tiled over the map as ``proprio_dim`` constant channels and concatenated with the
+            features before the last ``ResBlock``, so it reaches every map cell through a
+            nonlinearity.
+        image_size, pixel_mean, pixel_std, channels_last: as in ``StateEncoder``.
+
+    Shapes:
+        ``pixels: uint8 or float in [0, 255], [..., C, H, W]``, ``proprio: float [..., P]``
+        -> ``z: float32 [..., D]`` with ``D = latent_dim = map_channels * map_size**2`` (the map
+        ``latent_shape = (map_channels, map_size, map_size)`` flattened C-major). Pixel contract
+        and errors as in ``StateEncoder``.
+
+    Example:
+        >>> enc = SpatialEncoder(in_channels=3, proprio_dim=2, map_size=8)
+        >>> pixels = torch.randint(0, 256, (4, 17, 3, 64, 64), dtype=torch.uint8)
+        >>> enc(pixels, torch.zeros(4, 17, 2)).shape
+        torch.Size([4, 17, 1024])
+    """
+
+    # the pixel / proprio checks and channel statistics of StateEncoder (same attributes)
+    _channel_stats = StateEncoder._channel_stats
+    _check_pixels = StateEncoder._check_pixels
+    _check_proprio = StateEncoder._check_proprio
+
+    def __init__(
+        self,
+        in_channels: int = 2,
+        widths: Sequence[int] = ENCODER_SIZES["small"],
+        map_channels: int = 16,
+        map_size: int = 16,
+        proprio_dim: int = 0,
+        image_size: int = 64,
+        pixel_mean: Sequence[float] | None = None,
+        pixel_std: Sequence[float] | None = None,
+        channels_last: bool = True,
+    ) -> None:
+        super().__init__()
+        widths = tuple(int(w) for w in widths)
+        if in_channels < 1:
+            raise ValueError(f"in_channels must be >= 1, got {in_channels}")
+        if len(widths) < 1 or min(widths) < 1:
+            raise ValueError(f"widths must be a non-empty sequence of positive ints, got {widths}")
+        if map_channels < 1:
+            raise ValueError(f"map_channels must be >= 1, got {map_channels}")
+        if proprio_dim < 0:
+            raise ValueError(f"proprio_dim must be >= 0, got {proprio_dim}")
+        ratio = image_size // map_size if map_size >= 1 else 0
+        if map_size < 1 or ratio * map_size != image_size or ratio < 2 or ratio & (ratio - 1):
+            raise ValueError(
+                f"map_size must be image_size ({image_size}) / 2**k with k >= 1 (e.g. "
+                f"{image_size // 4} or {image_size // 8}), got {map_size}"
+            )
+        blocks = ratio.bit_length() - 2  # stride-2 ResBlocks after the stem
+        widths = widths[: blocks + 1] + (widths[-1],) * max(0, blocks + 1 - len(widths))
+        self.in_channels = in_channels
+        self.widths = widths
+        self.map_channels = map_channels
+        self.map_size = map_size
+        self.latent_shape = (map_channels, map_size, map_size)
+        self.latent_dim = map_channels * map_size * map_size
+        self.out_dim = self.latent_dim
+        self.proprio_dim = proprio_dim
+        self.image_size = image_size
+        self.channels_last = channels_last
+
+        mean = self._channel_stats("pixel_mean", pixel_mean, 0.0)
+        std = self._channel_stats("pixel_std", pixel_std, 1.0)
+        if (std <= 0).any():
+            raise ValueError(f"pixel_std must be positive, got {std.tolist()}")
+        self.register_buffer("pixel_mean", mean.view(in_channels, 1, 1))
+        self.register_buffer("pixel_std", std.view(in_channels, 1, 1))
+
+        self.stem = nn.Sequential(
+            nn.Conv2d(in_channels, widths[0], 3, 2, 1, bias=False),
+            nn.BatchNorm2d(widths[0]),
+            nn.ReLU(inplace=True),
+        )
+        self.blocks = nn.Sequential(
+            *(ResBlock(cin, cout, 2) for cin, cout in zip(widths[:-1], widths[1:], strict=True))
+        )
+        self.mix = ResBlock(widths[-1] + proprio_dim, widths[-1])
+        self.head = nn.Conv2d(widths[-1], map_channels, 1)
+
+    def forward(self, pixels: torch.Tensor, proprio: torch.Tensor | None = None) -> torch.Tensor:
+        """Encode ``pixels [..., C, H, W]`` (and ``proprio [..., P]``) into ``z float32 [..., D]``."""
+        self._check_pixels(pixels)
+        batch_shape = pixels.shape[:-3]
+        self._check_proprio(proprio, batch_shape)
+
+        x = pixels.reshape(-1, *pixels.shape[-3:]).float() / 255.0  # never in place: may alias
+        x = (x - self.pixel_mean.float()) / self.pixel_std.float()
+        x = x.to(self.stem[0].weight.dtype)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+
+        h = self.blocks(self.stem(x))
+        if proprio is not None:
+            p = proprio.reshape(-1, self.proprio_dim, 1, 1).to(h.dtype)
+            h = torch.cat([h, p.expand(-1, -1, *h.shape[-2:])], dim=1)
+        z = self.head(self.mix(h)).float()
+        return z.reshape(*batch_shape, self.latent_dim)
+
+
+class SpatialPredictor(nn.Module):
+    """Convolutional latent dynamics ``P(z [..., D], a [..., A]) -> z_next [..., D]`` (float32).
+
+    ``z`` is reshaped to its map ``[C, h, w]``, the action is appended as ``A`` constant
+    channels, and three 3x3 convolutions (``C + A -> hidden -> hidden -> C``, ReLU between)
+    predict the increment: ``z_next = z + conv(z, a)`` (``residual=True``) or ``conv(z, a)``.
+
+    Args:
+        latent_shape: the map ``(C, h, w)`` (``SpatialEncoder.latent_shape``).
+        action_dim: size A of the raw action.
+        hidden_channels: width of the two hidden conv layers.
+        residual: predict the increment (default) instead of the next map.
+
+    Same interface as :class:`~torchrl_jepa.models.Predictor`: ``latent_dim``, ``action_dim``,
+    ``residual``, ``forward(z, a)`` over any leading dims and ``rollout(z0, actions)``.
+
+    Example:
+        >>> pred = SpatialPredictor((16, 16, 16), action_dim=2)
+        >>> z, a = torch.randn(8, 4096), torch.randn(8, 5, 2)
+        >>> pred(z, a[:, 0]).shape, pred.rollout(z, a).shape
+        (torch.Size([8, 4096]), torch.Size([8, 5, 4096]))
+    """
+
+    def __init__(
+        self,
+        latent_shape: Sequence[int] = (16, 16, 16),
+        action_dim: int = 2,
+        hidden_channels: int = 32,
+        residual: bool = True,
+    ) -> None:
+        super().__init__()
+        self.latent_shape = _check_latent_shape(latent_shape)
+        if action_dim < 1:
+            raise ValueError(f"action_dim must be >= 1, got {action_dim}")
+        if hidden_channels < 1:
+            raise ValueError(f"hidden_channels must be >= 1, got {hidden_channels}")
+        c = self.latent_shape[0]
+        self.latent_dim = math.prod(self.latent_shape)
+        self.action_dim = action_dim
+        self.hidden_channels = hidden_channels
+        self.residual = residual
+        self.net = nn.Sequential(
+            nn.Conv2d(c + action_dim, hidden_channels, 3, 1, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden_channels, hidden_channels, 3, 1, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden_channels, c, 3, 1, 1),
+        )
+
+    def _check(self, z: torch.Tensor, action: torch.Tensor) -> None:
+        _check_flat("z", z, self.latent_shape)
+        if action.ndim < 1 or action.shape[-1] != self.action_dim:
+            got = f"[..., {action.shape[-1]}]" if action.ndim else "a 0-d tensor"
+            raise ValueError(f"action must have shape [..., {self.action_dim}], got {got}")
+        if z.shape[:-1] != action.shape[:-1]:
+            raise ValueError(
+                f"z and action must share leading dims, got z {list(z.shape)} "
+                f"and action {list(action.shape)}"
+            )
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """One step: ``z [..., D]``, ``action [..., A]`` -> ``z_next float32 [..., D]``."""
+        self._check(z, action)
+        dtype = self.net[0].weight.dtype
+        c, h, w = self.latent_shape
+        x = z.reshape(-1, c, h, w).to(dtype)
+        a = action.reshape(-1, self.action_dim, 1, 1).to(dtype).expand(-1, -1, h, w)
+        out = self.net(torch.cat([x, a], dim=1)).float().reshape(z.shape)
+        if self.residual:
+            out = z.float() + out
+        return out
+
+    def rollout(self, z0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Open-loop rollout: ``z0 [..., D]``, ``actions [..., T, A]`` -> ``z_1..z_T [..., T, D]``."""
+        if actions.ndim < 2:
+            raise ValueError(
+                f"actions must have shape [..., T, {self.action_dim}], got {list(actions.shape)}"
+            )
+        if z0.shape[:-1] != actions.shape[:-2]:
+            raise ValueError(
+                f"z0 [..., D] and actions [..., T, A] must share leading dims, got z0 "
+                f"{list(z0.shape)} and actions {list(actions.shape)}"
+            )
+        z, preds = z0, []
+        for t in range(actions.shape[-2]):
+            z = self(z, actions[..., t, :])
+            preds.append(z)
+        if not preds:
+            return z0.new_empty((*z0.shape[:-1], 0, self.latent_dim), dtype=torch.float32)
+        return torch.stack(preds, dim=-2)
+
+
+class SpatialHead(nn.Module):
+    """A small head over the map, ``h(z [..., D]) -> [..., out_dim]``: conv3x3/2 (C -> C)-ReLU,
+    flatten, Linear to ``out_dim``. The value distance of the spatial model is measured on it
+    (``MappedDistance(head, distance)``); no normalisation layer, so it behaves the same in
+    train and eval mode.
+
+    Args:
+        latent_shape: the map ``(C, h, w)``.
+        out_dim: size of the flat output (``model.spatial_head_dim``).
+    """
+
+    def __init__(self, latent_shape: Sequence[int] = (16, 16, 16), out_dim: int = 512) -> None:
+        super().__init__()
+        self.latent_shape = _check_latent_shape(latent_shape)
+        if out_dim < 1:
+            raise ValueError(f"out_dim must be >= 1, got {out_dim}")
+        c, h, w = self.latent_shape
+        self.latent_dim = math.prod(self.latent_shape)
+        self.out_dim = out_dim
+        self.conv = nn.Conv2d(c, c, 3, 2, 1)
+        self.linear = nn.Linear(c * ((h - 1) // 2 + 1) * ((w - 1) // 2 + 1), out_dim)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """``z [..., D]`` -> ``[..., out_dim]`` (in the dtype of the weights, or autocast's)."""
+        _check_flat("z", z, self.latent_shape)
+        x = z.reshape(-1, *self.latent_shape).to(self.conv.weight.dtype)
+        out = self.linear(torch.relu(self.conv(x)).flatten(1))
+        return out.reshape(*z.shape[:-1], self.out_dim)
