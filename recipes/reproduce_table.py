@@ -329,6 +329,12 @@ def main(cfg: DictConfig) -> None:
 
     jobs = plan.jobs
     pending = pending_jobs(jobs, outputs, scale_name)
+    if cfg.render_only and jobs and len(pending) == len(jobs):
+        raise ConfigError(
+            f"render_only=true: {outputs} holds none of the {len(jobs)} finished runs of this"
+            f" table ({'no such folder' if not outputs.is_dir() else 'no metrics.json'}): check"
+            f" outputs=...; {cfg.results} and the README are left as they are"
+        )
     print(
         f"Table 2 at scale={scale} (run dirs {outputs}/<task>-<layout>/<approach>/"
         f"{scale_name}[-<variant>]-seed<seed>): {len(jobs)} jobs,"

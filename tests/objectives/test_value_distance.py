@@ -721,3 +721,9 @@ def test_iqe_fits_directed_cycle_better_than_euclidean() -> None:
     assert abs(rho_euc) < 0.1
     assert rho_iqe >= 0.9
     assert rho_iqe - rho_euc >= 0.5
+
+
+def test_an_empty_batch_of_windows_is_refused_by_name():
+    loss = _flat_loss()
+    with pytest.raises(ValueError, match=r"ValueDistanceLoss needs at least one window.*\[0, 5\]"):
+        loss(_flat_window(batch=0))

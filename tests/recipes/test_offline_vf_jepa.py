@@ -22,6 +22,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def _compose(*overrides):
+    from torchrl_jepa.tasks import register_config_resolvers
+
+    register_config_resolvers()  # ${task_attr:...}, also when no recipe was imported yet
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         return compose(config_name="offline_vf_jepa", overrides=list(overrides))
 
@@ -313,6 +316,9 @@ def test_training_length_curve(approach, data_root, tmp_path):
         ("task.layout=sometimes", "task.layout must be one of"),
         ("eval.episodes=0", "eval.episodes must be >= 1, got 0"),
         ("eval.curve_steps=[2,0]", r"eval.curve_steps must be positive integers, got \[0\]"),
+        ("eval.curve_steps=[2,99]", r"eval.curve_steps \[99\] lie beyond training .* 4 steps"),
+        ("model.kind=round", "model.kind must be one of"),
+        ("task.layout=validations", "task.layout must be one of"),
     ],
 )
 def test_bad_config_values_fail_before_any_work(override, message, tmp_path):

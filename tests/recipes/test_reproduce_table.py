@@ -863,3 +863,17 @@ def test_launcher_commands_compose(launcher, expected, tmp_path):
     assert f"dir: {tmp_path / 'outputs' / 'multirun' / 'x'}" in out.stdout
     assert "subdir: ${task.name}/${approach.name}/seed${seed}" in out.stdout
     assert not (tmp_path / "outputs").exists()
+
+
+def test_render_only_with_a_mistyped_outputs_keeps_the_table(tmp_path):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "table2.md").write_text("the committed table")
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- table2:begin -->\nold\n<!-- table2:end -->\n")
+    out = _run([SCRIPT, "tasks=[wb]", "approaches=[VF]", "seeds=1", "extra_columns=null",
+                "variants=null", "render_only=true", f"outputs={tmp_path / 'outptus'}",
+                f"results={results}", f"readme={readme}"], full_error=False)  # fmt: skip
+    assert out.returncode == 2 and "holds none of the 1 finished runs" in out.stderr, out.stderr
+    assert (results / "table2.md").read_text() == "the committed table"
+    assert "old" in readme.read_text()

@@ -23,6 +23,7 @@ from torchrl_jepa.planners.config import PRESETS as PLANNER_PRESETS
 from torchrl_jepa.planners.registry import PLANNERS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
+from torchrl_jepa.training.phases import predictor_updates
 from torchrl_jepa.validation import FieldError, check_range, check_types
 
 #: the largest seed: torch.Generator.manual_seed takes at most 64 bits (seed + offsets stay below)
@@ -274,6 +275,14 @@ def _load_config(cfg: Any) -> RunConfig:
         raise ValueError(
             f"train.slice_len must lie in [2, data.length + 1 = {data.length + 1}], got {train.slice_len}"
         )
+    evaluation = _group("eval", EvalConfig, raw["eval"])
+    longest = max(train.steps, predictor_updates(train))
+    beyond = [s for s in evaluation.curve_steps if s > longest]
+    if beyond:
+        raise ValueError(
+            f"eval.curve_steps {beyond} lie beyond training (its longest phase has {longest}"
+            f" steps): use steps up to {longest}"
+        )
     return RunConfig(
         task=task,
         approach=approach,
@@ -281,7 +290,7 @@ def _load_config(cfg: Any) -> RunConfig:
         model=_group("model", ModelConfig, raw["model"]),
         train=train,
         planner=planner,
-        eval=_group("eval", EvalConfig, raw["eval"]),
+        eval=evaluation,
         seed=_seed(raw.get("seed", 0)),
         device=device,
     )

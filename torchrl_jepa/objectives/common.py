@@ -149,6 +149,11 @@ class WindowLoss(LossModule):
             )
         if td.shape[1] < min_frames:
             raise ValueError(f"windows must have at least {min_frames} frames, got {td.shape[1]}")
+        if td.shape[0] < 1:
+            raise ValueError(
+                f"{type(self).__name__} needs at least one window, got an empty batch"
+                f" {list(td.batch_size)}"
+            )
         pixels = td.get(self.tensor_keys.pixels, None)
         if pixels is None and self._given_latents(td) is None:
             latent = self.tensor_keys.latent
