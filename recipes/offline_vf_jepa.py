@@ -11,7 +11,9 @@ plots and ``metrics.json``. Re-running the same command resumes from the last ch
 run directory (``resume=true``), also after ``kill -9``; a finished run is reported, not redone
 (``force=true`` redoes it). One process writes a run directory at a time, and a refused run
 (another configuration, a bad setting, a busy directory) prints why, changes nothing there, and
-exits with code 2. The building blocks live in :mod:`torchrl_jepa.experiment`.
+exits with code 2. SIGTERM or Ctrl-C during training checkpoints the step reached and exits
+with code 143 / 130 (re-running resumes from there); elsewhere it exits at once, in one line.
+The building blocks live in :mod:`torchrl_jepa.experiment`.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from torchrl_jepa.experiment import (
     summary,
     value_quality,
 )
+from torchrl_jepa.interrupt import at_step_boundaries
 from torchrl_jepa.tasks import register_config_resolvers
 
 register_config_resolvers()  # ${task_attr:...} in the yaml reads the task's defaults
@@ -83,6 +86,7 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
     sampler = make_sampler(run, trainer, dataset, sampler_rng)
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}
     loggers = make_loggers(run_dir.path, cfg.logger.backend, config, wandb)
+    run_dir.record_outputs()  # the loggers' files: what resume=false may remove later
     hook = TrainingHook(
         run_dir,
         sampler_rng,
@@ -91,7 +95,8 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
         run.eval.curve_steps,
         snapshot=lambda tr, step: curve_point(run, tr, models.planning_distance, step),
     )
-    trainer.fit(sampler, on_step=hook)
+    with at_step_boundaries():  # SIGTERM/SIGINT: the hook checkpoints after the step, then stops
+        trainer.fit(sampler, on_step=hook)
     hook.checkpoint(trainer)  # the finished state
     seconds["train"] = hook.train_seconds()
     if sampler.encode_seconds:  # the one-off part of train (projections scale the rest)

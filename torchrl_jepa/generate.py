@@ -18,6 +18,7 @@ from torchrl_jepa.data.writing import (
     save_dataset,
 )
 from torchrl_jepa.envs.wall import LAYOUT_MODES
+from torchrl_jepa.interrupt import Interrupted, exit_interrupted, handle_signals
 from torchrl_jepa.tasks import TASKS, Task, get_task
 
 
@@ -61,6 +62,16 @@ def _dir_size(path: Path) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """The CLI; SIGINT/SIGTERM end it with one line and exit code 130/143 (nothing of an
+    unfinished dataset is kept: re-running generates it)."""
+    try:
+        with handle_signals():
+            _main(argv)
+    except Interrupted as err:
+        exit_interrupted(err)
+
+
+def _main(argv: list[str] | None) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchrl_jepa.data", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="generate an offline dataset")

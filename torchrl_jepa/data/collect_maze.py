@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from torchrl_jepa.data.format import trajectory_fields
 from torchrl_jepa.envs import maze
+from torchrl_jepa.interrupt import worker_pool
 
 CHUNK = 10  # trajectories per worker task
 
@@ -133,7 +134,7 @@ def generate_maze_trajectories(
                 bar.update(len(idx))
         else:
             ctx = mp.get_context("spawn")  # no forked GL/MuJoCo state
-            with cf.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            with worker_pool(workers, ctx) as pool:  # workers end with this process
                 futures = {pool.submit(_trajectories, idx, *args): idx for idx in chunks}
                 for future in cf.as_completed(futures):
                     store(futures[future], future.result())

@@ -1,6 +1,8 @@
 """Command-line behaviour shared by the recipes: an expected error (a refused run, a bad
 setting, a damaged file, a full disk) is printed as its message alone with exit code 2; the
-traceback is for bugs, or shown with ``HYDRA_FULL_ERROR=1``."""
+traceback is for bugs, or shown with ``HYDRA_FULL_ERROR=1``. SIGINT (Ctrl-C) and SIGTERM print one
+line saying how to continue and exit with code 130 / 143 (training stops after a checkpoint at
+the step it reached: :mod:`torchrl_jepa.interrupt`)."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from typing import Any, TypeVar
 from torchrl_jepa.data import DatasetError
 from torchrl_jepa.experiment.config import ConfigError
 from torchrl_jepa.experiment.run import CheckpointError, RunDirBusy, RunDirConflict
+from torchrl_jepa.interrupt import Interrupted, exit_interrupted, handle_signals
 
 EXPECTED_ERRORS = (ConfigError, DatasetError, RunDirConflict, RunDirBusy, CheckpointError, OSError)
 
@@ -28,12 +31,16 @@ def _multirun() -> bool:
 
 def expected_errors_exit(task: F) -> F:
     """Wrap a hydra task function: an :data:`EXPECTED_ERRORS` error prints ``error: MESSAGE``
-    on stderr and exits with code 2 (single runs; a multirun's launcher reports its jobs)."""
+    on stderr and exits with code 2 (single runs; a multirun's launcher reports its jobs); an
+    interruption prints one line and exits with 130 (SIGINT) or 143 (SIGTERM)."""
 
     @functools.wraps(task)
     def wrapper(*args, **kwargs):
         try:
-            return task(*args, **kwargs)
+            with handle_signals():
+                return task(*args, **kwargs)
+        except Interrupted as err:
+            exit_interrupted(err)
         except EXPECTED_ERRORS as err:
             if os.environ.get("HYDRA_FULL_ERROR") == "1" or _multirun():
                 raise

@@ -1,5 +1,6 @@
 """A run's progress while it trains: the step hook (logging, checkpoints, training-length curve
-points, the training clock), the wall-clock per stage and the TorchRL loggers."""
+points, the training clock, the stop of an interrupted run), the wall-clock per stage and the
+TorchRL loggers."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_jepa import interrupt
 from torchrl_jepa.experiment.run import RunDir
 from torchrl_jepa.training import WorldModelTrainer
 
@@ -17,6 +19,9 @@ class TrainingHook:
     """``trainer.fit``'s ``on_step``: logs every 10 steps, checkpoints every
     ``checkpoint_every`` steps, takes curve points at ``curve_steps`` of each phase (with
     ``snapshot(trainer, step_metrics) -> point``), and keeps the training clock without them.
+    Inside :func:`torchrl_jepa.interrupt.at_step_boundaries`, a SIGINT/SIGTERM received during a
+    step ends training after it: a checkpoint at that step, then
+    :class:`~torchrl_jepa.interrupt.Interrupted` (its message says how to resume).
 
     Args:
         run_dir: where checkpoints and curve points go.
@@ -55,6 +60,7 @@ class TrainingHook:
         if step % 10 == 0 or trainer.done:
             for logger in self.loggers:
                 logger.log_metrics({f"train/{k}": v for k, v in step_metrics.items()}, step)
+        saved = True
         if step_metrics["phase_step"] in self.curve_steps and not trainer.done and self.snapshot:
             point = self.snapshot(trainer, step_metrics)
             self.run_dir.curve.append(point)
@@ -62,6 +68,17 @@ class TrainingHook:
             self.checkpoint(trainer)  # the point is never recomputed after a resume
         elif step % self.checkpoint_every == 0 and not trainer.done:
             self.checkpoint(trainer)
+        else:
+            saved = False
+        if (signum := interrupt.pending()) is not None:  # at this step boundary: stop
+            interrupt.stop()  # further signals wait for this checkpoint
+            if not saved:
+                self.checkpoint(trainer)
+            raise interrupt.Interrupted(
+                signum,
+                f" at step {step}/{trainer.total_steps}, checkpoint {self.run_dir.checkpoint_path}",
+                "re-run the same command to resume from it",
+            )
 
 
 class Stopwatch(dict):
