@@ -28,6 +28,7 @@ from torchrl_jepa.experiment import (
     RunReport,
     Stopwatch,
     TrainingHook,
+    check_cached_dataset,
     curve_point,
     expected_errors_exit,
     latent_probe,
@@ -61,6 +62,7 @@ def train_and_evaluate(cfg: DictConfig) -> dict:
     # ---- config: every group validated before any work
     run = load_config(cfg)
     config = stored_config(cfg, run)
+    check_cached_dataset(run)  # a damaged meta.json is refused before the run folder is claimed
     with RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config) as run_dir:
         return _run(cfg, run, config, run_dir)
 

@@ -18,6 +18,7 @@ from torchrl_jepa.data.writing import (
     save_dataset,
 )
 from torchrl_jepa.envs.wall import LAYOUT_MODES
+from torchrl_jepa.validation import MAX_SEED, check_range
 from torchrl_jepa.interrupt import Interrupted, exit_interrupted, handle_signals
 from torchrl_jepa.tasks import TASKS, Task, get_task
 
@@ -41,6 +42,9 @@ def generate_dataset(
         workers: rendering processes of the Maze generator.
         layout: Wall layout mode, ``"fixed"`` (default) or ``"random"``.
     """
+    for name, value, low in (("seed", seed, 0), ("num_trajectories", num_trajectories, 2),
+                             ("length", length, 1), ("workers", workers, 0)):  # fmt: skip
+        check_range(name, value, low, MAX_SEED)
     task = get_task(task, layout=layout)
     out = Path(out)
     if out.exists() and not overwrite:
@@ -91,6 +95,12 @@ def _main(argv: list[str] | None) -> None:
     ver = sub.add_parser("verify", help="check every byte of a dataset against its meta.json")
     ver.add_argument("path", type=Path)
     args = parser.parse_args(argv)
+    if args.command == "generate":
+        for flag, value, low in (("--seed", args.seed, 0), ("--num-trajectories",
+                                 args.num_trajectories, 2), ("--length", args.length, 1),
+                                 ("--workers", args.workers, 0)):  # fmt: skip
+            if value is not None and not low <= value <= MAX_SEED:
+                parser.error(f"{flag} must lie in [{low}, {MAX_SEED}], got {value}")
     if args.command == "verify":
         _verify(args.path)
         return

@@ -72,6 +72,10 @@ def check_types(config: Any) -> None:
             raise FieldError(field.name, f"{field.name} must be finite, got {value!r}")
 
 
+#: the largest seed: torch.Generator.manual_seed takes at most 64 bits (seed + offsets stay below)
+MAX_SEED = 2**63 - 1
+
+
 def check_range(
     name: str,
     value: float | None,

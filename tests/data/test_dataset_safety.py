@@ -207,3 +207,12 @@ def test_a_count_in_meta_json_that_is_not_a_count_is_a_dataset_error(tiny_ws, tm
     (out / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(DatasetError, match=r"'num_trajectories' as .*not a count"):
         load_dataset(out)
+
+
+@pytest.mark.parametrize("flag,value", [("--seed", -1), ("--num-trajectories", 1), ("--length", 0)])
+def test_the_cli_names_the_flag_of_a_bad_number(flag, value, tmp_path):
+    result = _cli("generate", "--task", "ws", flag, value, "--out", tmp_path / "d", "--no-progress")
+    assert result.returncode == 2 and f"error: {flag} must lie in [" in result.stderr
+    assert not (tmp_path / "d").exists()
+    with pytest.raises(ValueError, match=rf"^{flag[2:].replace('-', '_')} must lie in \["):
+        generate_dataset("ws", tmp_path / "d", **{flag[2:].replace("-", "_"): value})

@@ -576,3 +576,19 @@ def test_run_dir_that_is_a_file_or_unwritable_is_one_line_and_leaves_nothing(tmp
     result = _cli("scale=smoke", f"run_dir={refused}", "planner.num_samples=0", "logger=none")
     assert result.returncode == 2 and "planner.num_samples" in result.stderr
     assert not refused.exists(), "a refused setting leaves no folder behind"
+
+
+def test_a_damaged_meta_json_is_refused_before_the_run_folder_is_claimed(finished, tmp_path):
+    import shutil
+
+    source = dataset_path(load_config(_compose(*finished)))
+    root = tmp_path / "data"
+    copy = root / source.name
+    shutil.copytree(source, copy)
+    meta = json.loads((copy / "meta.json").read_text())
+    (copy / "meta.json").write_text(json.dumps({**meta, "num_trajectories": None}))
+    overrides = [o for o in finished if not o.startswith(("run_dir=", "data.root="))]
+    run_dir = tmp_path / "run"
+    result = _cli(*overrides, f"data.root={root}", f"run_dir={run_dir}")
+    assert result.returncode == 2 and "'num_trajectories' as None, not a count" in result.stderr
+    assert "Traceback" not in result.stderr and not run_dir.exists()

@@ -12,6 +12,7 @@ from torchrl_jepa.data.format import (
 )
 from torchrl_jepa.data.goals import TrajectoryGoals
 from torchrl_jepa.data.storage import FrameStorage, gather
+from torchrl_jepa.data.stream import LatentStream, TrajectoryStream, stream_trajectories
 from torchrl_jepa.data.windows import WindowSampler
 from torchrl_jepa.data.writing import (
     check_free_space,
@@ -28,8 +29,10 @@ __all__ = [
     "DatasetFormatError",
     "DatasetSettingsError",
     "FrameStorage",
+    "LatentStream",
     "OfflineDataset",
     "TrajectoryGoals",
+    "TrajectoryStream",
     "WindowSampler",
     "check_free_space",
     "check_replaceable",
@@ -40,4 +43,5 @@ __all__ = [
     "regenerate_command",
     "remove_stale_writes",
     "save_dataset",
+    "stream_trajectories",
 ]

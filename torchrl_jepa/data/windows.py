@@ -23,6 +23,10 @@ class WindowSampler:
     trainer's encoder as it is then; both replay buffers share ``generator``, so the windows are
     those the frame buffer would have drawn.
 
+    A dataset with an ``advance(step)`` method (a :class:`~torchrl_jepa.data.TrajectoryStream`)
+    is moved to the trainer's step before every batch (and, when built, to the step the trainer
+    resumes at); its latent view (``encode_latents``) encodes only the chunks that arrive.
+
     Args:
         trainer: the trainer whose current phase decides.
         dataset: the offline trajectories.
@@ -51,6 +55,9 @@ class WindowSampler:
                 f"train.goals='trajectory' relabels the goals of the value loss, but"
                 f" {trainer.approach.name} has none"
             )
+        self.streaming = callable(getattr(dataset, "advance", None))
+        if self.streaming:  # where the trainer stands (a finished one: its last step)
+            dataset.advance(self._step())
         self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
         if config.goals == "trajectory":
             self.frames.append_transform(
@@ -64,10 +71,16 @@ class WindowSampler:
             )
         self.latents = None  # the latent replay buffer of the current frozen-encoder phase
         self._latent_phase = None
+        self._encoded = None  # the dataset encoded for that phase
         self.encode_seconds = 0.0  # one-off: encoding the dataset for frozen-encoder phases
+
+    def _step(self) -> int:
+        return min(self.trainer.global_step, max(self.trainer.total_steps - 1, 0))
 
     def __call__(self) -> TensorDictBase:
         phase = self.trainer.phase
+        if self.streaming:  # new chunks, where a refresh is due
+            self.dataset.advance(self._step())
         if not phase.latent_inputs:
             return self.frames.sample()
         if self._latent_phase is not phase:
@@ -81,5 +94,9 @@ class WindowSampler:
             self.latents = encoded.replay_buffer(
                 self.batch_size, self.slice_len, generator=self.generator
             )
-            self._latent_phase = phase
+            self._latent_phase, self._encoded = phase, encoded
+        elif self.streaming:  # encode the chunks that arrive, only those
+            tic = time.perf_counter()
+            self._encoded.advance(self._step())
+            self.encode_seconds += time.perf_counter() - tic
         return self.latents.sample()

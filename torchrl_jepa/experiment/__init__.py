@@ -3,6 +3,7 @@ validated config groups, builders, the run directory's lifecycle and the report.
 
 from torchrl_jepa.experiment.build import (
     Models,
+    check_cached_dataset,
     dataset_path,
     make_dataset,
     make_encode,
@@ -55,6 +56,7 @@ __all__ = [
     "RunDirConflict",
     "Stopwatch",
     "TrainingHook",
+    "check_cached_dataset",
     "curve_point",
     "dataset_path",
     "expected_errors_exit",

@@ -4,7 +4,9 @@ planner)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,11 +21,13 @@ from torchrl_jepa.data import (
     DatasetFormatError,
     DatasetSettingsError,
     OfflineDataset,
+    TrajectoryStream,
     check_replaceable,
     check_writable,
     load_dataset,
     save_dataset,
 )
+from torchrl_jepa.data.format import read_meta
 from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment.config import ConfigError, RunConfig
@@ -39,6 +43,16 @@ from torchrl_jepa.training import WindowSampler, WorldModelTrainer
 def dataset_path(run: RunConfig) -> Path:
     d = run.data
     return Path(d.root) / run.task.dataset_name(d.num_trajectories, d.length, d.seed)
+
+
+def check_cached_dataset(run: RunConfig) -> None:
+    """Raise :class:`~torchrl_jepa.data.DatasetError` if the run's cached dataset has a damaged
+    ``meta.json`` (cheap: no array is read); a missing cache or one of an older format passes
+    (:func:`make_dataset` generates it)."""
+    path = dataset_path(run)
+    if path.exists():
+        with contextlib.suppress(DatasetFormatError):
+            read_meta(path)
 
 
 def _check_settings(run: RunConfig, dataset: OfflineDataset, path: Path) -> None:
@@ -96,12 +110,25 @@ def _generation_lock(path: Path, poll_s: float = 2.0) -> Iterator[None]:
         lock.release()
 
 
-def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset:
+def make_stream(run: RunConfig) -> TrajectoryStream:
+    """``data.source=stream``: the run's :class:`~torchrl_jepa.data.TrajectoryStream` of the
+    task's trajectories (its train layouts), generated in memory as training reaches them."""
+    task, d = run.task, run.data
+    generate = functools.partial(task.generate, length=d.length, progress=False, workers=d.workers)
+    return TrajectoryStream(
+        generate, d.stream_capacity, d.stream_refresh, d.stream_refresh_every, seed=d.seed
+    )
+
+
+def make_dataset(run: RunConfig, progress: bool = True) -> OfflineDataset | TrajectoryStream:
     """Load the task's dataset, generating and caching it first if it is missing, written by an
     older version of the library (an older format) or generated with other settings than the
     run's (trajectory count, length, seed: it says which); a corrupt cache, or one of another
     task or layout mode, is refused (:class:`~torchrl_jepa.data.DatasetError`). Parallel runs
-    that need the same dataset generate it once: the others wait, then load it."""
+    that need the same dataset generate it once: the others wait, then load it. With
+    ``data.source=stream``: the run's stream (:func:`make_stream`; nothing on disk)."""
+    if run.data.source == "stream":
+        return make_stream(run)
     task, d, path = run.task, run.data, dataset_path(run)
     dataset = cached_dataset(run, path, say=False)
     if dataset is not None:
@@ -224,10 +251,22 @@ def make_trainer(run: RunConfig, models: Models) -> WorldModelTrainer:
 
 
 def make_sampler(
-    run: RunConfig, trainer: WorldModelTrainer, dataset: OfflineDataset, generator: torch.Generator
+    run: RunConfig,
+    trainer: WorldModelTrainer,
+    dataset: OfflineDataset | TrajectoryStream,
+    generator: torch.Generator,
 ) -> WindowSampler:
-    """Windows of frames (latents in frozen-encoder phases), trajectory goals if configured."""
+    """Windows of frames (latents in frozen-encoder phases), trajectory goals if configured.
+    A stream is moved to the trainer's step here; it says how many trajectories the run sees."""
     t = run.train
+    if isinstance(dataset, TrajectoryStream):
+        d = run.data
+        print(
+            f"streaming {d.distinct_trajectories(trainer.total_steps)} distinct"
+            f" trajectories over {trainer.total_steps} steps ({d.stream_capacity} held,"
+            f" {d.stream_refresh} replaced every {d.stream_refresh_every or 'never'} steps)",
+            flush=True,
+        )
     return WindowSampler(
         trainer, dataset, t.batch_size, t.slice_len, generator=generator, bf16=t.bf16
     )

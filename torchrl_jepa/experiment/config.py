@@ -16,6 +16,7 @@ from typing import Any
 import torch
 
 from torchrl_jepa.approaches import Approach, get_approach
+from torchrl_jepa.data.stream import stream_trajectories
 from torchrl_jepa.device import resolve_bf16, resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.models.spatial import SPATIAL_MAP_SIZES
@@ -24,21 +25,32 @@ from torchrl_jepa.planners.registry import PLANNERS
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
 from torchrl_jepa.training.phases import predictor_updates
-from torchrl_jepa.validation import FieldError, check_range, check_types
+from torchrl_jepa.validation import MAX_SEED, FieldError, check_range, check_types
 
-#: the largest seed: torch.Generator.manual_seed takes at most 64 bits (seed + offsets stay below)
-MAX_SEED = 2**63 - 1
+#: ``data.source``: the cached dataset on disk, or trajectories generated while training
+DATA_SOURCES = ("disk", "stream")
 
 
 @dataclass(frozen=True)
 class DataConfig:
-    """``data``: the offline dataset (cached under ``root``, generated when missing)."""
+    """``data``: the offline dataset (cached under ``root``, generated when missing).
+
+    ``source="stream"`` (Wall tasks) reads no dataset: trajectories are generated in memory
+    while training (:class:`~torchrl_jepa.data.TrajectoryStream`), ``stream_capacity`` held at
+    a time, ``stream_refresh`` of them replaced by new ones every ``stream_refresh_every``
+    training steps (0: never), each chunk seeded by ``(seed, chunk)``; ``num_trajectories`` is
+    then unused.
+    """
 
     root: str = "datasets"
     seed: int = 0
     num_trajectories: int = 1000
     length: int | None = None  # actions per trajectory (None: the task's)
     workers: int = 2  # Maze rendering processes
+    source: str = "disk"  # disk (the cached dataset) | stream (generated while training)
+    stream_capacity: int = 1000  # trajectories a stream holds
+    stream_refresh: int = 100  # trajectories replaced at each refresh (capacity: k times it)
+    stream_refresh_every: int = 50  # training steps between refreshes (0: never)
 
     def __post_init__(self):
         check_types(self)
@@ -46,6 +58,25 @@ class DataConfig:
         check_range("num_trajectories", self.num_trajectories, 2)
         check_range("length", self.length, 1)
         check_range("workers", self.workers, 0)
+        if self.source not in DATA_SOURCES:
+            raise ValueError(f"source must be one of {list(DATA_SOURCES)}, got {self.source!r}")
+        check_range("stream_refresh", self.stream_refresh, 2)
+        capacity, refresh = self.stream_capacity, self.stream_refresh
+        if capacity < refresh or capacity % refresh:
+            raise ValueError(
+                f"stream_capacity must be a positive multiple of data.stream_refresh ({refresh}"
+                f" trajectories, replaced together), got {capacity}"
+            )
+        check_range("stream_refresh_every", self.stream_refresh_every, 0)
+
+    def distinct_trajectories(self, total_steps: int) -> int:
+        """The distinct trajectories a run of ``total_steps`` training steps sees: the dataset's,
+        or the stream's capacity plus its refreshes."""
+        if self.source == "disk":
+            return self.num_trajectories
+        return stream_trajectories(
+            self.stream_capacity, self.stream_refresh, self.stream_refresh_every, total_steps
+        )
 
 
 #: ``model.kind``: the paper's flat world model, or PLDM's spatial one
@@ -251,6 +282,12 @@ def _load_config(cfg: Any) -> RunConfig:
     data = _group("data", DataConfig, raw["data"])
     if data.length is None:
         data = dataclasses.replace(data, length=task.data_length)
+    if data.source == "stream" and not task.streamable:
+        raise ValueError(
+            f"data.source=stream generates trajectories while training, which only the Wall"
+            f" tasks (ws, wb) do fast enough; task {task.name!r} reads its dataset from disk:"
+            " use data.source=disk"
+        )
     planner = _group("planner", PlannerConfig, raw["planner"])
     if planner.preset is None:
         planner = dataclasses.replace(planner, preset=task.planner_preset)

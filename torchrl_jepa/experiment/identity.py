@@ -50,7 +50,14 @@ EVALUATION_KEYS = (
 # keys added after runs were stored, each with the value that behaves as the library did before
 # it: a stored config without one is compared as if it held that value, so that a directory of
 # the flat model never passes for a spatial run's (keys missing on one side are skipped otherwise)
-ADDED_KEY_DEFAULTS: dict[str, Any] = {"model.kind": "flat"}
+ADDED_KEY_DEFAULTS: dict[str, Any] = {"model.kind": "flat", "data.source": "disk"}
+
+# keys that only a streamed dataset reads (data.source=stream): dropped from a disk run's identity
+STREAM_DATA_KEYS = (
+    "data.stream_capacity",
+    "data.stream_refresh",
+    "data.stream_refresh_every",
+)
 
 # keys that only the spatial model reads: dropped from a flat run's identity (they change nothing)
 SPATIAL_MODEL_KEYS = (
@@ -87,6 +94,9 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
         flat.pop("eval.curve_episodes", None)
     if flat.get("model.kind", "flat") == "flat":  # the spatial model's settings are unused
         for key in SPATIAL_MODEL_KEYS:
+            flat.pop(key, None)
+    if flat.get("data.source", "disk") == "disk":  # the stream's settings are unused
+        for key in STREAM_DATA_KEYS:
             flat.pop(key, None)
     return compat.resolved_value_settings(flat)
 

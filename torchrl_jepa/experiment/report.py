@@ -129,6 +129,8 @@ class RunReport:
             "final_train": dict(trainer.history[-1]) if trainer.history else {},
             "budget": {
                 "num_trajectories": run.data.num_trajectories,
+                "data_source": run.data.source,
+                "distinct_trajectories": run.data.distinct_trajectories(trainer.total_steps),
                 "encoder": run.model.encoder,
                 "train_steps": trainer.total_steps,
                 "updates": trainer.updates,  # encoder and predictor updates (Table 2: equal)

@@ -13,7 +13,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from torchrl_jepa.data import DatasetError, OfflineDataset
-from torchrl_jepa.experiment.build import cached_dataset, dataset_path
+from torchrl_jepa.experiment.build import (
+    cached_dataset,
+    dataset_path,
+    make_models,
+    make_stream,
+    make_trainer,
+)
 from torchrl_jepa.experiment.cli import EXPECTED_ERRORS
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.experiment.run import load_checkpoint, load_run_config
@@ -42,7 +48,14 @@ def read_dataset(run: RunConfig) -> OfflineDataset:
 
     Raises:
         DatasetError: it is missing or holds other settings (pass ``--data-root``), or corrupt.
+
+    A streamed run's (``data.source=stream``) is its stream as it stood at the last training
+    step, regenerated in memory (nothing is written).
     """
+    if run.data.source == "stream":
+        stream = make_stream(run)
+        stream.advance(max(_total_steps(run) - 1, 0))
+        return stream
     path = dataset_path(run)
     dataset = cached_dataset(run, path, say=False)
     if dataset is None:
@@ -52,6 +65,11 @@ def read_dataset(run: RunConfig) -> OfflineDataset:
             " recipe once to generate it"
         )
     return dataset
+
+
+def _total_steps(run: RunConfig) -> int:
+    """The training steps of the run's phases (all phases together)."""
+    return make_trainer(run, make_models(run)).total_steps
 
 
 def tool_errors_exit(main: F) -> F:

@@ -201,6 +201,7 @@ class Task:
 
     # ---- observations
     proprio_key: ClassVar[str | None] = None  # the frame key of the proprioception (None: none)
+    streamable: ClassVar[bool] = False  # fast enough to generate data while training
     table_label: ClassVar[str] = (
         ""  # the task's column label in Table 2 (default: NAME upper-cased)
     )

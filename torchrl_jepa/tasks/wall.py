@@ -96,6 +96,7 @@ class WallTask(Task):
     )
     distance_unit: ClassVar[str] = "px"
     layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
+    streamable: ClassVar[bool] = True  # batched torch: data.source=stream
 
     def __post_init__(self):
         super().__post_init__()
