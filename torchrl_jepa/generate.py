@@ -18,9 +18,9 @@ from torchrl_jepa.data.writing import (
     save_dataset,
 )
 from torchrl_jepa.envs.wall import LAYOUT_MODES
-from torchrl_jepa.validation import MAX_SEED, check_range
 from torchrl_jepa.interrupt import Interrupted, exit_interrupted, handle_signals
 from torchrl_jepa.tasks import TASKS, Task, get_task
+from torchrl_jepa.validation import MAX_SEED, check_range
 
 
 def generate_dataset(
