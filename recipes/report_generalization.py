@@ -1,0 +1,108 @@
+"""The generalisation ablation: every run under ``results/generalization/runs`` in one table.
+
+    python recipes/report_generalization.py                       # results/generalization.md + .png
+    python recipes/report_generalization.py --runs DIR --out DIR
+
+A run directory is ``RUNS/<split>/<approach>/<variant>-seed<k>`` (``split``: ``wb-val``, the
+selection split of ``task.layout=validation``; ``wb-random``, the held-out layouts), holding the
+recipe's ``metrics.json`` (and ``config.json``) and, when the ladder was run, ``diagnosis/
+ladder.json``. The table (split, approach, variant, seed → success with its 95 % interval,
+ladder (c) / (d), Spearman, probe R² of the position, CPU minutes) goes between the markers
+``<!-- ablation:begin -->`` / ``<!-- ablation:end -->`` of ``OUT/generalization.md``; the figure
+(success per variant and split, with the ladder's (c) beside it) is ``OUT/generalization.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
+
+BEGIN, END = "<!-- ablation:begin -->", "<!-- ablation:end -->"
+HEADER = (
+    "| split | approach | variant | seed | success [95 % CI] | ladder (c) / (d) | Spearman"
+    " | probe R² position | train + eval min |\n|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def _runs(root: Path) -> list[tuple[str, str, str, Path]]:
+    """``(split, approach, variant-seedK, path)`` of every finished run under ``root``."""
+    found = []
+    for metrics in sorted(root.glob("*/*/*/metrics.json")):
+        run = metrics.parent
+        if load_metrics(run) is not None:
+            found.append((run.parent.parent.name, run.parent.name, run.name, run))
+    return found
+
+
+def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
+    m = load_metrics(run)
+    mpc, sec = m["mpc"], m["seconds"]
+    variant, _, seed = name.rpartition("-seed")
+    ladder = load_ladder(run)
+    rungs = f"{ladder['(c)']['success']:.2f} / {ladder['(d)']['success']:.2f}" if ladder else "–"
+    quality = (m.get("value_quality") or {}).get("spearman")
+    probe = (m.get("latent_probe") or {}).get("position_r2")
+    minutes = (sec.get("train", 0) + sec.get("eval", 0)) / 60
+    line = (
+        f"| {split} | {approach} | {variant} | {seed} | **{mpc['success_rate']:.2f}**"
+        f" [{mpc['success_ci95_low']:.2f}, {mpc['success_ci95_high']:.2f}] | {rungs} | "
+        + (f"{quality:.2f}" if quality is not None else "–")
+        + " | "
+        + (f"{probe:.2f}" if probe is not None else "–")
+        + f" | {minutes:.0f} |"
+    )
+    return line, {"label": f"{split}\n{approach} {variant}", "mpc": mpc, "ladder": ladder}
+
+
+def _figure(points: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(points)), 3.8))
+    x = range(len(points))
+    rates = [p["mpc"]["success_rate"] for p in points]
+    low = [r - p["mpc"]["success_ci95_low"] for r, p in zip(rates, points, strict=True)]
+    high = [p["mpc"]["success_ci95_high"] - r for r, p in zip(rates, points, strict=True)]
+    ax.bar(x, rates, yerr=[low, high], capsize=3, color="tab:blue", label="success (d)")
+    rungs = [(i, p["ladder"]["(c)"]["success"]) for i, p in enumerate(points) if p["ladder"]]
+    if rungs:
+        ax.scatter(*zip(*rungs, strict=True), marker="_", s=400, color="tab:red",
+                   label="ladder (c): true dynamics + learned distance", zorder=3)  # fmt: skip
+    ax.axhline(0.9, color="grey", ls="--", lw=0.8)
+    ax.set_xticks(list(x), [p["label"] for p in points], fontsize=7)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--runs", type=Path, default=Path("results/generalization/runs"))
+    parser.add_argument("--out", type=Path, default=Path("results"))
+    args = parser.parse_args(argv)
+    runs = _runs(args.runs)
+    if not runs:
+        raise SystemExit(f"error: no finished run under {args.runs}")
+    rows = [_row(*r) for r in runs]
+    table = "\n".join([HEADER, *(line for line, _ in rows)])
+    report = args.out / "generalization.md"
+    text = report.read_text() if report.exists() else f"# Generalisation\n\n{BEGIN}\n{END}\n"
+    if BEGIN not in text or END not in text:
+        raise SystemExit(f"error: {report} has no {BEGIN} ... {END} block")
+    head, rest = text.split(BEGIN, 1)
+    report.write_text(f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}")
+    _figure([p for _, p in rows], args.out / "generalization.png")
+    print(f"{report}: {len(rows)} runs; figure {args.out / 'generalization.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,50 @@
+"""recipes/report_generalization.py: the ablation table and figure from run directories."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import report_generalization as rg  # noqa: E402
+
+
+def _fake(runs: Path, split: str, approach: str, name: str, rate: float, ladder=None) -> None:
+    run = runs / split / approach / name
+    run.mkdir(parents=True)
+    mpc = {"success_rate": rate, "success_ci95_low": rate - 0.1, "success_ci95_high": rate + 0.1}
+    metrics = {"mpc": mpc, "seconds": {"train": 600, "eval": 120},
+               "value_quality": {"spearman": 0.5}, "latent_probe": {"position_r2": 0.8}}  # fmt: skip
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    if ladder:
+        rows = [{"row": f"{k} x", "success": v, "episodes": 50} for k, v in ladder.items()]
+        (run / "diagnosis").mkdir()
+        (run / "diagnosis" / "ladder.json").write_text(json.dumps({"rows": rows}))
+
+
+def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    out.mkdir()
+    (out / "generalization.md").write_text(f"intro\n{rg.BEGIN}\nold\n{rg.END}\nafter\n")
+    _fake(runs, "wb-val", "VF", "base-seed0", 0.42,
+          {"(a)": 1.0, "(b)": 1.0, "(c)": 0.78, "(d)": 0.44})  # fmt: skip
+    _fake(runs, "wb-val", "VF", "spatial8-seed0", 0.6)
+    (runs / "wb-val" / "VF" / "broken-seed0").mkdir()
+    (runs / "wb-val" / "VF" / "broken-seed0" / "metrics.json").write_text("{")
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    assert text.startswith("intro\n") and text.endswith("after\n") and "old" not in text
+    assert (
+        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 | 0.50 | 0.80 | 12 |"
+        in text
+    )
+    assert "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – |" in text
+    assert "broken" not in text and (out / "generalization.png").stat().st_size > 1000
+
+
+def test_no_finished_run_is_an_error(tmp_path):
+    with pytest.raises(SystemExit, match="no finished run"):
+        rg.main(["--runs", str(tmp_path), "--out", str(tmp_path)])
