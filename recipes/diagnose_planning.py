@@ -21,7 +21,10 @@ itself and exact geodesics. Maze runs use :mod:`torchrl_jepa.diagnostics.maze`: 
 free-space step with walls as sliding contacts (MuJoCo's contacts to first order, so row (a) is
 the ceiling of a near-true model), the path through the doorways' midpoints (the geodesic up to
 corner cutting), ℓ the mean free-space step, and a row-(c) table of the learned latents over a
-0.1-unit position grid (≈ 1 px) plus the encoder's velocity term.
+0.1-unit position grid (≈ 1 px) plus the encoder's velocity term. On a stochastic Wall
+(``task.noise``, ``task.door_closed``) the oracles are those of the deterministic, door-open
+world: row (a) is a mean-dynamics planner in the noisy env, with a geodesic that is optimistic
+where a door may be closed (the episodes behind one are unsolvable; see ``success_rate_solvable``).
 
 Writes ``diagnosis/ladder.md``, ``diagnosis/ladder.json`` and ``diagnosis/ladder.png`` into the
 run directory. The drops between rows say whether the planner, γ, the value or the predictor

@@ -130,8 +130,8 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
     metrics = report.metrics()
     for logger in loggers:
         scalars = {**result.metrics(), **quality}
-        logger.log_metrics({f"eval/{k}": v for k, v in scalars.items() if v is not None},
-                           trainer.global_step)  # fmt: skip
+        numbers = {f"eval/{k}": v for k, v in scalars.items() if isinstance(v, (int, float))}
+        logger.log_metrics(numbers, trainer.global_step)  # not the None or text entries
     run_dir.write_metrics(metrics)
     print(summary(metrics, run_dir.path))
     return metrics

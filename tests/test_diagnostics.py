@@ -121,26 +121,19 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
         env=env,
         capture_output=True,
     )
+    ladder = [sys.executable, str(ROOT / "recipes" / "diagnose_planning.py"), str(run_dir)]
+    elsewhere = tmp_path / "elsewhere"  # not the run's: refused, never generated there
+    refused = subprocess.run([*ladder, "--data-root", str(elsewhere)], cwd=tmp_path, env=env,
+                             capture_output=True, text=True)  # fmt: skip
+    assert refused.returncode == 2 and "missing" in refused.stderr and not elsewhere.exists()
     out = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "recipes" / "diagnose_planning.py"),
-            str(run_dir),
-            "--budgets",
-            "32:4",
-            "--grid-step",
-            "4",
-            "--data-root",
-            str(tmp_path / "elsewhere"),  # not the run's: said, then generated there
-        ],
+        [*ladder, "--budgets", "32:4", "--grid-step", "4", "--data-root", str(tmp_path / "data")],
         check=True,
         cwd=tmp_path,
         env=env,
         capture_output=True,
         text=True,
     )
-    assert f"no dataset at {tmp_path / 'elsewhere'}" in out.stdout
-    assert any((tmp_path / "elsewhere").iterdir())
     # the fp32 row exists where the run planned in bf16 (planner.bf16=auto: CPUs with bf16 units)
     bf16 = json.loads((run_dir / "config.json").read_text())["planner.bf16"]
     names = ["(a) true dynamics", "(b) true dynamics", "(c) true dynamics", "(d) learned", "K=32"]

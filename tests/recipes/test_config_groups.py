@@ -70,7 +70,7 @@ def test_the_yaml_s_choices_are_the_task_s_values():
 def test_task_yaml_holds_only_options_of_the_task(task):
     options = set(OmegaConf.load(CONFIG_DIR / "task" / f"{task}.yaml")) - {"name"}
     fields = {f.name for f in dataclasses.fields(TASKS[task]())}
-    assert options <= fields and options <= {"layout", "episode_length"}
+    assert options <= fields and options <= {"layout", "episode_length", "noise", "door_closed"}
 
 
 @pytest.mark.parametrize("scale", ["smoke", "default", "cpu", "paper"])
@@ -132,6 +132,7 @@ TOO_LARGE = {
     "train.min_lr_fraction": 2.0,
     "train.value_target_tau": 1.5,
     "train.prediction_target_tau": 1.5,
+    "task.door_closed": 1.5,
 }
 NUMERIC_KEYS = _numeric_keys()
 

@@ -14,6 +14,10 @@ has its own random layout and exactly half of them pass through the door:
 
 Candidates are drawn in batches until both halves are full, so the 50/50 split is exact and
 verified on the simulated positions rather than assumed.
+
+A stochastic Wall (``noise``, ``door_closed``) simulates the candidates with step noise, and
+closes the door of each chosen trajectory with probability ``door_closed`` afterwards: the split
+is that of the open-door world, the closed-door trajectories are re-simulated behind a solid wall.
 """
 
 from __future__ import annotations
@@ -62,12 +66,21 @@ def heading_walk_actions(
 
 
 def simulate(
-    start: torch.Tensor, actions: torch.Tensor, layouts: torch.Tensor, max_norm: float
+    start: torch.Tensor,
+    actions: torch.Tensor,
+    layouts: torch.Tensor,
+    max_norm: float,
+    noise: torch.Tensor | None = None,
+    door_open: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Positions ``float [B, T+1, 2]`` of agents that start at ``start`` and apply ``actions [B, T, 2]``."""
+    """Positions ``float [B, T+1, 2]`` of agents that start at ``start`` and apply ``actions [B, T, 2]``
+    (plus the step noise ``noise [B, T, 2]``, behind doors open where ``door_open [B]``; None:
+    none, all open)."""
     positions = [start]
     for t in range(actions.shape[1]):
-        positions.append(wall.step_positions(positions[-1], actions[:, t], layouts, max_norm))
+        eps = None if noise is None else noise[:, t]
+        step = wall.step_positions(positions[-1], actions[:, t], layouts, max_norm, eps, door_open)
+        positions.append(step)
     return torch.stack(positions, dim=1)
 
 
@@ -115,6 +128,8 @@ def generate_wall_trajectories(
     length: int = 64,
     progress: bool = True,
     layouts: torch.Tensor | None = None,
+    noise: float = 0.0,
+    door_closed: float = 0.0,
 ) -> tuple[TensorDict, dict]:
     """Generate a WS/WB offline dataset.
 
@@ -127,12 +142,19 @@ def generate_wall_trajectories(
         progress: show a tqdm progress bar.
         layouts: ``long [P, 2]``, the layouts a trajectory's own layout is drawn from
             (:func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
+        noise: σ (px) of the Gaussian noise added to every executed step (0: none, and no
+            draw: the arrays of the noiseless dataset).
+        door_closed: probability that a trajectory's door is closed (a solid wall). The door is
+            drawn after the trajectories are chosen, so they are those of the open-door world
+            (its 50/50 crossing split), the closed-door ones re-simulated with the same actions
+            and noise; a closed-door trajectory never changes side. 0: no draw.
 
     Returns:
         ``(data, stats)``: ``data`` is a flat TensorDict ``[num_trajectories * (length + 1)]`` with
         ``pixels`` uint8 [2, 64, 64], ``action`` float [2] (zeros on the last frame), ``position``
         float [2], ``layout`` long [2] ``(wall_x, door_y)``, ``episode``, ``step`` and
-        ``("next", "done")`` / ``("next", "truncated")`` True on the last frame of each trajectory.
+        ``("next", "done")`` / ``("next", "truncated")`` True on the last frame of each trajectory,
+        and, where ``door_closed > 0``, ``door_open`` bool (the trajectory's door; not rendered).
         ``stats`` holds the realised counts and action statistics.
     """
     preset = wall.get_preset(preset)
@@ -140,6 +162,10 @@ def generate_wall_trajectories(
         raise ValueError(f"num_trajectories must be >= 2, got {num_trajectories}")
     if length < 1:
         raise ValueError(f"length must be >= 1, got {length}")
+    if not noise >= 0:
+        raise ValueError(f"noise must be >= 0, got {noise}")
+    if not 0 <= door_closed <= 1:
+        raise ValueError(f"door_closed must lie in [0, 1], got {door_closed}")
     pool = None if layouts is None else wall.check_layouts(layouts).reshape(-1, 2).numpy()
     rng = np.random.default_rng(seed)
     want = {True: num_trajectories // 2, False: num_trajectories - num_trajectories // 2}
@@ -159,23 +185,26 @@ def generate_wall_trajectories(
                 )
                 ok = wall.is_free(start, layouts)
                 layouts, start, actions = layouts[ok], start[ok], actions[ok]
-                positions = simulate(start, actions, layouts, preset.max_norm)
+                eps = _step_noise(rng, noise, actions.shape)
+                positions = simulate(start, actions, layouts, preset.max_norm, eps)
                 side = wall.side_of_wall(positions, layouts[:, None])
                 if crossing:
                     select = side[:, 0] != side[:, -1]
                 else:
                     select = (side == side[:, :1]).all(dim=1)
                 idx = select.nonzero().squeeze(-1)[:missing]
-                kept[crossing].append((layouts[idx], actions[idx], positions[idx]))
+                eps = actions.new_zeros(0, 1, 2) if eps is None else eps[idx]
+                kept[crossing].append((layouts[idx], actions[idx], positions[idx], eps))
                 count[crossing] += len(idx)
                 bar.update(len(idx))
 
-    layouts, actions, positions = (
-        torch.cat([p[i] for c in (True, False) for p in kept[c]]) for i in range(3)
+    layouts, actions, positions, eps = (
+        torch.cat([p[i] for c in (True, False) for p in kept[c]]) for i in range(4)
     )
     # interleave crossing and non-crossing trajectories in a seeded random order
     order = torch.from_numpy(rng.permutation(num_trajectories))
     layouts, actions, positions = layouts[order], actions[order], positions[order]
+    eps = eps[order] if noise > 0 else None
 
     side = wall.side_of_wall(positions, layouts[:, None])
     crosses = side[:, 0] != side[:, -1]
@@ -183,8 +212,25 @@ def generate_wall_trajectories(
     if int(crosses.sum()) != want[True] or int((~crosses & never_changes).sum()) != want[False]:
         raise RuntimeError("internal error: the realised crossing split is not the requested one")
 
+    door_open = None
+    if door_closed > 0:  # the behind-the-door outcome, independent of the trajectory chosen
+        door_open = torch.from_numpy(rng.random(num_trajectories) >= door_closed)
+        shut = ~door_open
+        positions[shut] = simulate(
+            positions[shut, 0],
+            actions[shut],
+            layouts[shut],
+            preset.max_norm,
+            None if eps is None else eps[shut],
+            door_open[shut],
+        )
+        side = wall.side_of_wall(positions, layouts[:, None])
+        crosses = side[:, 0] != side[:, -1]
+
     frames = length + 1
     data = _to_flat_tensordict(layouts, actions, positions)
+    if door_open is not None:
+        data["door_open"] = door_open[:, None].expand(-1, frames).reshape(-1).clone()
     norms = torch.linalg.vector_norm(actions, dim=-1)
     stats = {
         "num_trajectories": num_trajectories,
@@ -195,7 +241,16 @@ def generate_wall_trajectories(
         "action_norm_mean": float(norms.mean()),
         "action_norm_std": float(norms.std()),
     }
+    if door_open is not None:
+        stats["door_closed_count"] = int((~door_open).sum())
     return data, stats
+
+
+def _step_noise(rng: np.random.Generator, sigma: float, shape: torch.Size) -> torch.Tensor | None:
+    """Gaussian step noise ``float32 [*shape]`` of std ``sigma`` (None, and no draw, for 0)."""
+    if sigma == 0:
+        return None
+    return torch.from_numpy(rng.normal(0.0, sigma, size=tuple(shape)).astype(np.float32))
 
 
 def _to_flat_tensordict(

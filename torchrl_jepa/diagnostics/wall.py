@@ -13,6 +13,12 @@ drops between rungs say what holds success back (``recipes/diagnose_planning.py`
   discount γ, ``(1 - γ^(d/ℓ)) / (1 - γ)`` (d the shortest path, ℓ the mean step length);
 * :class:`LearnedDistanceTable` — a learned ``d(E(render(s)), E(g))`` on true states, looked up
   in a per-goal table over a position grid (bilinear), so it is affordable inside MPPI.
+
+On a stochastic Wall (``task.noise``, ``task.door_closed``) the oracles stay those of the
+deterministic, door-open world: row (a) is a *mean-dynamics* planner (the noise has mean zero)
+with the open-door geodesic, evaluated in the noisy env, and where a door may be closed that
+geodesic is optimistic (the true expected cost of a cross-wall goal is infinite behind a closed
+door), the bias an expectile τ → 1 value shares.
 """
 
 from __future__ import annotations
@@ -81,7 +87,12 @@ def read_wall_state(pixels: torch.Tensor) -> torch.Tensor:
 
 
 class TrueWallDynamics(nn.Module):
-    """The real Wall simulator on oracle latents ``[N, 8]`` (layout and c2g passed through)."""
+    """The real Wall simulator on oracle latents ``[N, 8]`` (layout and c2g passed through).
+
+    Deterministic and door open: on a stochastic Wall it is the mean dynamics (the step noise
+    has mean zero; only a collision makes the mean step differ), so planning with it minimises
+    the cost of the mean path, not the expected cost; a closed door is unseen.
+    """
 
     def __init__(self, max_norm: float):
         super().__init__()
@@ -95,6 +106,9 @@ class TrueWallDynamics(nn.Module):
 
 class GeodesicCost(nn.Module):
     """True shortest-path length from ``z``'s position to the goal ``g``'s (oracle latents).
+
+    Through the door, always: where the door may be closed (``task.door_closed``) it is the
+    optimistic cost, the best case of the door-open world.
 
     A shortest path is straight, or bends first at a door corner visible from the start and then
     follows the geodesic from that corner, which the goal latent carries (``g[..., 4:8]``).

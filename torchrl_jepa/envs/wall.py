@@ -15,6 +15,10 @@ Dynamics (one rule everywhere): the agent moves along the straight segment ``p -
 segment would enter a wall (the border or the wall outside the door), the agent stops
 ``COLLISION_MARGIN`` before the first contact. It never ends inside a wall and can only change
 side through the door.
+
+Stochastic variants (``task.noise``, ``task.door_closed``): Gaussian noise ``eps`` added to the
+executed step ``p -> p + clip(a) + eps`` (the same collision rule), and a closed door, a barrier
+across the door's middle (``x = wall_x``) that makes the wall solid; it is not rendered.
 """
 
 from __future__ import annotations
@@ -163,10 +167,12 @@ def check_layouts(layouts: torch.Tensor) -> torch.Tensor:
     return layouts.long()
 
 
-def obstacle_boxes(layouts: torch.Tensor) -> torch.Tensor:
+def obstacle_boxes(layouts: torch.Tensor, door_open: torch.Tensor | None = None) -> torch.Tensor:
     """Axis-aligned closed obstacle boxes ``float [..., 6, 4]`` as ``(x0, y0, x1, y1)``.
 
-    Four border half-planes, then the wall above and below the door.
+    Four border half-planes, then the wall above and below the door. With ``door_open`` (bool
+    ``[...]``) a seventh box ``[..., 7, 4]``: a closed door's barrier, the line ``x = wall_x``
+    across the door (for an open door, a copy of the wall above it: no obstacle added).
     """
     wx = layouts[..., 0].float()
     dy = layouts[..., 1].float()
@@ -181,6 +187,12 @@ def obstacle_boxes(layouts: torch.Tensor) -> torch.Tensor:
         (w0, lo, w1, dy - _HALF_DOOR),  # wall above the door
         (w0, dy + _HALF_DOOR, w1, hi),  # wall below the door
     ]
+    if door_open is not None:  # a closed door: the segment x = wall_x across the door
+        door_open = door_open.to(wx.device)
+        barrier = (wx, dy - _HALF_DOOR, wx, dy + _HALF_DOOR)
+        boxes.append(
+            tuple(torch.where(door_open, a, b) for a, b in zip(boxes[4], barrier, strict=True))
+        )
     return torch.stack([torch.stack(b, dim=-1) for b in boxes], dim=-2)
 
 
@@ -216,7 +228,12 @@ def check_actions(actions: torch.Tensor) -> None:
 
 
 def step_positions(
-    positions: torch.Tensor, actions: torch.Tensor, layouts: torch.Tensor, max_norm: float
+    positions: torch.Tensor,
+    actions: torch.Tensor,
+    layouts: torch.Tensor,
+    max_norm: float,
+    noise: torch.Tensor | None = None,
+    door_open: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """One step of the Wall dynamics for a batch.
 
@@ -225,14 +242,19 @@ def step_positions(
         actions: float [B, 2] displacements; norms above ``max_norm`` are rescaled to it.
         layouts: long [B, 2] ``(wall_x, door_y)``.
         max_norm: the preset's action bound.
+        noise: float [B, 2] added to the clipped displacement (None: none; not clipped).
+        door_open: bool [B], False where the door is closed (None: every door open).
 
     Returns:
-        float [B, 2] next positions: ``p + a``, or the point ``COLLISION_MARGIN`` before the first
-        contact with an obstacle along the segment.
+        float [B, 2] next positions: ``p + d`` (``d = clip(a) + noise``), or the point
+        ``COLLISION_MARGIN`` before the first contact with an obstacle along the segment.
     """
     check_actions(actions)
     d = clip_action_norm(actions.to(positions.dtype), max_norm)
-    t_hit, normal_speed = _first_contact(positions, d, obstacle_boxes(layouts).to(positions.dtype))
+    if noise is not None:
+        d = d + noise.to(d)
+    boxes = obstacle_boxes(layouts, door_open).to(positions.dtype)
+    t_hit, normal_speed = _first_contact(positions, d, boxes)
     # back off so that the stop point is COLLISION_MARGIN from the contacted face (normal direction)
     t_stop = (t_hit - COLLISION_MARGIN / normal_speed.clamp_min(1e-12)).clamp(0.0, 1.0)
     t = torch.where(t_hit <= 1.0, t_stop, torch.ones_like(t_hit))

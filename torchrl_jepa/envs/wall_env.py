@@ -21,6 +21,7 @@ from torchrl.envs import EnvBase
 from torchrl_jepa.envs import wall
 
 OBS_SHAPE = (2, wall.SIZE, wall.SIZE)
+_DYNAMICS_STREAM = 0xD00E  # the dynamics generator's seed: SeedSequence([seed, this])
 
 
 def sample_tasks(
@@ -149,13 +150,21 @@ class WallBatchEnv(EnvBase):
     Reward is 1 on success. Partial resets (``"_reset"``) draw new problems for the masked
     episodes only; problems are reproducible from :meth:`set_seed`.
 
+    A stochastic Wall adds Gaussian noise of std ``noise`` px to every executed step and closes
+    an episode's door with probability ``door_closed`` (drawn at reset; the frame shows it open);
+    both come from the env's own dynamics generator, seeded with the problems' (:meth:`set_seed`),
+    and neither draws anything at 0 (the deterministic env). :attr:`door_open` is the per-episode
+    door, :attr:`solvable` whether the goal can be reached (None when every episode can).
+
     Args:
         num_envs: B.
         preset: ``"ws"`` or ``"wb"``.
         episode_length: time limit (default: the preset's).
         success_threshold: success radius in pixels.
-        seed: seed of the problem generator (problems are drawn on the CPU).
+        seed: seed of the problem generator (problems are drawn on the CPU) and, derived from
+            it, of the dynamics generator.
         device: where the simulator and the renderer run (torch throughout: a GPU works).
+        noise: σ (px) of the step noise. door_closed: probability that an episode's door is closed.
     """
 
     def __init__(
@@ -166,9 +175,16 @@ class WallBatchEnv(EnvBase):
         success_threshold: float = 1.41,
         seed: int | None = None,
         device: torch.device | str = "cpu",
+        noise: float = 0.0,
+        door_closed: float = 0.0,
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if not noise >= 0:
+            raise ValueError(f"noise must be >= 0, got {noise}")
+        if not 0 <= door_closed <= 1:
+            raise ValueError(f"door_closed must lie in [0, 1], got {door_closed}")
+        self.noise, self.door_closed = float(noise), float(door_closed)
         super().__init__(batch_size=torch.Size([num_envs]), device=device)
         self.preset = wall.get_preset(preset)
         self.episode_length = episode_length or self.preset.episode_length
@@ -192,6 +208,7 @@ class WallBatchEnv(EnvBase):
             done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=b
         )
         self._generator = torch.Generator()
+        self._dynamics_generator = torch.Generator()
         self._set_seed(seed)
         dev = self.device
         self._layout = torch.zeros(num_envs, 2, dtype=torch.long, device=dev)
@@ -199,9 +216,30 @@ class WallBatchEnv(EnvBase):
         self._goal = torch.zeros(num_envs, 2, device=dev)
         self._goal_pixels = torch.zeros((num_envs,) + OBS_SHAPE, dtype=torch.uint8, device=dev)
         self._t = torch.zeros(num_envs, dtype=torch.long, device=dev)
+        self.door_open = torch.ones(num_envs, dtype=torch.bool, device=dev)
+        self._solvable = torch.ones(num_envs, dtype=torch.bool, device=dev)
 
     def _set_seed(self, seed: int | None) -> None:
-        self._generator.manual_seed(seed if seed is not None else torch.seed() % 2**62)
+        seed = seed if seed is not None else torch.seed() % 2**62
+        self._generator.manual_seed(seed)
+        state = np.random.SeedSequence([seed, _DYNAMICS_STREAM]).generate_state(1, np.uint64)[0]
+        self._dynamics_generator.manual_seed(int(state >> np.uint64(1)))
+
+    @property
+    def solvable(self) -> torch.Tensor | None:
+        """bool [B]: the episode's goal is reachable (its door open, or start and goal in the same
+        room); None where no door can close (every episode is)."""
+        return self._solvable.clone() if self.door_closed > 0 else None
+
+    def _draw_doors(self, idx: torch.Tensor) -> None:
+        """The doors of episodes ``idx`` (from the dynamics generator; none drawn at p = 0)."""
+        if self.door_closed > 0:
+            u = torch.rand(len(idx), generator=self._dynamics_generator).to(self.device)
+            self.door_open[idx] = u >= self.door_closed
+        same_room = wall.side_of_wall(self._pos[idx], self._layout[idx]) == wall.side_of_wall(
+            self._goal[idx], self._layout[idx]
+        )
+        self._solvable[idx] = self.door_open[idx] | same_room
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
@@ -214,6 +252,7 @@ class WallBatchEnv(EnvBase):
         self._layout[idx], self._pos[idx], self._goal[idx] = layouts, start, goal
         self._goal_pixels[idx] = wall.render(goal, layouts)
         self._t[idx] = 0
+        self._draw_doors(idx)
         return self._observation(self._no_success())
 
     def _no_success(self) -> torch.Tensor:
@@ -239,11 +278,20 @@ class WallBatchEnv(EnvBase):
         self._layout, self._pos, self._goal = layouts, start.float(), goal.float()
         self._goal_pixels = wall.render(self._goal, self._layout)
         self._t.zero_()
+        self._draw_doors(torch.arange(n, device=self.device))
         return self._observation(self._no_success())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").to(self.device)
-        self._pos = wall.step_positions(self._pos, action, self._layout, self.preset.max_norm)
+        noise = door = None
+        if self.noise > 0:
+            shape = (self.batch_size[0], 2)
+            noise = torch.randn(shape, generator=self._dynamics_generator).mul_(self.noise)
+        if self.door_closed > 0:
+            door = self.door_open
+        self._pos = wall.step_positions(
+            self._pos, action, self._layout, self.preset.max_norm, noise, door
+        )
         self._t += 1
         success = wall.is_success(self._pos, self._goal, self.success_threshold)
         out = self._observation(success)

@@ -50,7 +50,12 @@ EVALUATION_KEYS = (
 # keys added after runs were stored, each with the value that behaves as the library did before
 # it: a stored config without one is compared as if it held that value, so that a directory of
 # the flat model never passes for a spatial run's (keys missing on one side are skipped otherwise)
-ADDED_KEY_DEFAULTS: dict[str, Any] = {"model.kind": "flat", "data.source": "disk"}
+ADDED_KEY_DEFAULTS: dict[str, Any] = {
+    "model.kind": "flat",
+    "data.source": "disk",
+    "task.noise": 0.0,
+    "task.door_closed": 0.0,
+}
 
 # keys that only a streamed dataset reads (data.source=stream): dropped from a disk run's identity
 STREAM_DATA_KEYS = (

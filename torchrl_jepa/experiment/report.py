@@ -167,6 +167,17 @@ def _plots(run_dir: Path) -> str:
     )
 
 
+def _solvable_line(mpc: dict) -> list[str]:
+    """The solvable episodes' line, where some episodes could not be solved (a closed door)."""
+    if "solvable_fraction" not in mpc:
+        return []
+    rate = mpc["success_rate_solvable"]
+    return [
+        f"  solvable       {mpc['solvable_fraction']:.3f} of the episodes; success rate among"
+        " them " + ("-" if rate is None else f"{rate:.3f}")
+    ]
+
+
 def summary(metrics: dict, run_dir: Path) -> str:
     """The printed report of a finished run."""
     m, b = metrics["mpc"], metrics["budget"]
@@ -183,6 +194,7 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f" {m['random_policy_success_rate']:.3f})",
         f"  final distance {m['mean_final_distance']:.2f} {unit}; steps to success "
         + ("-" if steps is None else f"{steps:.1f}"),
+        *_solvable_line(m),
         (
             f"  value quality  Spearman {vq['spearman']:.3f} (opposite sides"
             f" {vq['spearman_cross']:.3f}), Pearson {vq['pearson']:.3f}"

@@ -33,7 +33,10 @@ class MPCResult:
             (pixels for Wall, cells for Maze; at success or at the time limit); positions: float
             [E, T+1, 2] (frozen after success); layouts: long [E, 2] (Wall ``(wall_x, door_y)``)
             or bool [E, 4, 4] (Maze open cells); goals: float [E, 2];
-        plan_seconds: total time spent encoding and planning; planner_calls: number of calls.
+        plan_seconds: total time spent encoding and planning; planner_calls: number of calls;
+        solvable: bool [E], whether each episode's goal could be reached (the env's
+            ``solvable``, e.g. a Wall door closed between start and goal), or None where every
+            episode could (the env has no such flag).
     """
 
     success: torch.Tensor
@@ -46,17 +49,19 @@ class MPCResult:
     planner_calls: int
     episode_steps: int
     extra: dict = field(default_factory=dict)
+    solvable: torch.Tensor | None = None
 
     def metrics(self) -> dict[str, float]:
         """Success rate with its 95 % Wilson interval, mean final distance, steps to success and
-        planning seconds per (episode) step."""
+        planning seconds per (episode) step; with :attr:`solvable`, also ``solvable_fraction``
+        and ``success_rate_solvable`` (over the solvable episodes; None if there are none)."""
         n, k = len(self.success), int(self.success.sum())
         lo, hi = wilson_interval(k, n)
         steps = self.steps_to_success[self.success].float()
         executed = torch.where(
             self.success, self.steps_to_success, torch.tensor(self.episode_steps)
         ).sum()
-        return {
+        out = {
             "success_rate": k / n,
             "success_ci95_low": lo,
             "success_ci95_high": hi,
@@ -66,6 +71,13 @@ class MPCResult:
             "plan_seconds_per_step": self.plan_seconds / max(1, int(executed)),
             "planner_calls": self.planner_calls,
         }
+        if self.solvable is not None:
+            m = int(self.solvable.sum())
+            out["solvable_fraction"] = m / n
+            out["success_rate_solvable"] = (
+                int((self.success & self.solvable).sum()) / m if m else None
+            )
+        return out
 
 
 def _replan(task, td, z_goal, done, encode, planner, steps_left, plan, shift) -> torch.Tensor:
@@ -111,17 +123,18 @@ def _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar
         td = env.step(td.set("action", action))["next"]
         hit = td["is_success"].reshape(-1) & ~done
         first[hit] = t + 1
+        # a finished episode stays where it succeeded (a noisy env moves it on a zero action)
+        positions.append(torch.where(done[:, None], positions[-1], td["position"]))
         done |= hit
-        positions.append(td["position"].clone())
         bar.update(e)
         if done.all():
             bar.update(e * (steps - t - 1))
-            positions.extend([td["position"].clone()] * (steps - t - 1))
+            positions.extend([positions[-1]] * (steps - t - 1))
             break
     return {
         "success": done,
         "steps": first,
-        "final": torch.linalg.vector_norm(td["position"] - goal, dim=-1),
+        "final": torch.linalg.vector_norm(positions[-1] - goal, dim=-1),
         "positions": torch.stack(positions, 1),
         "plan_seconds": plan_seconds,
         "calls": calls,
@@ -154,7 +167,8 @@ def evaluate(
             encoder in eval mode; the velocity only for tasks with proprioception).
         planner: an :class:`MPPIPlanner` over the model's :class:`LatentGoalEnv`.
         episodes: number of problems (the paper's: 200 Wall, 80 Maze).
-        seed: seed of the evaluation problems (keep it apart from the dataset seeds).
+        seed: seed of the evaluation problems (keep it apart from the dataset seeds) and of a
+            stochastic env's own randomness (``seed + i`` for the chunk from episode ``i``).
         replan_every: actions executed per plan (the paper's: 1 Wall, 4 Maze).
         episode_length: time limit (None: the task's, WS 200, WB 64, Maze 200).
         chunk: episodes simulated and planned together.
@@ -168,14 +182,17 @@ def evaluate(
     steps = episode_length or task.episode_length
     problems = task.evaluation_problems(episodes, seed)
     out = {k: [] for k in ("success", "steps", "final", "positions")}
+    solvable: list[torch.Tensor | None] = []
     plan_seconds, calls = 0.0, 0
     bar = tqdm(total=episodes * steps, desc=f"MPC {task.label}", unit="step", disable=not progress)
     for s in range(0, episodes, chunk):
         part_problems = problems[s : s + chunk]
-        env = task.make_env(part_problems, steps, device=device)
+        env = task.make_env(part_problems, steps, device=device, seed=seed + s)
         td = task.reset(env, part_problems)
         goal = part_problems.goal.to(td["position"].device)
         part = _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar)
+        flag = getattr(env, "solvable", None)
+        solvable.append(None if flag is None else flag.cpu())
         env.close()
         for key in out:
             out[key].append(part.pop(key).cpu())
@@ -192,4 +209,5 @@ def evaluate(
         plan_seconds=plan_seconds,
         planner_calls=calls,
         episode_steps=steps,
+        solvable=None if any(f is None for f in solvable) else torch.cat(solvable),
     )

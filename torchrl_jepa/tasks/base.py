@@ -83,10 +83,19 @@ class Task:
         """A label of the task's variant (the Wall layout mode; ``""`` when there is none)."""
         return ""
 
+    #: option fields that change the data and the env (the Wall's ``noise``, ``door_closed``):
+    #: at a value other than their default they are part of :attr:`label` and of a dataset's meta
+    identity_options: ClassVar[tuple[str, ...]] = ()
+
     @property
     def label(self) -> str:
-        """``name`` plus the variant, e.g. ``wb-fixed`` (dataset caches and run directories)."""
-        return f"{self.name}-{self.mode}" if self.mode else self.name
+        """``name`` plus the variant, e.g. ``wb-fixed``, and the :meth:`dataset_options`, e.g.
+        ``wb-fixed-noise0.5-door_closed0.2`` (dataset caches and run directories)."""
+        label = f"{self.name}-{self.mode}" if self.mode else self.name
+        options = self.dataset_options().items()
+        return label + "".join(
+            f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}" for k, v in options
+        )
 
     def with_options(self, **options: Any) -> Task:
         """A copy with some fields replaced (e.g. ``episode_length``); unknown names raise."""
@@ -101,6 +110,16 @@ class Task:
     # ---- data
     def dataset_name(self, num_trajectories: int, length: int, seed: int) -> str:
         return f"{self.label}-n{num_trajectories}-len{length}-seed{seed}"
+
+    def dataset_options(self) -> dict[str, Any]:
+        """The options beyond the layout mode that make a dataset's identity (the Wall's noise),
+        at their non-default values: :meth:`_meta` writes them, :meth:`check_meta` compares
+        them (a meta without one holds the field's default), :attr:`label` names them."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name in self.identity_options and getattr(self, f.name) != f.default
+        }
 
     def generate(
         self,
@@ -124,6 +143,7 @@ class Task:
             "action_dim": self.action_dim,
             "pixel_shape": list(data["pixels"].shape[1:]),
             "generator": generator,
+            **self.dataset_options(),
         }
 
     def describe_dataset(self, meta: dict[str, Any]) -> str:
@@ -148,7 +168,8 @@ class Task:
 
         Raises:
             DatasetError: another task or layout mode.
-            DatasetSettingsError: the task's, with other settings (the message names each).
+            DatasetSettingsError: the task's, with other settings or :attr:`identity_options`
+                (the message names each).
         """
         found = (meta.get("preset"), meta.get("layout_mode", ""))
         want = (self.name, self.mode)
@@ -165,6 +186,9 @@ class Task:
             "seed": meta.get("seed"),
         }
         asked = {"num_trajectories": num_trajectories, "length": length, "seed": seed}
+        for f in dataclasses.fields(self):  # a meta without an option: its default
+            if f.name in self.identity_options:
+                held[f.name], asked[f.name] = meta.get(f.name, f.default), getattr(self, f.name)
         differing = [
             f"{k} {held[k]} (want {v})" for k, v in asked.items() if v is not None and held[k] != v
         ]
@@ -176,10 +200,15 @@ class Task:
         raise NotImplementedError
 
     def make_env(
-        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+        self,
+        problems: Problems,
+        episode_length: int | None = None,
+        device: DeviceLike = "cpu",
+        seed: int | None = None,
     ) -> EnvBase:
         """A batched env with one episode per problem (:meth:`reset` starts them), simulated on
-        ``device`` where the simulator is torch (Wall); MuJoCo (Maze) stays on the CPU."""
+        ``device`` where the simulator is torch (Wall); MuJoCo (Maze) stays on the CPU. ``seed``:
+        of the env's own randomness where its dynamics have some (None: unseeded)."""
         raise NotImplementedError
 
     def reset(self, env: EnvBase, problems: Problems) -> TensorDict:

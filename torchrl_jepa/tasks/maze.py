@@ -77,7 +77,11 @@ class MazeTask(Task):
         return Problems(torch.stack(cells), torch.stack(start), torch.stack(goal))
 
     def make_env(
-        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+        self,
+        problems: Problems,
+        episode_length: int | None = None,
+        device: DeviceLike = "cpu",
+        seed: int | None = None,  # unused: the Maze's dynamics are deterministic
     ) -> EnvBase:
         from torchrl_jepa.envs.maze_env import MazeBatchEnv  # MuJoCo: on the CPU
 

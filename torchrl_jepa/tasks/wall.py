@@ -15,7 +15,7 @@ from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import pearson, spearman
 from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
-from torchrl_jepa.validation import FieldError
+from torchrl_jepa.validation import FieldError, check_range
 
 #: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
 WALL_WS = register_preset(
@@ -32,6 +32,9 @@ WALL_WS = register_preset(
 WALL_WB = register_preset(WALL_WS.replace(name="wall_wb", horizon=64, action_scale=1.5))
 
 
+VALUE_REFERENCE = "geodesic, door open, no noise"  # what wall_value_quality compares -V with
+
+
 @torch.no_grad()
 def wall_value_quality(
     encode: Callable[[torch.Tensor], torch.Tensor],
@@ -44,6 +47,11 @@ def wall_value_quality(
     """Correlation between the planning distance d(E(s), E(g)) = −V(s, g) and the true
     shortest-path distance, on random held-out (state, goal) pairs.
 
+    The reference is the geodesic of the deterministic, door-open world, whatever the task's
+    ``noise`` and ``door_closed``: on a stochastic Wall it is the optimistic distance (the
+    expected cost is larger where a door may be closed), the one an expectile τ → 1 value
+    estimates; the output's ``reference`` says so.
+
     Args:
         encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``.
         distance: ``(z_s [N, D], z_g [N, D]) -> d [N]``.
@@ -54,7 +62,7 @@ def wall_value_quality(
 
     Returns:
         ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
-        the pairs on opposite sides of the wall, plus ``num_pairs``.
+        the pairs on opposite sides of the wall, plus ``num_pairs`` and ``reference``.
     """
     g = torch.Generator().manual_seed(seed)
     layouts = wall.sample_layouts(num_pairs, g, layouts)
@@ -77,6 +85,7 @@ def wall_value_quality(
         "spearman_cross": spearman(learned[cross], true[cross]),
         "pearson_cross": pearson(learned[cross], true[cross]),
         "num_pairs": num_pairs,
+        "reference": VALUE_REFERENCE,
     }
 
 
@@ -88,12 +97,22 @@ class WallTask(Task):
     trajectory its own layout from the train layouts and evaluates on held-out layouts;
     ``layout="validation"`` is ``random``'s model-selection split: data from part of the train
     layouts, evaluation on the rest of them (:func:`~torchrl_jepa.envs.wall.layout_pool`).
+
+    A stochastic Wall (the paper's conclusion: IQL's expectile value is optimistic where chance
+    decides): ``noise`` σ (px) of Gaussian noise on every executed step, ``door_closed`` the
+    probability that the door is closed for a whole trajectory / episode (unseen: the frame shows
+    it open). Both hold in the data (from the data seed) and in evaluation (from the evaluation
+    seed); at 0 they draw nothing (today's task bit for bit), otherwise they name the dataset
+    and the run (:attr:`label`, e.g. ``wb-fixed-noise0.5``).
     """
 
     layout: str = "fixed"
     arena: wall.WallPreset | None = (
         None  # the action statistics and episode settings (None: the name's)
     )
+    noise: float = 0.0  # σ (px) of the Gaussian noise added to each executed step
+    door_closed: float = 0.0  # probability that an episode's door is closed (a solid wall)
+    identity_options: ClassVar[tuple[str, ...]] = ("noise", "door_closed")
     distance_unit: ClassVar[str] = "px"
     layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
     streamable: ClassVar[bool] = True  # batched torch: data.source=stream
@@ -104,6 +123,8 @@ class WallTask(Task):
             raise FieldError(
                 "layout", f"layout must be one of {list(wall.LAYOUT_MODES)}, got {self.layout!r}"
             )
+        check_range("noise", self.noise, 0)
+        check_range("door_closed", self.door_closed, 0, 1)
 
     @property
     def mode(self) -> str:
@@ -127,15 +148,20 @@ class WallTask(Task):
             self.data_length if length is None else length,
             progress=progress,
             layouts=self.layouts("train"),
+            noise=self.noise,
+            door_closed=self.door_closed,
         )
         generator = "heading random walk, von Mises kappa=5, door-anchored crossing half"
         return data, self._meta(data, stats, seed, generator, task="wall", layout_mode=self.layout)
 
     def describe_dataset(self, meta):
+        closed = meta.get("door_closed_count")
         return (
             f"  crossing the wall {meta['crossing_count']} ({meta['crossing_fraction']:.1%})\n"
             f"  action norm       mean {meta['action_norm_mean']:.3f}, std"
             f" {meta['action_norm_std']:.3f}, max {meta['action_max_norm']}\n"
+            + (f"  step noise        sigma {meta['noise']} px\n" if "noise" in meta else "")
+            + (f"  door closed       {closed} trajectories\n" if closed is not None else "")
         )
 
     def evaluation_problems(self, episodes: int, seed: int) -> Problems:
@@ -144,10 +170,23 @@ class WallTask(Task):
         return Problems(*sample_tasks(episodes, gen, self.layouts("eval")))
 
     def make_env(
-        self, problems: Problems, episode_length: int | None = None, device: DeviceLike = "cpu"
+        self,
+        problems: Problems,
+        episode_length: int | None = None,
+        device: DeviceLike = "cpu",
+        seed: int | None = None,
     ) -> WallBatchEnv:
+        """The batched env of ``problems``; ``seed`` seeds its step noise and doors."""
         steps = episode_length or self.episode_length
-        return WallBatchEnv(len(problems), preset=self.preset, episode_length=steps, device=device)
+        return WallBatchEnv(
+            len(problems),
+            preset=self.preset,
+            episode_length=steps,
+            seed=seed,
+            device=device,
+            noise=self.noise,
+            door_closed=self.door_closed,
+        )
 
     def reset(self, env: WallBatchEnv, problems: Problems) -> TensorDict:
         return env.reset_to(problems.layouts, problems.start, problems.goal)
@@ -156,7 +195,7 @@ class WallTask(Task):
     def random_policy_success(self, episodes, seed, episode_length=None, policy_seed=0):
         steps = episode_length or self.episode_length
         problems = self.evaluation_problems(episodes, seed)
-        env = self.make_env(problems, steps)
+        env = self.make_env(problems, steps, seed=seed)
         td = self.reset(env, problems)
         gen = torch.Generator().manual_seed(policy_seed)
         done = torch.zeros(episodes, dtype=torch.bool)
