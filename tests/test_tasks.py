@@ -184,3 +184,30 @@ def test_a_new_task_is_one_module_and_one_registry_entry(tmp_path):
     )
     assert meta["preset"] == "toy" and meta["action_max_norm"] == 2.7
     assert 1.3 < meta["action_norm_mean"] < 1.8  # the toy's N(1.5, 0.6), not WS's 1.0 or WB's 2.0
+
+
+def test_importing_the_library_loads_no_simulator_and_no_harness():
+    import subprocess
+    import sys
+
+    heavy = (
+        "mujoco",
+        "gymnasium_robotics",
+        "hydra",
+        "omegaconf",
+        "wandb",
+        "matplotlib",
+        "submitit",
+    )
+    # torchrl.envs itself imports mujoco when it is installed (torchrl.envs.custom.mujoco): the
+    # library must add nothing to what torchrl loads
+    code = (
+        "import sys, torchrl.envs; before = set(sys.modules); import torchrl_jepa;"
+        " from torchrl_jepa import ValueDistanceLoss, MPPIPlanner;"
+        f" print([m for m in {heavy!r} if m in sys.modules and m not in before])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+    from torchrl_jepa import MazeEnv  # on first use
+
+    assert MazeEnv.__name__ == "MazeEnv"
