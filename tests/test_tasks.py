@@ -211,3 +211,24 @@ def test_importing_the_library_loads_no_simulator_and_no_harness():
     from torchrl_jepa import MazeEnv  # on first use
 
     assert MazeEnv.__name__ == "MazeEnv"
+
+
+def test_the_maze_validation_split_holds_out_a_training_maze_and_never_an_evaluation_one():
+    from torchrl_jepa.envs import maze as mazes
+
+    def keys(layouts):
+        return {c.tobytes() for c in layouts}
+
+    test = get_task("maze")
+    val = get_task("maze", split="validation")
+    train, held_out = keys(test.layouts("train")), keys(test.layouts("eval"))
+    fit, chosen = keys(val.layouts("train")), keys(val.layouts("eval"))
+    assert len(train) == 5 and len(fit) == 4 and len(chosen) == 1
+    assert fit | chosen == train and not fit & chosen and not (fit | chosen) & held_out
+    problems = val.evaluation_problems(12, seed=3)
+    assert keys(problems.layouts.numpy()) == chosen
+    assert val.label == "maze-validation" and test.label == "maze"
+    assert val.dataset_name(10, 100, 0) != test.dataset_name(10, 100, 0)
+    with pytest.raises(ValueError, match="split must be one of"):
+        get_task("maze", split="valid")
+    assert keys(mazes.split_layouts("test", "eval")) == held_out

@@ -316,3 +316,15 @@ def test_cli_generates_and_prints_summary(tmp_path, capsys):
     assert exit_info.value.code == 2
     assert "num_trajectories must be >= 1" in capsys.readouterr().err
     assert not (tmp_path / "z").exists()
+
+
+def test_the_validation_split_generates_on_its_four_training_mazes_only():
+    from torchrl_jepa.tasks import get_task
+
+    task = get_task("maze", split="validation")
+    data, meta = task.generate(4, seed=0, length=2, progress=False, workers=0)
+    assert meta["layout_mode"] == "validation" and len(meta["layouts"]) == 4
+    fit = {np.asarray(c, dtype=bool).tobytes() for c in meta["layouts"]}
+    assert fit == {c.tobytes() for c in task.layouts("train")}
+    assert not fit & {c.tobytes() for c in task.layouts("eval")}
+    assert set(data["layout_id"].tolist()) <= set(range(4))

@@ -70,7 +70,8 @@ def test_the_yaml_s_choices_are_the_task_s_values():
 def test_task_yaml_holds_only_options_of_the_task(task):
     options = set(OmegaConf.load(CONFIG_DIR / "task" / f"{task}.yaml")) - {"name"}
     fields = {f.name for f in dataclasses.fields(TASKS[task]())}
-    assert options <= fields and options <= {"layout", "episode_length", "noise", "door_closed"}
+    assert options <= fields
+    assert options <= {"layout", "episode_length", "noise", "door_closed", "split"}
 
 
 @pytest.mark.parametrize("scale", ["smoke", "default", "cpu", "paper"])

@@ -91,6 +91,7 @@ def generate_maze_trajectories(
     substeps: int = 4,
     workers: int = 2,
     progress: bool = True,
+    layouts: list[np.ndarray] | None = None,
 ) -> tuple[TensorDict, dict]:
     """Generate the Maze offline dataset.
 
@@ -102,6 +103,8 @@ def generate_maze_trajectories(
         substeps: MuJoCo steps per action (as :class:`~torchrl_jepa.envs.MazeEnv`).
         workers: worker processes (0: in this process).
         progress: show a tqdm progress bar.
+        layouts: the layouts ``bool [4, 4]`` to draw on (default: the ``num_layouts`` training
+            layouts; the validation split passes its part of them).
 
     Returns:
         ``(data, stats)``: flat TensorDict ``[num_trajectories * (length + 1)]`` with ``pixels``
@@ -115,7 +118,7 @@ def generate_maze_trajectories(
         raise ValueError(f"length must be >= 1, got {length}")
     if workers < 0:
         raise ValueError(f"workers must be >= 0, got {workers}")
-    layouts = maze.train_layouts(num_layouts)
+    layouts = maze.train_layouts(num_layouts) if layouts is None else list(layouts)
     chunks = [
         list(range(i, min(i + CHUNK, num_trajectories))) for i in range(0, num_trajectories, CHUNK)
     ]

@@ -112,6 +112,26 @@ def eval_layouts(n: int = 40, seed: int = EVAL_LAYOUT_SEED, train: int = 5) -> l
     return _distinct_layouts(n, seed, exclude=train_layouts(train))
 
 
+#: the split of :func:`train_layouts` for model selection (``task.split=validation``): the data
+#: of the other training layouts, evaluation on these (the held-out layouts in neither)
+VALIDATION_LAYOUTS = (0,)
+SPLITS = ("test", "validation")
+
+
+def split_layouts(split: str, part: str, num_eval: int = 40) -> list[np.ndarray]:
+    """The layouts of ``split`` (``"test"``: the paper's protocol; ``"validation"``: model
+    selection) for ``part`` ``"train"`` (the data) or ``"eval"`` (the evaluation problems)."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
+    if part not in ("train", "eval"):
+        raise ValueError(f"part must be 'train' or 'eval', got {part!r}")
+    train = train_layouts()
+    if split == "test":
+        return train if part == "train" else eval_layouts(num_eval)
+    held = set(VALIDATION_LAYOUTS)
+    return [c for i, c in enumerate(train) if (i in held) == (part == "eval")]
+
+
 def maze_map(cells) -> list[list[int]]:
     """The gymnasium-robotics ``maze_map`` (6×6, 1 = wall, 0 = free) of a layout."""
     cells = validate_layout(cells)

@@ -55,6 +55,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "data.source": "disk",
     "task.noise": 0.0,
     "task.door_closed": 0.0,
+    "task.split": "test",
 }
 
 # keys that only a streamed dataset reads (data.source=stream): dropped from a disk run's identity

@@ -14,7 +14,7 @@ from torchrl.envs import EnvBase
 from torchrl_jepa.envs import maze
 from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
-from torchrl_jepa.validation import check_range
+from torchrl_jepa.validation import FieldError, check_range
 
 #: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100.
 MAZE = register_preset(
@@ -31,9 +31,14 @@ MAZE = register_preset(
 
 @dataclass(frozen=True)
 class MazeTask(Task):
-    """PointMaze (gymnasium-robotics + MuJoCo): 5 training layouts, unseen evaluation layouts."""
+    """PointMaze (gymnasium-robotics + MuJoCo): 5 training layouts, unseen evaluation layouts.
+
+    ``split="validation"`` is the model-selection protocol: the data of 4 of the training layouts,
+    evaluation on the fifth (:func:`~torchrl_jepa.envs.maze.split_layouts`); the held-out
+    evaluation layouts are in neither."""
 
     num_eval_layouts: int = 40
+    split: str = "test"
     distance_unit: ClassVar[str] = "cells"
     proprio_key: ClassVar[str | None] = "velocity"
     table_label: ClassVar[str] = "Maze"
@@ -41,6 +46,18 @@ class MazeTask(Task):
     def __post_init__(self):
         super().__post_init__()
         check_range("num_eval_layouts", self.num_eval_layouts, 1)
+        if self.split not in maze.SPLITS:
+            raise FieldError(
+                "split", f"split must be one of {list(maze.SPLITS)}, got {self.split!r}"
+            )
+
+    @property
+    def mode(self) -> str:
+        return "validation" if self.split == "validation" else ""
+
+    def layouts(self, part: str) -> list[np.ndarray]:
+        """The data (``"train"``) or evaluation (``"eval"``) layouts of the task's split."""
+        return maze.split_layouts(self.split, part, self.num_eval_layouts)
 
     def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
         from torchrl_jepa.data.collect_maze import generate_maze_trajectories
@@ -51,9 +68,12 @@ class MazeTask(Task):
             self.data_length if length is None else length,
             workers=workers,
             progress=progress,
+            layouts=self.layouts("train"),
         )
-        generator = "i.i.d. target velocities, uniform angle, norm ~ U[0, 5), 5 train layouts"
-        return data, self._meta(data, stats, seed, generator, task="maze")
+        n = len(stats["layouts"])
+        generator = f"i.i.d. target velocities, uniform angle, norm ~ U[0, 5), {n} train layouts"
+        extra = {"layout_mode": self.mode} if self.mode else {}
+        return data, self._meta(data, stats, seed, generator, task="maze", **extra)
 
     def describe_dataset(self, meta):
         return (
@@ -64,12 +84,12 @@ class MazeTask(Task):
         )
 
     def evaluation_problems(self, episodes: int, seed: int) -> Problems:
-        """Episode ``i`` uses evaluation layout ``i mod num_eval_layouts`` (never a training
-        layout) and a start/goal pair from ``default_rng([seed, i])`` (>= 3 cells apart)."""
-        layouts = maze.eval_layouts(self.num_eval_layouts)
+        """Episode ``i`` uses evaluation layout ``i mod len(layouts)`` (never a layout of the
+        data) and a start/goal pair from ``default_rng([seed, i])`` (>= 3 cells apart)."""
+        layouts = self.layouts("eval")
         cells, start, goal = [], [], []
         for i in range(episodes):
-            c = layouts[i % self.num_eval_layouts]
+            c = layouts[i % len(layouts)]
             s, g = maze.sample_start_goal(c, np.random.default_rng([seed, i]))
             cells.append(torch.from_numpy(c))
             start.append(torch.from_numpy(s).float())
