@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from torchrl_jepa.models.encoders import ENCODER_SIZES, ResBlock, StateEncoder
+from torchrl_jepa.models.predictor import Predictor
 
 __all__ = ["SPATIAL_MAP_SIZES", "SpatialEncoder", "SpatialHead", "SpatialPredictor"]
 
@@ -240,24 +241,8 @@ class SpatialPredictor(nn.Module):
             out = z.float() + out
         return out
 
-    def rollout(self, z0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Open-loop rollout: ``z0 [..., D]``, ``actions [..., T, A]`` -> ``z_1..z_T [..., T, D]``."""
-        if actions.ndim < 2:
-            raise ValueError(
-                f"actions must have shape [..., T, {self.action_dim}], got {list(actions.shape)}"
-            )
-        if z0.shape[:-1] != actions.shape[:-2]:
-            raise ValueError(
-                f"z0 [..., D] and actions [..., T, A] must share leading dims, got z0 "
-                f"{list(z0.shape)} and actions {list(actions.shape)}"
-            )
-        z, preds = z0, []
-        for t in range(actions.shape[-2]):
-            z = self(z, actions[..., t, :])
-            preds.append(z)
-        if not preds:
-            return z0.new_empty((*z0.shape[:-1], 0, self.latent_dim), dtype=torch.float32)
-        return torch.stack(preds, dim=-2)
+    #: open-loop rollout ``z0 [..., D]``, ``actions [..., T, A]`` -> ``[..., T, D]`` (Predictor's)
+    rollout = Predictor.rollout
 
 
 class SpatialHead(nn.Module):
