@@ -35,10 +35,7 @@ from torchrl_jepa.envs.wall_env import sample_tasks
 from torchrl_jepa.models.distances import IQE, EuclideanDistance, SquaredDistance
 from torchrl_jepa.models.predictor import Predictor
 from torchrl_jepa.planners.mppi import (
-    MAZE,
     PRESETS,
-    WALL_WB,
-    WALL_WS,
     CEMPlanner,
     MPPIConfig,
     MPPIPlanner,
@@ -46,6 +43,7 @@ from torchrl_jepa.planners.mppi import (
     mppi_weights,
     shift_plan,
 )
+from torchrl_jepa.tasks import MAZE, WALL_WB, WALL_WS  # the tasks own their presets
 
 WB = wall.PRESETS["wb"].max_norm  # 3.6 px
 

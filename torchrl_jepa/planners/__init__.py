@@ -20,11 +20,3 @@ __all__ = [
     "register_preset",
     "shift_plan",
 ]
-
-
-def __getattr__(name: str):
-    if name in ("WALL_WS", "WALL_WB", "MAZE"):  # the tasks own their presets now
-        import torchrl_jepa.tasks
-
-        return getattr(torchrl_jepa.tasks, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -65,14 +65,6 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    if name in ("WALL_WS", "WALL_WB", "MAZE"):  # the tasks' presets, where they used to live
-        import torchrl_jepa.tasks
-
-        return getattr(torchrl_jepa.tasks, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def shift_plan(
     prev_plan: torch.Tensor, shift: int, horizon: int, pad: str = "zero"
 ) -> torch.Tensor:
