@@ -407,14 +407,20 @@ class _Payload:
         return os.system, (f"touch {self.marker}",)
 
 
-def _tool(name: str, *args, timeout=300):
-    environ = {**os.environ, "MUJOCO_GL": "egl"}
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / name), *map(str, args)],
-                          env=environ, capture_output=True, text=True, timeout=timeout,
-                          cwd=ROOT)  # fmt: skip
+def _tool(name: str, *args, capsys=None):
+    """Run a tool's ``main`` in this process: ``(exit code, stderr)``."""
+    import importlib
+
+    module = importlib.import_module(name.removesuffix(".py"))
+    try:
+        module.main([str(a) for a in args])
+        code = 0
+    except SystemExit as err:
+        code = err.code if isinstance(err.code, int) else 1
+    return code, capsys.readouterr().err
 
 
-def test_a_crafted_checkpoint_runs_no_code_in_the_recipe_nor_the_tools(finished, tmp_path):
+def test_a_crafted_checkpoint_runs_no_code_in_the_recipe_nor_the_tools(finished, tmp_path, capsys):
     import shutil
 
     copy, marker = tmp_path / "run", tmp_path / "PWNED"
@@ -428,14 +434,14 @@ def test_a_crafted_checkpoint_runs_no_code_in_the_recipe_nor_the_tools(finished,
     assert result.returncode == 2 and not marker.exists(), result.stderr[-800:]
     assert "holds objects other than tensors" in result.stderr
     assert "Traceback" not in result.stderr
+    capsys.readouterr()
     for tool in ("probe_latents.py", "diagnose_planning.py"):
-        result = _tool(tool, copy)
-        assert result.returncode == 2 and not marker.exists(), (tool, result.stderr[-800:])
-        assert result.stderr.startswith("error: ") and "holds objects other than" in result.stderr
-        assert "Traceback" not in result.stderr
+        code, err = _tool(tool, copy, capsys=capsys)
+        assert code == 2 and not marker.exists(), (tool, err[-800:])
+        assert err.startswith("error: ") and "holds objects other than" in err
 
 
-def test_the_tools_end_a_damaged_or_foreign_run_folder_in_one_line(tmp_path):
+def test_the_tools_end_a_damaged_or_foreign_run_folder_in_one_line(tmp_path, capsys):
     bare = tmp_path / "bare"
     bare.mkdir()
     truncated = tmp_path / "truncated"
@@ -443,20 +449,19 @@ def test_the_tools_end_a_damaged_or_foreign_run_folder_in_one_line(tmp_path):
     (truncated / "config.full.json").write_text('{"task": {"name": "wb"')
     for tool in ("probe_latents.py", "diagnose_planning.py"):
         for folder, why in ((bare, "no config.full.json"), (truncated, "is not readable")):
-            result = _tool(tool, folder)
-            assert result.returncode == 2, (tool, result.stderr[-600:])
-            assert result.stderr.startswith("error: ") and why in result.stderr, result.stderr
-            assert "Traceback" not in result.stderr and len(result.stderr.splitlines()) == 1
+            code, err = _tool(tool, folder, capsys=capsys)
+            assert code == 2 and err.startswith("error: ") and why in err, (tool, err[-600:])
+            assert len(err.splitlines()) == 1
 
 
-def test_the_tools_never_write_a_dataset(finished, tmp_path):
+def test_the_tools_never_write_a_dataset(finished, tmp_path, capsys):
     import shutil
 
     copy = tmp_path / "run"
     shutil.copytree(_run_dir(finished), copy)
     elsewhere = tmp_path / "somewhere"
-    result = _tool("probe_latents.py", copy, "--data-root", elsewhere)
-    assert result.returncode == 2 and "missing" in result.stderr, result.stderr[-600:]
+    code, err = _tool("probe_latents.py", copy, "--data-root", elsewhere, capsys=capsys)
+    assert code == 2 and "missing" in err, err[-600:]
     assert not elsewhere.exists(), "nothing generated, not even a folder"
 
 
