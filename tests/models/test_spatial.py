@@ -180,11 +180,13 @@ def test_maze_spatial_encoder_gets_the_velocity(one_thread):
     assert encoder(pixels, torch.zeros(2, 2)).shape == (2, run.model.latent_size)
 
 
-def test_spatial_refuses_two_level():
+def test_spatial_refuses_what_it_cannot_build_before_any_work():
     from torchrl_jepa.experiment.config import ConfigError
 
     with pytest.raises(ConfigError, match="model.kind=spatial does not support the two-level"):
-        make_models(_run("approach=two_level", "model.kind=spatial", "device=cpu"))
+        _run("approach=two_level", "model.kind=spatial", "device=cpu")
+    with pytest.raises(ConfigError, match=r"model.spatial_head_dim \(100\) must be a multiple"):
+        _run("approach=VF_quasi", "model.kind=spatial", "model.spatial_head_dim=100")
 
 
 def test_smoke_recipe_runs_with_the_spatial_model(tmp_path):

@@ -30,7 +30,7 @@ from torchrl_jepa.data import (
 from torchrl_jepa.data.format import read_meta
 from torchrl_jepa.device import autocast, module_device
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.experiment.config import ConfigError, RunConfig
+from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
 from torchrl_jepa.models.encoders import ENCODER_SIZES
@@ -170,12 +170,7 @@ class Models:
 def _make_spatial_models(run: RunConfig) -> Models:
     """``model.kind=spatial``: the fully convolutional encoder, the conv predictor, and the value
     distance (and so the VF family's planning distance) measured on a head over the map."""
-    m, task, approach = run.model, run.task, run.approach
-    if approach.two_level:
-        raise ConfigError(
-            f"model.kind=spatial does not support the two-level approach {approach.name} (its"
-            " latent map h is an MLP over a flat latent): use model.kind=flat"
-        )
+    m, task, approach = run.model, run.task, run.approach  # combinations: checked by load_config
     encoder = SpatialEncoder(
         task.in_channels, ENCODER_SIZES[m.encoder], m.map_channels, m.map_size, task.proprio_dim
     )
@@ -184,12 +179,6 @@ def _make_spatial_models(run: RunConfig) -> Models:
     if approach.value_distance is not None:
         kwargs = {}
         if approach.value_distance == "iqe":
-            if m.spatial_head_dim % m.iqe_dim_per_component:
-                raise ConfigError(
-                    f"model.spatial_head_dim ({m.spatial_head_dim}) must be a multiple of"
-                    f" model.iqe_dim_per_component ({m.iqe_dim_per_component}) for the IQE of"
-                    f" {approach.name}"
-                )
             kwargs = {"dim_per_component": m.iqe_dim_per_component}
         distance = make_distance(approach.value_distance, m.spatial_head_dim, **kwargs)
         value_distance = MappedDistance(SpatialHead(shape, m.spatial_head_dim), distance)

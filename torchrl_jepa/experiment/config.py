@@ -312,6 +312,8 @@ def _load_config(cfg: Any) -> RunConfig:
         raise ValueError(
             f"train.slice_len must lie in [2, data.length + 1 = {data.length + 1}], got {train.slice_len}"
         )
+    model = _group("model", ModelConfig, raw["model"])
+    _check_model(model, approach)
     evaluation = _group("eval", EvalConfig, raw["eval"])
     longest = max(train.steps, predictor_updates(train))
     beyond = [s for s in evaluation.curve_steps if s > longest]
@@ -324,13 +326,30 @@ def _load_config(cfg: Any) -> RunConfig:
         task=task,
         approach=approach,
         data=data,
-        model=_group("model", ModelConfig, raw["model"]),
+        model=model,
         train=train,
         planner=planner,
         eval=evaluation,
         seed=_seed(raw.get("seed", 0)),
         device=device,
     )
+
+
+def _check_model(model: ModelConfig, approach: Approach) -> None:
+    """The combinations of ``model`` and ``approach`` a spatial model cannot build."""
+    if model.kind != "spatial":
+        return
+    if approach.two_level:
+        raise ValueError(
+            f"model.kind=spatial does not support the two-level approach {approach.name} (its"
+            " latent map h is an MLP over a flat latent): use model.kind=flat"
+        )
+    if approach.value_distance == "iqe" and model.spatial_head_dim % model.iqe_dim_per_component:
+        raise ValueError(
+            f"model.spatial_head_dim ({model.spatial_head_dim}) must be a multiple of"
+            f" model.iqe_dim_per_component ({model.iqe_dim_per_component}) for the IQE of"
+            f" {approach.name}"
+        )
 
 
 def stored_config(cfg: Any, run: RunConfig | None = None) -> dict[str, Any]:
