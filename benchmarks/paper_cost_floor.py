@@ -187,7 +187,7 @@ def main() -> None:
     chunks = math.ceil(run.eval.episodes / chunk)
     # the horizons of the calls of one chunk of episodes: min(H, L - t) at t = 0, r, 2r, ...
     horizons = [min(horizon, episode_length - s) for s in range(0, episode_length, every)]
-    d = run.model.latent_dim
+    d = run.model.latent_size  # the flat latent, or the spatial map flattened
     # measured on E problems per call (default: a whole chunk of episodes on CUDA, where
     # batching is the point; one on a CPU, where time is linear in the problems); FLOPs and
     # time grow with problems x horizon, launches with the row chunks of a call and the horizon
