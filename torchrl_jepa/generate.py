@@ -42,9 +42,10 @@ def generate_dataset(
         workers: rendering processes of the Maze generator.
         layout: Wall layout mode, ``"fixed"`` (default) or ``"random"``.
     """
-    for name, value, low in (("seed", seed, 0), ("num_trajectories", num_trajectories, 2),
-                             ("length", length, 1), ("workers", workers, 0)):  # fmt: skip
-        check_range(name, value, low, MAX_SEED)
+    check_range("seed", seed, 0, MAX_SEED)
+    for name, value in (("num_trajectories", num_trajectories), ("length", length)):
+        check_range(name, value, 1)
+    check_range("workers", workers, 0)
     task = get_task(task, layout=layout)
     out = Path(out)
     if out.exists() and not overwrite:
@@ -96,11 +97,12 @@ def _main(argv: list[str] | None) -> None:
     ver.add_argument("path", type=Path)
     args = parser.parse_args(argv)
     if args.command == "generate":
-        for flag, value, low in (("--seed", args.seed, 0), ("--num-trajectories",
-                                 args.num_trajectories, 2), ("--length", args.length, 1),
-                                 ("--workers", args.workers, 0)):  # fmt: skip
-            if value is not None and not low <= value <= MAX_SEED:
-                parser.error(f"{flag} must lie in [{low}, {MAX_SEED}], got {value}")
+        if not 0 <= args.seed <= MAX_SEED:
+            parser.error(f"--seed must lie in [0, {MAX_SEED}], got {args.seed}")
+        for flag, value, low in (("--num-trajectories", args.num_trajectories, 1),
+                                 ("--length", args.length, 1), ("--workers", args.workers, 0)):  # fmt: skip
+            if value is not None and value < low:
+                parser.error(f"{flag} must be >= {low}, got {value}")
     if args.command == "verify":
         _verify(args.path)
         return

@@ -2,6 +2,7 @@
 cache is used only when it holds the data its name stands for."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -209,10 +210,14 @@ def test_a_count_in_meta_json_that_is_not_a_count_is_a_dataset_error(tiny_ws, tm
         load_dataset(out)
 
 
-@pytest.mark.parametrize("flag,value", [("--seed", -1), ("--num-trajectories", 1), ("--length", 0)])
-def test_the_cli_names_the_flag_of_a_bad_number(flag, value, tmp_path):
+@pytest.mark.parametrize(
+    "flag,value,why",
+    [("--seed", -1, r"must lie in \[0, "), ("--seed", 2**64, r"must lie in \[0, "),
+     ("--num-trajectories", 0, "must be >= 1"), ("--length", 0, "must be >= 1")],
+)  # fmt: skip
+def test_the_cli_names_the_flag_of_a_bad_number(flag, value, why, tmp_path):
     result = _cli("generate", "--task", "ws", flag, value, "--out", tmp_path / "d", "--no-progress")
-    assert result.returncode == 2 and f"error: {flag} must lie in [" in result.stderr
+    assert result.returncode == 2 and re.search(rf"error: {flag} {why}", result.stderr)
     assert not (tmp_path / "d").exists()
-    with pytest.raises(ValueError, match=rf"^{flag[2:].replace('-', '_')} must lie in \["):
+    with pytest.raises(ValueError, match=rf"^{flag[2:].replace('-', '_')} {why}"):
         generate_dataset("ws", tmp_path / "d", **{flag[2:].replace("-", "_"): value})
