@@ -67,7 +67,14 @@ def _figure(points: list[dict], path: Path) -> None:
     rates = [p["mpc"]["success_rate"] for p in points]
     low = [r - p["mpc"]["success_ci95_low"] for r, p in zip(rates, points, strict=True)]
     high = [p["mpc"]["success_ci95_high"] - r for r, p in zip(rates, points, strict=True)]
-    ax.bar(x, rates, yerr=[low, high], capsize=3, color="tab:blue", label="success (d)")
+    ax.bar(
+        x,
+        rates,
+        yerr=[low, high],
+        capsize=3,
+        color="tab:blue",
+        label="success (the run's evaluation)",
+    )
     rungs = [(i, p["ladder"]["(c)"]["success"]) for i, p in enumerate(points) if p["ladder"]]
     if rungs:
         ax.scatter(*zip(*rungs, strict=True), marker="_", s=400, color="tab:red",
