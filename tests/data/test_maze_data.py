@@ -314,7 +314,7 @@ def test_cli_generates_and_prints_summary(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main("generate --preset maze --num-trajectories 0 --out".split() + [str(tmp_path / "z")])
     assert exit_info.value.code == 2
-    assert "num_trajectories must be >= 1" in capsys.readouterr().err
+    assert "error: --num-trajectories must be >= 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "z").exists()
 
 

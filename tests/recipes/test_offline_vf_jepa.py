@@ -197,7 +197,7 @@ def test_a_run_directory_of_another_configuration_is_refused(data_root, tmp_path
     assert (tmp_path / "run" / "metrics.previous.json").exists()
     redone = _run_in_process([*base, "logger=none", "train.steps=6", "resume=false"])
     assert redone["budget"]["train_steps"] == 12 and first["budget"]["train_steps"] == 8
-    assert "discarding the earlier run" in capsys.readouterr().out
+    assert "discarded the earlier run" in capsys.readouterr().out
     assert _run_in_process([*base, "logger=none", "train.steps=6"])["mpc"] == redone["mpc"]
 
 
