@@ -11,6 +11,7 @@ import pytest
 
 from torchrl_jepa.data import DatasetError, load_dataset, save_dataset
 from torchrl_jepa.generate import generate_dataset
+from torchrl_jepa.generate import main as generate_main
 from torchrl_jepa.tasks import get_task
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -174,16 +175,17 @@ def _point_an_array_at(out: Path, target: str) -> None:
 
 
 @pytest.mark.parametrize("target", ["data/../../secret.memmap", "/etc/hostname", "action"])
-def test_meta_json_cannot_point_an_array_outside_the_dataset(tiny_ws, tmp_path, target):
+def test_meta_json_cannot_point_an_array_outside_the_dataset(tiny_ws, tmp_path, target, capsys):
     secret = tmp_path / "secret.memmap"
     secret.write_bytes(b"\x01" * 64)
     out = _copy_dataset(tiny_ws.path, tmp_path / "sub" / "ws")
     _point_an_array_at(out, target)
     with pytest.raises(DatasetError, match="array 'action'"):
         load_dataset(out)
-    result = _cli("verify", out)
-    assert result.returncode == 1 and "array 'action'" in result.stderr, result.stderr
-    assert "OK" not in result.stdout
+    with pytest.raises(SystemExit) as exit_info:  # `python -m torchrl_jepa.data verify`
+        generate_main(["verify", str(out)])
+    printed = capsys.readouterr()
+    assert exit_info.value.code == 1 and "array 'action'" in printed.err and "OK" not in printed.out
     with pytest.raises(FileExistsError, match="array 'action'"):
         generate_dataset("ws", out, num_trajectories=2, overwrite=True, progress=False)
     assert secret.read_bytes() == b"\x01" * 64
@@ -215,9 +217,10 @@ def test_a_count_in_meta_json_that_is_not_a_count_is_a_dataset_error(tiny_ws, tm
     [("--seed", -1, r"must lie in \[0, "), ("--seed", 2**64, r"must lie in \[0, "),
      ("--num-trajectories", 0, "must be >= 1"), ("--length", 0, "must be >= 1")],
 )  # fmt: skip
-def test_the_cli_names_the_flag_of_a_bad_number(flag, value, why, tmp_path):
-    result = _cli("generate", "--task", "ws", flag, value, "--out", tmp_path / "d", "--no-progress")
-    assert result.returncode == 2 and re.search(rf"error: {flag} {why}", result.stderr)
+def test_the_cli_names_the_flag_of_a_bad_number(flag, value, why, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:  # the CLI, in process
+        generate_main(["generate", "--task", "ws", flag, str(value), "--out", str(tmp_path / "d")])
+    assert exit_info.value.code == 2 and re.search(rf"error: {flag} {why}", capsys.readouterr().err)
     assert not (tmp_path / "d").exists()
     with pytest.raises(ValueError, match=rf"^{flag[2:].replace('-', '_')} {why}"):
         generate_dataset("ws", tmp_path / "d", **{flag[2:].replace("-", "_"): value})
