@@ -56,6 +56,18 @@ def _conv_out(size: int, stride: int) -> int:
     return (size - 1) // stride + 1
 
 
+def check_conv_args(in_channels: int, widths: Sequence[int], proprio_dim: int) -> tuple[int, ...]:
+    """Validate a conv encoder's input channels, widths and proprio size; the widths as ints."""
+    widths = tuple(int(w) for w in widths)
+    if in_channels < 1:
+        raise ValueError(f"in_channels must be >= 1, got {in_channels}")
+    if len(widths) < 1 or min(widths) < 1:
+        raise ValueError(f"widths must be a non-empty sequence of positive ints, got {widths}")
+    if proprio_dim < 0:
+        raise ValueError(f"proprio_dim must be >= 0, got {proprio_dim}")
+    return widths
+
+
 class ResBlock(nn.Module):
     """conv3x3(stride)-BN-ReLU-conv3x3-BN plus a shortcut, then ReLU; bias-free convs.
 
@@ -125,15 +137,9 @@ class StateEncoder(nn.Module):
         channels_last: bool = True,
     ) -> None:
         super().__init__()
-        widths = tuple(int(w) for w in widths)
-        if in_channels < 1:
-            raise ValueError(f"in_channels must be >= 1, got {in_channels}")
-        if len(widths) < 1 or min(widths) < 1:
-            raise ValueError(f"widths must be a non-empty sequence of positive ints, got {widths}")
+        widths = check_conv_args(in_channels, widths, proprio_dim)
         if latent_dim < 1:
             raise ValueError(f"latent_dim must be >= 1, got {latent_dim}")
-        if proprio_dim < 0:
-            raise ValueError(f"proprio_dim must be >= 0, got {proprio_dim}")
         if image_size < 1:
             raise ValueError(f"image_size must be >= 1, got {image_size}")
         self.in_channels = in_channels

@@ -21,6 +21,18 @@ def _last(t: torch.Tensor) -> str:
     return f"[..., {t.shape[-1]}]" if t.ndim >= 1 else "a 0-d tensor"
 
 
+def check_action(z: torch.Tensor, action: torch.Tensor, action_dim: int) -> None:
+    """Raise ``ValueError`` unless ``action`` is ``[..., action_dim]`` with ``z``'s leading dims
+    (the check every predictor makes of its inputs)."""
+    if action.ndim < 1 or action.shape[-1] != action_dim:
+        raise ValueError(f"action must have shape [..., {action_dim}], got {_last(action)}")
+    if z.shape[:-1] != action.shape[:-1]:
+        raise ValueError(
+            f"z and action must share leading dims, got z {list(z.shape)} "
+            f"and action {list(action.shape)}"
+        )
+
+
 class Predictor(nn.Module):
     """Latent dynamics model ``P(z [..., D], a [..., A]) -> z_next [..., D]`` (float32).
 
@@ -92,15 +104,7 @@ class Predictor(nn.Module):
     def _check(self, z: torch.Tensor, action: torch.Tensor) -> None:
         if z.ndim < 1 or z.shape[-1] != self.latent_dim:
             raise ValueError(f"z must have shape [..., {self.latent_dim}], got {_last(z)}")
-        if action.ndim < 1 or action.shape[-1] != self.action_dim:
-            raise ValueError(
-                f"action must have shape [..., {self.action_dim}], got {_last(action)}"
-            )
-        if z.shape[:-1] != action.shape[:-1]:
-            raise ValueError(
-                f"z and action must share leading dims, got z {list(z.shape)} "
-                f"and action {list(action.shape)}"
-            )
+        check_action(z, action, self.action_dim)
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One step: ``z [..., D]``, ``action [..., A]`` -> ``z_next float32 [..., D]``."""

@@ -26,8 +26,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from torchrl_jepa.models.encoders import ENCODER_SIZES, ResBlock, StateEncoder
-from torchrl_jepa.models.predictor import Predictor
+from torchrl_jepa.models.encoders import ENCODER_SIZES, ResBlock, StateEncoder, check_conv_args
+from torchrl_jepa.models.predictor import Predictor, check_action
 
 __all__ = ["SPATIAL_MAP_SIZES", "SpatialEncoder", "SpatialHead", "SpatialPredictor"]
 
@@ -103,15 +103,9 @@ class SpatialEncoder(nn.Module):
         channels_last: bool = True,
     ) -> None:
         super().__init__()
-        widths = tuple(int(w) for w in widths)
-        if in_channels < 1:
-            raise ValueError(f"in_channels must be >= 1, got {in_channels}")
-        if len(widths) < 1 or min(widths) < 1:
-            raise ValueError(f"widths must be a non-empty sequence of positive ints, got {widths}")
+        widths = check_conv_args(in_channels, widths, proprio_dim)
         if map_channels < 1:
             raise ValueError(f"map_channels must be >= 1, got {map_channels}")
-        if proprio_dim < 0:
-            raise ValueError(f"proprio_dim must be >= 0, got {proprio_dim}")
         ratio = image_size // map_size if map_size >= 1 else 0
         if map_size < 1 or ratio * map_size != image_size or ratio < 2 or ratio & (ratio - 1):
             raise ValueError(
@@ -220,14 +214,7 @@ class SpatialPredictor(nn.Module):
 
     def _check(self, z: torch.Tensor, action: torch.Tensor) -> None:
         _check_flat("z", z, self.latent_shape)
-        if action.ndim < 1 or action.shape[-1] != self.action_dim:
-            got = f"[..., {action.shape[-1]}]" if action.ndim else "a 0-d tensor"
-            raise ValueError(f"action must have shape [..., {self.action_dim}], got {got}")
-        if z.shape[:-1] != action.shape[:-1]:
-            raise ValueError(
-                f"z and action must share leading dims, got z {list(z.shape)} "
-                f"and action {list(action.shape)}"
-            )
+        check_action(z, action, self.action_dim)
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One step: ``z [..., D]``, ``action [..., A]`` -> ``z_next float32 [..., D]``."""
