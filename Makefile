@@ -18,6 +18,9 @@ TORCH_SPEC ?= torch==2.13.0
 LOCK ?= requirements.lock
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# the project's extras every venv here installs: the tests, the Maze task, the recipes' stack
+# (the library alone is `pip install torchrl-jepa`; see pyproject.toml)
+EXTRAS ?= test,maze,recipes
 # the fast tests: what test-latest and test-oldest run in their venvs
 FAST_TESTS ?= -m "not slow"
 export MUJOCO_GL ?= egl
@@ -30,7 +33,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install --quiet $(TORCH_SPEC)
-	$(PY) -m pip install --quiet -c $(LOCK) -e ".[test]"
+	$(PY) -m pip install --quiet -c $(LOCK) -e ".[$(EXTRAS)]"
 	@touch $(STAMP)
 
 demo: $(STAMP)
@@ -39,15 +42,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest
 
+# ruff, then the package's layers (import-linter's contracts in pyproject.toml)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports --no-cache
 
 # A fresh venv of the newest allowed releases; its `pip freeze` (less the project) is the lock.
 lock:
 	rm -rf .venv-lock
 	$(PYTHON) -m venv .venv-lock
 	.venv-lock/bin/python -m pip install --quiet $(TORCH_SPEC)
-	.venv-lock/bin/python -m pip install --quiet ".[test]"
+	.venv-lock/bin/python -m pip install --quiet ".[$(EXTRAS)]"
 	.venv-lock/bin/python .ci/write_lock.py $(LOCK)
 	rm -rf .venv-lock
 
@@ -56,7 +61,7 @@ test-latest:
 	$(PYTHON) -m venv .venv-latest
 	.venv-latest/bin/python -m pip install --quiet $(TORCH_SPEC)
 	.venv-latest/bin/python -c "import torch; print('torch==' + torch.__version__.split('+')[0])" > .venv-latest/torch.txt
-	.venv-latest/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -c .venv-latest/torch.txt -e ".[test]"
+	.venv-latest/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -c .venv-latest/torch.txt -e ".[$(EXTRAS)]"
 	.venv-latest/bin/python .ci/versions.py
 	.venv-latest/bin/python -m pytest $(FAST_TESTS)
 
@@ -65,7 +70,7 @@ test-oldest:
 	$(PYTHON) -m venv .venv-oldest
 	.venv-oldest/bin/python -m pip install --quiet $(TORCH_SPEC)
 	$(PYTHON) .ci/lower_bounds.py --torch "$$(.venv-oldest/bin/python -c "import torch; print(torch.__version__)")" > .venv-oldest/lower-bounds.txt
-	.venv-oldest/bin/python -m pip install --quiet -c .venv-oldest/lower-bounds.txt -e ".[test]"
+	.venv-oldest/bin/python -m pip install --quiet -c .venv-oldest/lower-bounds.txt -e ".[$(EXTRAS)]"
 	.venv-oldest/bin/python .ci/versions.py
 	.venv-oldest/bin/python -m pytest $(FAST_TESTS)
 

@@ -4,7 +4,7 @@
 
 Each configuration runs in its own process (``LP_NUM_THREADS`` must be set before the GL context
 exists): ``MazeEnv.frame()`` after a physics step, ``--frames`` times, after a warm-up. Prints
-frames/s and the ratio to llvmpipe's default threading. ``torchrl_jepa.envs.maze_env`` sets
+frames/s and the ratio to llvmpipe's default threading. ``torchrl_jepa.tasks.maze.env`` sets
 ``LP_NUM_THREADS=0`` unless the variable is already set.
 """
 
@@ -19,7 +19,7 @@ import sys
 CHILD = """
 import json, sys, time
 import numpy as np
-from torchrl_jepa.envs import MazeEnv
+from torchrl_jepa.tasks.maze import MazeEnv
 env = MazeEnv()
 env.reset(seed=0)
 rng = np.random.default_rng(0)

@@ -12,7 +12,7 @@ import time
 
 import torch
 
-from torchrl_jepa.envs import wall
+from torchrl_jepa.tasks.wall import sim as wall
 
 
 def naive_render(positions: torch.Tensor, layouts: torch.Tensor) -> torch.Tensor:

@@ -33,8 +33,8 @@ import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 
 from torchrl_jepa.experiment import load_config, make_models, make_planner
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 from torchrl_jepa.models import count_parameters
-from torchrl_jepa.tasks import register_config_resolvers
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 

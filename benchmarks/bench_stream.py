@@ -27,7 +27,7 @@ from hydra import compose, initialize_config_dir
 from torchrl_jepa.device import describe_device
 from torchrl_jepa.experiment import load_config, make_models, make_trainer
 from torchrl_jepa.experiment.build import make_stream
-from torchrl_jepa.tasks import register_config_resolvers
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "recipes" / "config")
 

@@ -46,9 +46,8 @@ def make_trainer(
     cfg = TrainConfig(
         steps=10_000,
         bf16=bf16,
-        num_random_goals=4,
-        value_target_tau=value_target_tau,
         compile=compile_,
+        loss={"value": {"num_random_goals": 4, "target_tau": value_target_tau}},
     )
     return WorldModelTrainer("VF_quasi", encoder, predictor, distance, cfg)
 

@@ -14,9 +14,9 @@ import argparse
 import numpy as np
 import torch
 
-from torchrl_jepa.diagnostics import maze as oracles
-from torchrl_jepa.envs import maze
-from torchrl_jepa.envs.maze_env import MAX_SPEED, MazeEnv
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.maze import oracles as oracles
+from torchrl_jepa.tasks.maze.env import MAX_SPEED, MazeEnv
 
 
 def latent(pos: np.ndarray, vel: np.ndarray, cells: np.ndarray) -> torch.Tensor:

@@ -40,8 +40,8 @@ from torchrl_jepa.device import describe_device
 from torchrl_jepa.envs.latent import default_chunk_size
 from torchrl_jepa.experiment import load_config
 from torchrl_jepa.experiment.build import make_encode, make_models, make_planner, make_trainer
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 from torchrl_jepa.generate import generate_dataset
-from torchrl_jepa.tasks import register_config_resolvers
 from torchrl_jepa.training import WindowSampler
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"

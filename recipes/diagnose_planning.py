@@ -16,8 +16,9 @@ Each row replaces learned parts of the loop by the truth, on the same problems (
 * (d) the learned predictor + the learned distance: the run's own evaluation, then at the budgets
   ``--budgets K:replan_every`` and with fp32 instead of bf16 imagined states.
 
-Wall runs (WS, WB, either layout mode) use :mod:`torchrl_jepa.diagnostics.wall`: the simulator
-itself and exact geodesics. Maze runs use :mod:`torchrl_jepa.diagnostics.maze`: the ball's exact
+Each task brings its oracles (:meth:`Task.planning_oracles <torchrl_jepa.tasks.Task.planning_oracles>`).
+Wall runs (WS, WB, either layout mode) use :mod:`torchrl_jepa.tasks.wall.oracles`: the simulator
+itself and exact geodesics. Maze runs use :mod:`torchrl_jepa.tasks.maze.oracles`: the ball's exact
 free-space step with walls as sliding contacts (MuJoCo's contacts to first order, so row (a) is
 the ceiling of a near-true model), the path through the doorways' midpoints (the geodesic up to
 corner cutting), ℓ the mean free-space step, and a row-(c) table of the learned latents over a
@@ -37,18 +38,15 @@ import argparse
 import dataclasses
 import json
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
 from torch import nn
+from torchrl.modules.planners import MPCPlannerBase
 
-from torchrl_jepa.diagnostics import maze as maze_oracles
-from torchrl_jepa.diagnostics import wall as wall_oracles
-from torchrl_jepa.envs import maze as maze_layouts
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.envs.maze_env import MazeEnv
 from torchrl_jepa.experiment import (
+    build_planner,
     make_encode,
     make_models,
     make_planner,
@@ -58,9 +56,9 @@ from torchrl_jepa.experiment.run import CheckpointError
 from torchrl_jepa.experiment.tools import open_run, read_dataset, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
+from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 from torchrl_jepa.planners.mpc import evaluate
-from torchrl_jepa.planners.mppi import MPPIPlanner
-from torchrl_jepa.tasks import MazeTask, WallTask
+from torchrl_jepa.tasks import Oracles
 
 
 def load_run(run_dir: Path, data_root: Path | None = None):
@@ -78,61 +76,27 @@ def load_run(run_dir: Path, data_root: Path | None = None):
     return run, models, trainer
 
 
-@dataclasses.dataclass
-class Oracles:
-    """The truth that replaces the learned parts of one task's loop, row by row."""
-
-    read_state: Callable  # the oracle encoder: observation -> true-state latent
-    dynamics: nn.Module  # true dynamics on those latents
-    state_dim: int
-    geodesic: nn.Module  # (a) the true shortest-path cost
-    discounted: nn.Module  # (b) the optimal discounted value of the run's γ
-    table: nn.Module  # (c) the learned distance on true states
-    table_error: dict[str, float]  # the table against exact encodings
-    units: str  # of positions and distances
-
-
 def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> Oracles:
-    """The task's oracles (Wall or Maze); ``grid_step`` None: the task's default."""
+    """The run's task's oracles (:meth:`~torchrl_jepa.tasks.Task.planning_oracles`); ``grid_step``
+    None: the task's default."""
     task = run.task
-    action_norm = read_dataset(run).meta["action_norm_mean"]
-    problems = task.evaluation_problems(1, run.eval.seed)
-    if isinstance(task, WallTask):
-        table = wall_oracles.LearnedDistanceTable(encode, distance, grid_step=grid_step or 1.0)
-        layout = tuple(problems.layouts[0].tolist())
-        return Oracles(
-            wall_oracles.read_wall_state,
-            wall_oracles.TrueWallDynamics(task.action_bound),
-            wall_oracles.STATE_DIM,
-            wall_oracles.GeodesicCost(),
-            wall_oracles.DiscountedValueCost(gamma, action_norm),  # an action is a step, in px
-            table,
-            table.interpolation_error(problems.goal[0], layout),
-            "px",
+    try:
+        return task.planning_oracles(
+            encode,
+            distance,
+            gamma,
+            problems=task.evaluation_problems(1, run.eval.seed),
+            action_norm=read_dataset(run).meta["action_norm_mean"],
+            grid_step=grid_step,
+            bf16=run.train.bf16,
         )
-    if isinstance(task, MazeTask):
-        env = MazeEnv(maze_layouts.train_layouts()[0])
-        alpha, beta = env.free_space_step()
-        env.close()
-        rtol = maze_oracles.BF16_AFFINE_RTOL if run.train.bf16 else maze_oracles.FP32_AFFINE_RTOL
-        table = maze_oracles.LearnedMazeDistanceTable(
-            encode, distance, grid_step=grid_step or 0.1, affine_rtol=rtol
-        )
-        return Oracles(
-            maze_oracles.read_maze_state,
-            maze_oracles.TrueMazeDynamics(task.action_bound, alpha, beta),
-            maze_oracles.STATE_DIM,
-            maze_oracles.MazeGeodesicCost(),
-            # steady speed |a|: a step moves (alpha + beta) |a|
-            maze_oracles.MazeDiscountedValueCost(gamma, (alpha + beta) * action_norm),
-            table,
-            table.interpolation_error(problems.layouts[0], problems.goal[0]),
-            "cell units",
-        )
-    raise SystemExit(f"the ladder has no oracles for the {task.name} task")
+    except NotImplementedError as err:
+        raise SystemExit(str(err)) from None
 
 
-def oracle_planner(oracles: Oracles, cost: nn.Module, run, seed: int) -> MPPIPlanner:
+def oracle_planner(oracles: Oracles, cost: nn.Module, run, seed: int) -> MPCPlannerBase:
+    """The run's planner (its ``planner.name`` and settings, the recipe's builder) on the true
+    dynamics and ``cost``."""
     env = LatentGoalEnv(
         oracles.dynamics,
         cost,
@@ -140,7 +104,14 @@ def oracle_planner(oracles: Oracles, cost: nn.Module, run, seed: int) -> MPPIPla
         action_dim=run.task.action_dim,
         action_bound=run.task.action_bound,
     )
-    return MPPIPlanner(env, run.planner.preset, seed=seed, **run.planner.overrides())
+    return build_planner(run, env, seed)
+
+
+def ladder_gamma(run) -> float:
+    """Row (b)'s γ: the run's value loss's, as its config resolved it; for an approach without
+    a value loss, the paper's VF γ (Euclidean), which a learned value of it would have."""
+    gamma = run.train.loss.value.gamma
+    return PAPER_HYPERPARAMETERS["euclidean"]["gamma"] if gamma is None else gamma
 
 
 def row(name: str, result, seconds: float, **extra) -> dict:
@@ -176,7 +147,7 @@ def ladder(
     common = dict(episodes=episodes or run.eval.episodes, seed=run.eval.seed, chunk=run.eval.chunk)
     encode = make_encode(models.encoder, run.train.bf16)
     distance = models.planning_distance
-    gamma = trainer.value_gamma or 0.98
+    gamma = ladder_gamma(run)
     oracles = oracles_of(run, encode, distance, gamma, grid_step)
     rows = []
 
@@ -186,8 +157,9 @@ def ladder(
         rows.append(row(name, result, time.perf_counter() - tic, **extra))
         print(f"{name:<58} success {rows[-1]['success']:.3f}  ({rows[-1]['seconds']:.0f} s)")
 
-    p = make_planner(run, models.predictor, distance, seed=run.seed).config
-    budget = f"K={p.num_samples} H={p.horizon} replan {replan}"
+    p = run.planner.settings(run.task)
+    name = "" if run.planner.name == "mppi" else f"{run.planner.name.upper()} "
+    budget = f"{name}K={p.num_samples} H={p.horizon} replan {replan}"
     measure(
         f"(a) true dynamics + true geodesic [{budget}]",
         oracle_planner(oracles, oracles.geodesic, run, run.seed),

@@ -2,7 +2,7 @@
 
     python recipes/offline_vf_jepa.py                       # VF_quasi on WB (fixed layout), scale=default
     python recipes/offline_vf_jepa.py task=ws approach=VF seed=3 train.steps=2000
-    python recipes/offline_vf_jepa.py task.layout=random train.goals=trajectory
+    python recipes/offline_vf_jepa.py task.layout=random train.loss.value.goals=trajectory
     python recipes/offline_vf_jepa.py scale=cpu logger=csv
 
 Pipeline: config -> task -> data (generated and cached if missing) -> models -> training (Sep
@@ -17,6 +17,8 @@ The building blocks live in :mod:`torchrl_jepa.experiment`.
 """
 
 from __future__ import annotations
+
+import sys
 
 import hydra
 import torch
@@ -45,8 +47,9 @@ from torchrl_jepa.experiment import (
     summary,
     value_quality,
 )
+from torchrl_jepa.experiment.cli import refuse_renamed_keys
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 from torchrl_jepa.interrupt import at_step_boundaries
-from torchrl_jepa.tasks import register_config_resolvers
 
 register_config_resolvers()  # ${task_attr:...} in the yaml reads the task's defaults
 
@@ -138,4 +141,5 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
 
 
 if __name__ == "__main__":
+    refuse_renamed_keys(sys.argv[1:])  # train.lr=... names train.optim.lr (hydra would not)
     main()

@@ -50,6 +50,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_jepa.device import available_cores
 from torchrl_jepa.experiment.cli import expected_errors_exit
 from torchrl_jepa.experiment.config import ConfigError, stored_config
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 from torchrl_jepa.experiment.table import (
     APPROACH_ORDER,
     Variant,
@@ -84,7 +85,6 @@ from torchrl_jepa.experiment.table.jobs import (
     table_jobs,
     variants_asked,
 )
-from torchrl_jepa.tasks import register_config_resolvers
 
 register_config_resolvers()
 

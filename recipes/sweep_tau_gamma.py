@@ -30,9 +30,10 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from torchrl_jepa import compat
 from torchrl_jepa.approaches import get_approach
 from torchrl_jepa.metrics import two_proportion_z
-from torchrl_jepa.training import VALUE_DEFAULTS
+from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 
 ROOT = Path(__file__).resolve().parent
 SWEEPS = ("gamma", "tau_vf", "tau_vf_quasi")
@@ -43,7 +44,7 @@ def sweep_params(name: str) -> dict[str, list[str]]:
     """The ``hydra.sweeper.params`` of a sweep config, each value list split on commas."""
     from hydra import compose, initialize_config_dir
 
-    from torchrl_jepa.tasks import register_config_resolvers
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
     register_config_resolvers()
     with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
@@ -67,7 +68,7 @@ def prepare_dataset(name: str, scale: str) -> Path:
     from hydra import compose, initialize_config_dir
 
     from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
-    from torchrl_jepa.tasks import register_config_resolvers
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
     register_config_resolvers()
     with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
@@ -88,7 +89,7 @@ def multirun_command(
     cmd = [sys.executable, str(ROOT / "offline_vf_jepa.py"), "-m", f"+sweep={name}"]
     cmd += [f"scale={args.scale}", f"seed={','.join(str(s) for s in range(args.seeds))}"]
     if name in TAU_SWEEPS and gammas and TAU_SWEEPS[name] in gammas:
-        cmd += [f"train.gamma={gammas[TAU_SWEEPS[name]]}"]
+        cmd += [f"train.loss.value.gamma={gammas[TAU_SWEEPS[name]]}"]
     cmd += ["logger=csv", "eval.plots=false"]
     if args.launcher == "joblib":
         threads = max(1, 2 // args.jobs)
@@ -106,12 +107,12 @@ def collect(outputs: Path, scale: str | None = None) -> list[dict]:
             m = json.loads(path.read_text())
         except json.JSONDecodeError:
             continue  # a run being written: not finished
-        train = m["config"]["train"]
+        value = compat.renamed_keys(m["config"])["train"]["loss"]["value"]
         records.append(
             {
                 "approach": m["approach"],
-                "gamma": train["gamma"],
-                "tau": train["expectile"],
+                "gamma": value["gamma"],
+                "tau": value["expectile"],
                 "seed": m["seed"],
                 "success": m["mpc"]["success_rate"],
                 "spearman": m.get("value_quality", {}).get("spearman"),
@@ -130,7 +131,7 @@ def on_curve(record: dict, sweep: str, tau_gammas: dict[str, float] | None = Non
         return record["tau"] == GAMMA_SWEEP_TAU
     gamma = (tau_gammas or {}).get(record["approach"])
     if gamma is None:
-        gamma = VALUE_DEFAULTS[get_approach(record["approach"]).value_distance]["gamma"]
+        gamma = PAPER_HYPERPARAMETERS[get_approach(record["approach"]).value_distance]["gamma"]
     return record["gamma"] == gamma
 
 

@@ -133,21 +133,25 @@ def test_the_trainer_refuses_modules_on_other_devices():
 # ---- the audit: every tensor a step touches is on the configured device
 
 
-PLDM_TERMS = {"vcreg_std_t_coeff": 0.25, "vcreg_sim_t_coeff": 0.75, "idm_coeff": 1.0}
+PLDM_TERMS = {"vcreg": {"std_t_coeff": 0.25, "sim_t_coeff": 0.75}, "idm": {"coeff": 1.0}}
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize(
     ("approach", "extra"),
     [(name, {}) for name in APPROACHES]
-    + [("pred_VCReg", PLDM_TERMS), ("VF_quasi", {"goals": "trajectory", "value_target_tau": 0.5})],
+    + [
+        ("pred_VCReg", PLDM_TERMS),
+        ("VF_quasi", {"value": {"goals": "trajectory", "target_tau": 0.5}}),
+    ],
     ids=[*APPROACHES, "pred_VCReg+pldm_terms", "VF_quasi+trajectory_goals+ema"],
 )
 def test_a_training_step_computes_only_on_the_device(device, approach, extra, tiny_ws):
     encoder, predictor, distance = _models(device)
     if get_approach(approach).value_distance == "euclidean":
         distance = EuclideanDistance()
-    config = TrainConfig(steps=2, predictor_steps=2, batch_size=4, num_random_goals=2, **extra)
+    value = {"num_random_goals": 2, **extra.get("value", {})}
+    config = TrainConfig(steps=2, predictor_steps=2, batch_size=4, loss={**extra, "value": value})
     trainer = WorldModelTrainer(approach, encoder, predictor, distance, config)
     sampler = WindowSampler(trainer, tiny_ws, 4, generator=torch.Generator().manual_seed(0))
     while not trainer.done:  # both phases of Sep approaches (the second on cached latents)
@@ -187,7 +191,9 @@ def test_a_training_step_reads_the_device_twice_at_most(approach, tiny_ws, monke
     encoder, predictor, distance = _models("cpu")
     if get_approach(approach).value_distance == "euclidean":
         distance = EuclideanDistance()
-    config = TrainConfig(steps=1, predictor_steps=1, batch_size=4, num_random_goals=2)
+    config = TrainConfig(
+        steps=1, predictor_steps=1, batch_size=4, loss={"value": {"num_random_goals": 2}}
+    )
     trainer = WorldModelTrainer(approach, encoder, predictor, distance, config)
     sampler = WindowSampler(trainer, tiny_ws, 4, generator=torch.Generator().manual_seed(0))
     while not trainer.done:
@@ -212,7 +218,7 @@ def test_a_cuda_training_step_syncs_twice_at_most(tiny_ws):
     import warnings
 
     encoder, predictor, distance = _models("cuda")
-    config = TrainConfig(steps=3, batch_size=4, num_random_goals=2)
+    config = TrainConfig(steps=3, batch_size=4, loss={"value": {"num_random_goals": 2}})
     trainer = WorldModelTrainer("VF_quasi", encoder, predictor, distance, config)
     sampler = WindowSampler(trainer, tiny_ws, 4, generator=torch.Generator().manual_seed(0))
     trainer.train_step(sampler())  # warm-up: lazy initialisations may sync

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from torchrl_jepa import MPPIPlanner, evaluate, get_task
-from torchrl_jepa.diagnostics import (
+from torchrl_jepa.envs.latent import LatentGoalEnv
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.oracles import (
     STATE_DIM,
     DiscountedValueCost,
     GeodesicCost,
@@ -18,8 +20,6 @@ from torchrl_jepa.diagnostics import (
     TrueWallDynamics,
     read_wall_state,
 )
-from torchrl_jepa.envs import wall
-from torchrl_jepa.envs.latent import LatentGoalEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,12 +6,12 @@ import pytest
 import torch
 
 from torchrl_jepa import MPPIPlanner, evaluate, get_task
-from torchrl_jepa.diagnostics import maze as oracles
-from torchrl_jepa.envs import maze
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.envs.maze_env import MAX_SPEED, MazeEnv
 from torchrl_jepa.models.distances import EuclideanDistance
 from torchrl_jepa.models.encoders import StateEncoder
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.maze import oracles as oracles
+from torchrl_jepa.tasks.maze.env import MAX_SPEED, MazeEnv
 
 MAZE = get_task("maze")
 CELLS = maze.eval_layouts(1)[0]

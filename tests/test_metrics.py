@@ -4,8 +4,8 @@ import pytest
 import scipy.stats
 import torch
 
-from torchrl_jepa.envs import wall
 from torchrl_jepa.metrics import pearson, spearman, wilson_interval
+from torchrl_jepa.tasks.wall import sim as wall
 from torchrl_jepa.tasks.wall import wall_value_quality
 
 

@@ -10,7 +10,9 @@ from torchrl_jepa import Predictor, TrainConfig, WorldModelTrainer, get_approach
 
 
 def test_pldm_schedule_values():
-    opt = TrainConfig(schedule="pldm", lr=0.0028, batch_size=64).optimizer_settings(1000)
+    opt = TrainConfig(batch_size=64, optim={"schedule": "pldm", "lr": 0.0028}).optimizer_settings(
+        1000
+    )
     peak = 0.0028 * 64 / 256  # 7e-4: PLDM's base_lr scaled by batch / 256
     assert opt.peak_lr == pytest.approx(7e-4)
     assert (opt.warmup_steps, opt.weight_decay, opt.grad_clip) == (100, 1e-6, None)
@@ -23,7 +25,9 @@ def test_pldm_schedule_values():
 
 
 def test_cosine_schedule_values():
-    opt = TrainConfig(lr=0.0028, warmup_steps=50, grad_clip=1.0).optimizer_settings(300)
+    opt = TrainConfig(
+        optim={"lr": 0.0028, "warmup_steps": 50, "grad_clip": 1.0}
+    ).optimizer_settings(300)
     assert (opt.peak_lr, opt.warmup_steps, opt.min_lr_fraction, opt.grad_clip) == (
         0.0028,
         50,
@@ -34,15 +38,15 @@ def test_cosine_schedule_values():
     assert opt.lr(49, 300) == pytest.approx(0.0028)
     assert opt.lr(175, 300) == pytest.approx(0.0028 * 0.5 * (1 + math.cos(math.pi * 0.5)))
     assert opt.lr(300, 300) == pytest.approx(0.0)
-    short = TrainConfig(warmup_steps=50).optimizer_settings(20)
+    short = TrainConfig(optim={"warmup_steps": 50}).optimizer_settings(20)
     assert short.warmup_steps == 20, "warm-up never exceeds the phase"
     with pytest.raises(ValueError, match="schedule must be one of"):
-        TrainConfig(schedule="linear")
+        TrainConfig(optim={"schedule": "linear"})
 
 
 def test_trainer_follows_the_pldm_schedule():
     torch.manual_seed(0)
-    config = TrainConfig(steps=10, schedule="pldm", lr=0.0028, batch_size=64)
+    config = TrainConfig(steps=10, batch_size=64, optim={"schedule": "pldm", "lr": 0.0028})
     trainer = WorldModelTrainer(
         get_approach("pred_VCReg"),
         make_encoder("tiny", latent_dim=16),
@@ -62,7 +66,7 @@ def test_trainer_follows_the_pldm_schedule():
                 make_encoder("tiny", latent_dim=16),
                 Predictor(16, 2, (16,)),
                 None,
-                TrainConfig(goals="trajectory"),
+                TrainConfig(loss={"value": {"goals": "trajectory"}}),
             ),
             dataset=None,
             batch_size=2,

@@ -7,8 +7,8 @@ import torch
 
 from torchrl_jepa import TASKS, MazeTask, WallTask, get_task, save_dataset
 from torchrl_jepa.data import load_dataset
-from torchrl_jepa.envs import wall
 from torchrl_jepa.tasks import task_from_config
+from torchrl_jepa.tasks.wall import sim as wall
 
 
 def _layout_set(layouts: torch.Tensor) -> set[tuple[int, int]]:
@@ -138,9 +138,9 @@ def test_a_new_task_is_one_module_and_one_registry_entry(tmp_path):
 
     from hydra import compose, initialize_config_dir
 
-    from torchrl_jepa.envs.wall import WallPreset
     from torchrl_jepa.planners.mppi import PRESETS, MPPIConfig, register_preset
     from torchrl_jepa.tasks import TASKS, WallTask, get_task, register_task
+    from torchrl_jepa.tasks.wall.sim import WallPreset
 
     # ---- the toy task's module
     arena = WallPreset("toy", max_norm=2.7, norm_mean=1.5, norm_std=0.6, norm_min=0.3,
@@ -214,7 +214,7 @@ def test_importing_the_library_loads_no_simulator_and_no_harness():
 
 
 def test_the_maze_validation_split_holds_out_a_training_maze_and_never_an_evaluation_one():
-    from torchrl_jepa.envs import maze as mazes
+    from torchrl_jepa.tasks.maze import layouts as mazes
 
     def keys(layouts):
         return {c.tobytes() for c in layouts}

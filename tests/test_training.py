@@ -56,7 +56,11 @@ def test_table_has_the_papers_ten_approaches():
 def test_every_approach_runs_two_steps_per_phase_on_tiny_wall_data(name, tiny_ws):
     encoder, predictor, distance = _models(name)
     trainer = WorldModelTrainer(
-        name, encoder, predictor, distance, TrainConfig(steps=2, warmup_steps=1, bf16=True)
+        name,
+        encoder,
+        predictor,
+        distance,
+        TrainConfig(steps=2, bf16=True, optim={"warmup_steps": 1}),
     )
     rb = tiny_ws.replay_buffer(
         batch_size=4, slice_len=9, generator=torch.Generator().manual_seed(0)
@@ -85,7 +89,7 @@ def test_every_approach_runs_two_steps_per_phase_on_tiny_wall_data(name, tiny_ws
 def test_sep_phase_two_freezes_the_encoder(tiny_ws):
     encoder, predictor, distance = _models("VF")
     trainer = WorldModelTrainer(
-        "VF", encoder, predictor, distance, TrainConfig(steps=2, warmup_steps=0)
+        "VF", encoder, predictor, distance, TrainConfig(steps=2, optim={"warmup_steps": 0})
     )
     rb = tiny_ws.replay_buffer(
         batch_size=4, slice_len=5, generator=torch.Generator().manual_seed(0)
@@ -120,25 +124,32 @@ def test_every_approach_gets_the_same_encoder_and_predictor_updates(name):
 
 
 def test_value_hyperparameters_per_distance_then_overrides():
+    def resolved(config, distance):
+        v = config.loss.value.resolved(distance)
+        return {"gamma": v.gamma, "expectile": v.expectile}
+
     paper = TrainConfig()
-    assert paper.value_hyperparameters("euclidean") == {"gamma": 0.98, "expectile": 0.8}
-    assert paper.value_hyperparameters("iqe") == {"gamma": 0.93, "expectile": 0.6}
-    chosen = TrainConfig(value_defaults={"iqe": {"gamma": 0.98}})
-    assert chosen.value_hyperparameters("iqe") == {"gamma": 0.98, "expectile": 0.6}
-    assert chosen.value_hyperparameters("euclidean") == {"gamma": 0.98, "expectile": 0.8}
-    both = TrainConfig(value_defaults={"iqe": {"gamma": 0.98}}, gamma=0.9, expectile=0.7)
-    assert both.value_hyperparameters("iqe") == {"gamma": 0.9, "expectile": 0.7}
+    assert resolved(paper, "euclidean") == {"gamma": 0.98, "expectile": 0.8}
+    assert resolved(paper, "iqe") == {"gamma": 0.93, "expectile": 0.6}
+    assert resolved(paper, None) == {"gamma": None, "expectile": None}
+    chosen = TrainConfig(loss={"value": {"per_distance": {"iqe": {"gamma": 0.98}}}})
+    assert resolved(chosen, "iqe") == {"gamma": 0.98, "expectile": 0.6}
+    assert resolved(chosen, "euclidean") == {"gamma": 0.98, "expectile": 0.8}
+    both = TrainConfig(
+        loss={"value": {"per_distance": {"iqe": {"gamma": 0.98}}, "gamma": 0.9, "expectile": 0.7}}
+    )
+    assert resolved(both, "iqe") == {"gamma": 0.9, "expectile": 0.7}
     trainer = WorldModelTrainer("VF_quasi", *_models("VF_quasi"), chosen)
-    assert trainer.value_gamma == 0.98
+    assert trainer.value_gamma == 0.98 and trainer.config.loss.value.per_distance is None
     assert trainer.phases[0].losses["value"].gamma == 0.98
     for bad, message in (
-        ({"l2": {"gamma": 0.9}}, "value_defaults must map distances among"),
-        ({"iqe": {"gama": 0.9}}, "value_defaults.iqe.gama is no setting"),
-        ({"iqe": {"gamma": 1.0}}, r"value_defaults.iqe.gamma must lie in \(0, 1\)"),
-        ({"iqe": {"gamma": "high"}}, "value_defaults.iqe.gamma must be a number"),
+        ({"l2": {"gamma": 0.9}}, "loss.value.per_distance must map distances among"),
+        ({"iqe": {"gama": 0.9}}, "per_distance.iqe.gama is no setting"),
+        ({"iqe": {"gamma": 1.0}}, r"per_distance.iqe.gamma must lie in \(0, 1\)"),
+        ({"iqe": {"gamma": "high"}}, "per_distance.iqe.gamma must be a number"),
     ):
         with pytest.raises(ValueError, match=message):
-            TrainConfig(value_defaults=bad)
+            TrainConfig(loss={"value": {"per_distance": bad}})
 
 
 def test_a_joint_approach_cannot_have_fewer_predictor_than_joint_steps():
@@ -150,7 +161,7 @@ def test_a_joint_approach_cannot_have_fewer_predictor_than_joint_steps():
 
 def test_joint_then_predictor_phase_freezes_the_encoder_and_trains_the_predictor(tiny_ws):
     encoder, predictor, distance = _models("pred_VCReg")
-    cfg = TrainConfig(steps=2, predictor_steps=5, warmup_steps=0)
+    cfg = TrainConfig(steps=2, predictor_steps=5, optim={"warmup_steps": 0})
     trainer = WorldModelTrainer("pred_VCReg", encoder, predictor, distance, cfg)
     assert [(p.name, p.steps) for p in trainer.phases] == [("joint", 2), ("predictor", 3)]
     sampler = WindowSampler(trainer, tiny_ws, batch_size=4, slice_len=9, progress=False,
@@ -195,7 +206,7 @@ def test_sep_predictor_phase_on_cached_latents_matches_frames(tiny_ws):
 
     def run(use_sampler):
         encoder, predictor, distance = _models("VF")
-        cfg = TrainConfig(steps=3, warmup_steps=1)
+        cfg = TrainConfig(steps=3, optim={"warmup_steps": 1})
         trainer = WorldModelTrainer("VF", encoder, predictor, distance, cfg)
         gen = torch.Generator().manual_seed(0)
         if use_sampler:
@@ -230,7 +241,11 @@ def test_latent_batches_are_refused_where_the_encoder_trains(tiny_ws):
 def test_target_parameters_follow_online_ones_by_soft_update(tiny_ws):
     encoder, predictor, distance = _models("pred_EMA")
     trainer = WorldModelTrainer(
-        "pred_EMA", encoder, predictor, distance, TrainConfig(steps=3, prediction_target_tau=0.5)
+        "pred_EMA",
+        encoder,
+        predictor,
+        distance,
+        TrainConfig(steps=3, loss={"prediction": {"target_tau": 0.5}}),
     )
     loss = trainer.phase.losses["pred"]
     target0 = loss.target_encoder_params.clone()
@@ -266,7 +281,7 @@ def test_nan_loss_stops_training_with_the_term_named(tiny_ws):
 def test_resume_from_state_dict_is_exact(tiny_ws):
     def run(split):
         encoder, predictor, distance = _models("VF_quasi_pred")
-        cfg = TrainConfig(steps=4, warmup_steps=1)
+        cfg = TrainConfig(steps=4, optim={"warmup_steps": 1})
         trainer = WorldModelTrainer("VF_quasi_pred", encoder, predictor, distance, cfg)
         gen = torch.Generator().manual_seed(0)
         rb = tiny_ws.replay_buffer(batch_size=4, slice_len=5, generator=gen)
@@ -316,7 +331,7 @@ def test_compiled_encoder_trains_like_the_eager_one(tiny_ws):
 
     def run(compile_):
         encoder, predictor, distance = _models("VF_pred")
-        cfg = TrainConfig(steps=3, warmup_steps=1, compile=compile_)
+        cfg = TrainConfig(steps=3, compile=compile_, optim={"warmup_steps": 1})
         trainer = WorldModelTrainer("VF_pred", encoder, predictor, distance, cfg)
         rb = tiny_ws.replay_buffer(
             batch_size=4, slice_len=5, generator=torch.Generator().manual_seed(0)
@@ -355,7 +370,7 @@ def test_bad_config_is_rejected():
     with pytest.raises(ValueError, match="steps must be >= 0, got -1"):
         TrainConfig(steps=-1)
     with pytest.raises(ValueError, match=r"expectile must lie in \(0, 1\), got 1.5"):
-        TrainConfig(expectile=1.5)
+        TrainConfig(loss={"value": {"expectile": 1.5}})
     encoder, predictor, _ = _models("VF")
     with pytest.raises(ValueError, match="needs a value distance"):
         WorldModelTrainer("VF", encoder, predictor, None)
@@ -381,7 +396,7 @@ def test_two_level_trains_each_space_in_its_phase_only(tiny_ws):
         e1,
         predictor,
         EuclideanDistance(),
-        TrainConfig(steps=2, warmup_steps=1),
+        TrainConfig(steps=2, optim={"warmup_steps": 1}),
         planning_encoder=e2,
         latent_map=h,
     )
@@ -418,7 +433,7 @@ def test_two_level_trains_each_space_in_its_phase_only(tiny_ws):
         e1b,
         pb,
         EuclideanDistance(),
-        TrainConfig(steps=2, warmup_steps=1),
+        TrainConfig(steps=2, optim={"warmup_steps": 1}),
         planning_encoder=e2b,
         latent_map=hb,
     )

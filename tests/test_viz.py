@@ -2,7 +2,8 @@
 
 import torch
 
-from torchrl_jepa.viz import plot_training_curves, plot_value_landscape, plot_wall_trajectories
+from torchrl_jepa.experiment.plots import plot_training_curves
+from torchrl_jepa.tasks.wall.plots import plot_value_landscape, plot_wall_trajectories
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ENCODER_LOSSES = ("contrastive", "regressive", "vcreg", "value")
+from torchrl_jepa.objectives.registry import ENCODER_LOSSES
+
 DISTANCES = ("euclidean", "iqe", "squared")
 PREDICTION_TARGETS = ("online", "detach", "ema")
 
@@ -29,7 +30,8 @@ class Approach:
 
     Attributes:
         name: the paper's name.
-        encoder_losses: the encoder losses among ``ENCODER_LOSSES`` ("value" is L_VF).
+        encoder_losses: names of registered encoder losses
+            (:data:`~torchrl_jepa.objectives.registry.ENCODER_LOSSES`; "value" is L_VF).
         sep: True for the two-phase Sep training, False for joint training.
         value_distance: the distance of L_VF (``"euclidean"`` or ``"iqe"``), None without L_VF.
         prediction_target: where L_pred takes its targets in joint training: ``"online"`` (with
@@ -50,7 +52,9 @@ class Approach:
     def __post_init__(self):
         unknown = set(self.encoder_losses) - set(ENCODER_LOSSES)
         if unknown:
-            raise ValueError(f"unknown encoder losses {sorted(unknown)}; valid: {ENCODER_LOSSES}")
+            raise ValueError(
+                f"unknown encoder losses {sorted(unknown)}; registered: {list(ENCODER_LOSSES)}"
+            )
         if self.planning_level is not None:
             level = APPROACHES.get(self.planning_level)
             if level is None or not (level.sep and level.uses_value):

@@ -1,9 +1,9 @@
 """Reading files written by earlier versions of the library, in one place: each shim says which
 files need it and when it can go.
 
-Run directories and checkpoints outlive a version (Table 2's runs span several sessions), so a
-change of their format keeps the old files readable here rather than in the code that writes
-the new ones.
+Run directories outlive a version (Table 2's runs span several sessions), so a change of their
+format keeps the old files readable here rather than in the code that writes the new ones. Only
+shims that read files in ``results/`` are kept. Part of the harness: the library never imports it.
 """
 
 from __future__ import annotations
@@ -26,68 +26,81 @@ def config_from_metrics(metrics_path: Path) -> dict[str, Any] | None:
     return stored if isinstance(stored, dict) else None
 
 
-def resolved_value_settings(flat: dict[str, Any]) -> dict[str, Any]:
-    """A flat stored config (``train.gamma`` ...) with the value loss's settings as configs are
-    stored since 2026-12-17: ``train.gamma`` / ``train.expectile`` the values the value loss uses
-    (None for an approach without L_VF) and ``train.value_defaults`` None. Before, they held what
-    was set (None: the distance's default) and the ``value_defaults`` mapping. Configs of the new
-    form pass unchanged; remove once no run directory of that time is resumed or tabled."""
-    from torchrl_jepa.approaches import APPROACHES, EXTRA_APPROACHES
-    from torchrl_jepa.training.config import VALUE_DEFAULTS
+#: the ``train`` keys before the group was grouped into ``train.optim`` and ``train.loss.<loss>``
+#: (2027-01), each with its key since; a key under an old one (``train.value_defaults.iqe.gamma``)
+#: moves with it. Stored configs of run directories are read through :func:`renamed_keys`;
+#: remove once no run directory of that time is resumed, re-evaluated or tabled.
+RENAMED_KEYS: dict[str, str] = {
+    **{f"train.{k}": f"train.optim.{k}" for k in
+       ("schedule", "lr", "warmup_steps", "min_lr_fraction", "weight_decay", "grad_clip")},
+    "train.gamma": "train.loss.value.gamma",
+    "train.expectile": "train.loss.value.expectile",
+    "train.value_defaults": "train.loss.value.per_distance",
+    "train.value_target_tau": "train.loss.value.target_tau",
+    **{f"train.{k}": f"train.loss.value.{k}" for k in
+       ("num_random_goals", "goals", "p_trajgoal", "p_futuregoal")},
+    **{f"train.vcreg_{k}": f"train.loss.vcreg.{k}" for k in
+       ("std_coeff", "cov_coeff", "over", "std_t_coeff", "sim_t_coeff")},
+    "train.idm_coeff": "train.loss.idm.coeff",
+    "train.idm_action_scale": "train.loss.idm.action_scale",
+    "train.contrastive_temperature": "train.loss.contrastive.temperature",
+    "train.prediction_target_tau": "train.loss.prediction.target_tau",
+    "train.teacher_forcing": "train.loss.prediction.teacher_forcing",
+}  # fmt: skip
 
+
+def renamed_key(key: str) -> str:
+    """Dotted ``key`` under its name since :data:`RENAMED_KEYS` (unchanged if not renamed)."""
+    for old, new in RENAMED_KEYS.items():
+        if key == old or key.startswith(f"{old}."):
+            return new + key[len(old) :]
+    return key
+
+
+def renamed_keys(config: dict[str, Any]) -> dict[str, Any]:
+    """A stored config (flat dotted keys, or nested groups) with the keys of
+    :data:`RENAMED_KEYS` under their new names. Configs of the new form pass unchanged."""
+    if not any(isinstance(v, dict) for v in config.values()):  # flat
+        return {renamed_key(k): v for k, v in config.items()}
+    train = config.get("train")
+    if not isinstance(train, dict):
+        return config
+    out: dict[str, Any] = {}
+    for key, value in train.items():
+        path = renamed_key(f"train.{key}").split(".")[1:]
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        if isinstance(value, dict) and isinstance(node.get(path[-1]), dict):
+            value = {**node[path[-1]], **value}
+        node[path[-1]] = value
+    return {**config, "train": out}
+
+
+def resolved_value_settings(flat: dict[str, Any]) -> dict[str, Any]:
+    """A flat stored config (``train.loss.value.gamma`` ..., after :func:`renamed_keys`) with the
+    value loss's settings as configs are stored since 2026-12-17: ``gamma`` / ``expectile`` the
+    values the value loss uses (None for an approach without L_VF) and ``per_distance`` (then
+    ``train.value_defaults``) None. Before, they held what was set (None: the distance's
+    default) and the per-distance mapping. Configs of the new form pass unchanged; remove once no
+    run directory of that time is resumed or tabled."""
+    from torchrl_jepa.approaches import APPROACHES, EXTRA_APPROACHES
+    from torchrl_jepa.objectives.registry import ValueSettings
+
+    flat = renamed_keys(flat)
     approach = {**APPROACHES, **EXTRA_APPROACHES}.get(flat.get("approach.name"))
-    if approach is None or "train.gamma" not in flat:
+    block = "train.loss.value."
+    if approach is None or f"{block}gamma" not in flat:
         return flat
-    prefix = "train.value_defaults."
+    prefix = f"{block}per_distance."
     chosen: dict[str, dict[str, Any]] = {}
     for key in [k for k in flat if k.startswith(prefix)]:
         distance, _, name = key[len(prefix) :].partition(".")
         chosen.setdefault(distance, {})[name] = flat[key]
     out = {k: v for k, v in flat.items() if not k.startswith(prefix)}
-    out["train.value_defaults"] = None
-    distance = approach.value_distance
-    for name in ("gamma", "expectile"):
-        key = f"train.{name}"
-        if distance is None:
-            out[key] = None
-        elif out.get(key) is None:
-            out[key] = float({**VALUE_DEFAULTS[distance], **chosen.get(distance, {})}[name])
+    value = ValueSettings(
+        gamma=flat[f"{block}gamma"], expectile=flat.get(f"{block}expectile"), per_distance=chosen
+    ).resolved(approach.value_distance)  # the one place γ and τ are chosen
+    out.update({f"{block}gamma": value.gamma, f"{block}expectile": value.expectile})
+    out[f"{block}per_distance"] = None
     return out
-
-
-def metrics_history(value: Any) -> list[dict]:
-    """``metrics.previous.json`` as a list: before 2026-12-16 it held one earlier evaluation (a
-    dict). Remove once no directory of that time is re-evaluated."""
-    return value if isinstance(value, list) else [value]
-
-
-def load_hydra_run_config(run_dir: Path, config_dir: str | Path | None, device: str | None):
-    """The :class:`~torchrl_jepa.experiment.config.RunConfig` of a run directory written before
-    ``config.full.json`` existed (2026-12-16): the recipe's config (``recipes/config`` beside the
-    package, or ``config_dir``) composed with the run's ``hydra/overrides.yaml`` — the checkout's
-    defaults, not necessarily the run's. Remove once no such directory is diagnosed or probed."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from torchrl_jepa.experiment.config import load_config
-    from torchrl_jepa.tasks import register_config_resolvers
-
-    register_config_resolvers()
-    config_dir = Path(config_dir or Path(__file__).resolve().parents[1] / "recipes" / "config")
-    overrides = list(OmegaConf.load(run_dir / "hydra" / "overrides.yaml"))
-    if device is not None:
-        overrides = [o for o in overrides if not o.startswith("device=")] + [f"device={device}"]
-    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-        return load_config(compose("offline_vf_jepa", overrides=overrides))
-
-
-# ---- checkpoints
-
-
-def without_unused_targets(state: dict[str, Any], own_keys) -> dict[str, Any]:
-    """A loss module's checkpointed state without the target-encoder entries the module does not
-    have: checkpoints written before the value loss took its τ = 1 target as a stop-gradient
-    (2026-12, the same values) still load. Remove once no such checkpoint is resumed."""
-    return {
-        k: v for k, v in state.items() if k in own_keys or ".target_encoder_params." not in f".{k}"
-    }

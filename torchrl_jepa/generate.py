@@ -17,7 +17,6 @@ from torchrl_jepa.data.writing import (
     remove_stale_writes,
     save_dataset,
 )
-from torchrl_jepa.envs.wall import LAYOUT_MODES
 from torchrl_jepa.interrupt import Interrupted, exit_interrupted, handle_signals
 from torchrl_jepa.tasks import TASKS, Task, get_task
 from torchrl_jepa.validation import MAX_SEED, check_range
@@ -81,8 +80,9 @@ def _main(argv: list[str] | None) -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="generate an offline dataset")
     gen.add_argument("--task", "--preset", dest="task", required=True, choices=sorted(TASKS))
+    modes = dict.fromkeys(m for name in sorted(TASKS) for m in get_task(name).layout_modes)
     gen.add_argument(
-        "--layout", choices=LAYOUT_MODES, default=None, help="Wall layout mode (default fixed)"
+        "--layout", choices=list(modes), default=None, help="Wall layout mode (default fixed)"
     )
     gen.add_argument("--num-trajectories", type=int, default=1000)
     gen.add_argument(

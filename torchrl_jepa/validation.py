@@ -37,7 +37,7 @@ def _accepts(value: Any, hint: Any) -> bool:
         return isinstance(value, bool)
     if hint is int:
         return isinstance(value, int) and not isinstance(value, bool)
-    if hint is float:  # an int is a valid float (``train.lr=1``); NaN is not a setting
+    if hint is float:  # an int is a valid float (``train.optim.lr=1``); NaN is not a setting
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         return ok and not math.isnan(value)
     if origin in (tuple, list):

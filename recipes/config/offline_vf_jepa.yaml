@@ -26,11 +26,13 @@ run_dir: outputs/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}
 data:
   length: ${task_attr:data_length}  # actions per trajectory
 train:
-  vcreg_over: ${task_attr:vcreg_over}  # batch (Wall) | batch_time (Maze)
-  idm_action_scale: ${task_attr:action_bound}  # IDM targets are a_t / this
+  loss:
+    vcreg:
+      over: ${task_attr:vcreg_over}  # batch (Wall) | batch_time (Maze)
+    idm:
+      action_scale: ${task_attr:action_bound}  # IDM targets are a_t / this
   bf16: auto  # true | false | auto: where it beats fp32 (AMX / AVX-512 BF16 CPUs, bf16 GPUs; not AVX2-only CPUs)
-planner:
-  preset: ${task_attr:planner_preset}  # the task's MPPI preset; num_samples, horizon, iterations override it
+planner:  # preset null: the task's; num_samples, horizon, iterations and planner.<name>.* override it
   bf16: auto  # true | false | auto, as train.bf16
 
 hydra:

@@ -39,7 +39,7 @@ variants:
     label: "VF_quasi at the paper's IQE γ 0.93, τ 0.6"
     columns: [wb]
     seeds: 3
-    overrides: [train.gamma=0.93, train.expectile=0.6]
+    overrides: [train.loss.value.gamma=0.93, train.loss.value.expectile=0.6]
   joint:
     approach: pred_VCReg
     label: "pred_VCReg trained jointly for all P = 3000 steps (no predictor-only phase)"

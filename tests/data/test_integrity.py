@@ -231,7 +231,7 @@ def test_the_recipe_regenerates_an_older_format_cache_and_refuses_a_corrupt_one(
 
     from torchrl_jepa.data import DatasetFormatError
     from torchrl_jepa.experiment import dataset_path, load_config, make_dataset
-    from torchrl_jepa.tasks import register_config_resolvers
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
     register_config_resolvers()
     config_dir = str(Path(__file__).resolve().parents[2] / "recipes" / "config")

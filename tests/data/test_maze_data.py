@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from torchrl_jepa.data import load_dataset
-from torchrl_jepa.data.collect_maze import generate_maze_trajectories
-from torchrl_jepa.envs import maze
-from torchrl_jepa.envs.maze_env import MAX_SPEED, to_pixel
 from torchrl_jepa.generate import generate_dataset, main
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.maze.collect import generate_maze_trajectories
+from torchrl_jepa.tasks.maze.env import MAX_SPEED, to_pixel
 
 N, LENGTH, SEED = 12, 15, 5  # 12 trajectories: two worker chunks (10 + 2), every layout twice+
 FRAMES = LENGTH + 1

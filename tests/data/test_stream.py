@@ -131,7 +131,7 @@ def test_stream_settings_are_checked():
 
 
 def _compose(*overrides):
-    from torchrl_jepa.tasks import register_config_resolvers
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
     register_config_resolvers()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):

@@ -15,11 +15,11 @@ import torch
 from torchrl_jepa.data import (
     FORMAT_VERSION,
     DatasetError,
-    generate_wall_trajectories,
     load_dataset,
 )
-from torchrl_jepa.envs import wall
 from torchrl_jepa.generate import generate_dataset
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.collect import generate_wall_trajectories
 
 
 @pytest.fixture(scope="module", params=["ws", "wb"])

@@ -13,8 +13,9 @@ from torchrl.envs import GymEnv
 from torchrl.envs.utils import check_env_specs
 
 import torchrl_jepa.envs  # noqa: F401  (registers torchrl_jepa/PointMaze-v0)
-from torchrl_jepa.envs import MAZE_ENV_ID, MazeEnv, maze, maze_info_reader
-from torchrl_jepa.envs.maze_env import orthographic_fovy, to_pixel
+from torchrl_jepa.tasks.maze import MAZE_ENV_ID, MazeEnv, maze_info_reader
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.maze.env import orthographic_fovy, to_pixel
 
 CELL_PX = 64 / maze.MAP_SIZE  # pixels per cell (~10.67)
 MUJOCO = f"mujoco {mujoco.__version__}"

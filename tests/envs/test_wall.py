@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from torchrl_jepa.envs import wall
+from torchrl_jepa.tasks.wall import sim as wall
 
 
 def _random_rollout(preset: str, batch: int, steps: int, seed: int):

@@ -8,7 +8,8 @@ from torchrl.envs import GymEnv, GymWrapper
 from torchrl.envs.utils import check_env_specs
 
 import torchrl_jepa.envs  # noqa: F401  (registers torchrl_jepa/Wall-v0)
-from torchrl_jepa.envs import WALL_ENV_ID, WallBatchEnv, WallEnv, wall, wall_info_reader
+from torchrl_jepa.tasks.wall import WALL_ENV_ID, WallBatchEnv, WallEnv, wall_info_reader
+from torchrl_jepa.tasks.wall import sim as wall
 
 
 @pytest.mark.parametrize("preset", ["ws", "wb"])

@@ -5,14 +5,14 @@ identity, validation and determinism per seed."""
 import pytest
 import torch
 
-from torchrl_jepa.data.collect import generate_wall_trajectories
 from torchrl_jepa.data.format import DatasetSettingsError
-from torchrl_jepa.envs import wall
-from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.experiment import ConfigError, load_config
 from torchrl_jepa.experiment.identity import differing_keys
 from torchrl_jepa.planners.mpc import MPCResult
 from torchrl_jepa.tasks import get_task
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.collect import generate_wall_trajectories
+from torchrl_jepa.tasks.wall.env import WallBatchEnv, sample_tasks
 
 
 def _arrays(data) -> dict[str, torch.Tensor]:

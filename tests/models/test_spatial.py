@@ -8,12 +8,12 @@ import torch
 import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 
-from torchrl_jepa.envs import wall
 from torchrl_jepa.experiment import ModelConfig, load_config, make_models, make_planner
 from torchrl_jepa.experiment.identity import differing_keys, result_config
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 from torchrl_jepa.models import MappedDistance
 from torchrl_jepa.models.spatial import SpatialEncoder, SpatialHead, SpatialPredictor
-from torchrl_jepa.tasks import register_config_resolvers
+from torchrl_jepa.tasks.wall import sim as wall
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "recipes" / "config"
 

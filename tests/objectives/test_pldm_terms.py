@@ -89,7 +89,9 @@ def test_trainer_adds_the_pldm_terms_and_keeps_the_idm_head_fixed():
     encoder = make_encoder("tiny", latent_dim=32)
     predictor = Predictor(32, 2, hidden_dims=(32,))
     config = TrainConfig(
-        steps=2, warmup_steps=0, vcreg_std_t_coeff=0.245, vcreg_sim_t_coeff=0.742, idm_coeff=1.07
+        steps=2,
+        optim={"warmup_steps": 0},
+        loss={"vcreg": {"std_t_coeff": 0.245, "sim_t_coeff": 0.742}, "idm": {"coeff": 1.07}},
     )
     trainer = WorldModelTrainer(get_approach("pred_VCReg"), encoder, predictor, None, config)
     idm = trainer.phases[0].losses["idm"]

@@ -3,8 +3,8 @@
 import torch
 from torch import nn
 
-from torchrl_jepa.diagnostics import segment_clear as visible  # the library's own test
-from torchrl_jepa.envs import wall
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.oracles import segment_clear as visible  # the library's own test
 
 WB = wall.PRESETS["wb"].max_norm
 

@@ -4,12 +4,12 @@ import pytest
 import torch
 from oracles import GeodesicDistance, PositionDistance, WallDynamics
 
-from torchrl_jepa.diagnostics import read_wall_state
-from torchrl_jepa.envs import wall
 from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.tasks import get_task
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.oracles import read_wall_state
 
 WB = get_task("wb", layout="random")  # the oracles read any layout back from the pixels
 

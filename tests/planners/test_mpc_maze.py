@@ -7,18 +7,18 @@ import pytest
 import torch
 from torch import nn
 
-from torchrl_jepa.diagnostics.maze import MazeGeodesicCost as MazeGeodesic
-from torchrl_jepa.diagnostics.maze import pixels_to_position
-from torchrl_jepa.diagnostics.maze import read_maze_state as oracle_encode
-from torchrl_jepa.envs import maze
 from torchrl_jepa.envs.latent import LatentGoalEnv, project_actions
-from torchrl_jepa.envs.maze_env import MAX_SPEED, MazeBatchEnv
 from torchrl_jepa.models.distances import EuclideanDistance
 from torchrl_jepa.models.encoders import StateEncoder
 from torchrl_jepa.models.predictor import Predictor
 from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.tasks import get_task
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.maze.env import MAX_SPEED, MazeBatchEnv
+from torchrl_jepa.tasks.maze.oracles import MazeGeodesicCost as MazeGeodesic
+from torchrl_jepa.tasks.maze.oracles import pixels_to_position
+from torchrl_jepa.tasks.maze.oracles import read_maze_state as oracle_encode
 
 MAZE = get_task("maze")
 
@@ -171,7 +171,7 @@ def test_evaluate_maze_is_deterministic_and_validates():
 
 # ------------------------------------------------------------------------------ oracle
 # The oracle latent of an observation, (x, y, vx, vy, G[24], open[16]), and the maze geodesic
-# are the ladder's (torchrl_jepa.diagnostics.maze). The distance d(z, g) is the geodesic from
+# are the ladder's (torchrl_jepa.tasks.maze.oracles). The distance d(z, g) is the geodesic from
 # z's position to g's: straight inside the goal cell, else via the best portal of z's cell. It is
 # continuous and has no local minimum but the goal, so a free-space predictor with MPPI is
 # enough to solve the maze.

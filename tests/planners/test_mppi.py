@@ -24,14 +24,12 @@ from torch import nn
 from torchrl.envs.utils import check_env_specs
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_jepa.envs import wall
 from torchrl_jepa.envs.latent import (
     DEFAULT_CHUNK_ROWS,
     LatentGoalEnv,
     default_chunk_size,
     project_actions,
 )
-from torchrl_jepa.envs.wall_env import sample_tasks
 from torchrl_jepa.models.distances import IQE, EuclideanDistance, SquaredDistance
 from torchrl_jepa.models.predictor import Predictor
 from torchrl_jepa.planners.mppi import (
@@ -44,6 +42,8 @@ from torchrl_jepa.planners.mppi import (
     shift_plan,
 )
 from torchrl_jepa.tasks import MAZE, WALL_WB, WALL_WS  # the tasks own their presets
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.env import sample_tasks
 
 WB = wall.PRESETS["wb"].max_norm  # 3.6 px
 

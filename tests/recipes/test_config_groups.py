@@ -10,10 +10,12 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from torchrl_jepa.experiment import DataConfig, EvalConfig, ModelConfig, PlannerConfig, load_config
-from torchrl_jepa.tasks import TASKS, register_config_resolvers
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
+from torchrl_jepa.tasks import TASKS
 from torchrl_jepa.training import TrainConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "recipes" / "config"
+PLANNERS_BLOCKS = ("mppi", "cem")  # planner.<name>: each registered planner's settings
 GROUPS = {
     "data": DataConfig,
     "model": ModelConfig,
@@ -32,26 +34,31 @@ def _compose(*overrides):
 # the yaml's choices over the dataclass defaults (the task's values, bf16: auto); nothing else
 CHOICES = {
     "data": {"length"},
-    "train": {"vcreg_over", "idm_action_scale", "bf16"},
-    "planner": {"preset", "bf16"},
+    "train": {"loss.vcreg.over", "loss.idm.action_scale", "bf16"},
+    "planner": {"bf16"},
 }
 
 
 @pytest.mark.parametrize("group", sorted(GROUPS))
 def test_the_composed_group_holds_its_dataclass_defaults(group):
-    """Keys and values: the bare composed config equals the dataclass's defaults except where
-    the yaml makes a choice (and the default scale sets its budget)."""
-    cfg = OmegaConf.to_container(_compose("scale=smoke")[group], resolve=True)
-    bare = OmegaConf.load(CONFIG_DIR / "offline_vf_jepa.yaml")
-    smoke = OmegaConf.load(CONFIG_DIR / "scale" / "smoke.yaml").get(group, {})
-    fields = {f.name: f for f in dataclasses.fields(GROUPS[group])}
-    assert set(cfg) == set(fields), f"{group}: config only {set(cfg) - set(fields)}"
-    assert set(bare.get(group, {})) == CHOICES.get(group, set()), "the yaml only makes choices"
-    for name, field in fields.items():
-        if name in CHOICES.get(group, ()) or name in smoke:
+    """Keys and values: the bare composed config equals the dataclass's defaults (nested blocks:
+    train.optim, train.loss.<loss>, planner.<name>) except where the yaml makes a choice (and
+    the smoke scale sets its budget)."""
+    from torchrl_jepa.experiment.identity import flatten
+    from torchrl_jepa.experiment.schema import recipe_defaults
+
+    cfg = flatten(OmegaConf.to_container(_compose("scale=smoke")[group], resolve=True))
+    bare = flatten(OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "offline_vf_jepa.yaml")))
+    smoke = flatten(OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "scale" / "smoke.yaml")))
+    defaults = flatten(recipe_defaults()[group])
+    fields = {f.name for f in dataclasses.fields(GROUPS[group])} - {"options"}
+    assert {k.split(".")[0] for k in defaults} <= fields | set(PLANNERS_BLOCKS)
+    assert set(cfg) == set(defaults), f"{group}: config only {set(cfg) - set(defaults)}"
+    chosen = {k.split(".", 1)[1] for k in bare if k.startswith(f"{group}.")}
+    assert chosen == CHOICES.get(group, set()), "the yaml only makes choices"
+    for name, default in defaults.items():
+        if name in CHOICES.get(group, ()) or f"{group}.{name}" in smoke:
             continue
-        default = field.default_factory() if field.default is dataclasses.MISSING else field.default
-        default = list(default) if isinstance(default, tuple) else default
         assert cfg[name] == default, (
             f"{group}.{name}: composed {cfg[name]!r}, dataclass {default!r}"
         )
@@ -61,7 +68,8 @@ def test_the_yaml_s_choices_are_the_task_s_values():
     run = load_config(_compose("task=maze"))
     assert run.data.length == run.task.data_length == 100
     assert (
-        run.train.vcreg_over == "batch_time" and run.train.idm_action_scale == run.task.action_bound
+        run.train.loss.vcreg.over == "batch_time"
+        and run.train.loss.idm.action_scale == run.task.action_bound
     )
     assert run.planner.preset == "maze"
 
@@ -79,7 +87,9 @@ def test_task_yaml_holds_only_options_of_the_task(task):
 def test_every_scale_and_task_composes_into_a_valid_run(scale, task):
     run = load_config(_compose(f"scale={scale}", f"task={task}"))
     assert run.task.name == task and run.planner.preset == run.task.planner_preset
-    assert run.data.length == run.task.data_length and run.train.vcreg_over == run.task.vcreg_over
+    assert (
+        run.data.length == run.task.data_length and run.train.loss.vcreg.over == run.task.vcreg_over
+    )
     paper = {"ws": (200, 1), "wb": (200, 1), "maze": (80, 4)}[task]  # the paper's protocol
     if scale in ("cpu", "paper"):
         assert run.eval.episodes == paper[0]
@@ -87,12 +97,16 @@ def test_every_scale_and_task_composes_into_a_valid_run(scale, task):
         assert run.eval.replan_every == paper[1]
 
 
-def test_a_scale_budget_without_the_run_s_task_names_it():
-    from torchrl_jepa.tasks import per_task
+def test_a_scale_budget_is_the_task_s():
+    """A scale that takes its evaluation budget from the task: the task's entry for the scale,
+    else its paper entry, else the default budget (a new task needs no entry anywhere)."""
+    from torchrl_jepa.tasks import get_task
+    from torchrl_jepa.tasks.base import DEFAULT_EVAL_BUDGET, Task
 
-    assert per_task({"ws": 200, "maze": 80}, "maze") == 80
-    with pytest.raises(ValueError, match=r"no value for task 'toy' \(it has \['maze', 'ws'\]\)"):
-        per_task({"ws": 200, "maze": 80}, "toy")
+    assert get_task("wb").evaluation_budget("cpu") == {"episodes": 200, "replan_every": 2}
+    assert get_task("maze").evaluation_budget("another") == {"episodes": 80, "replan_every": 4}
+    bare = Task("toy", 1, 0, 1.0, 10, 10, "wall_ws", "batch")
+    assert bare.evaluation_budget("paper") == DEFAULT_EVAL_BUDGET
 
 
 # ---- one validation pass: every numeric key refuses a bad value, naming the key
@@ -103,10 +117,17 @@ def _numeric_keys() -> list[tuple[str, object]]:
     group (also those whose default is null), the task's options and the run's ``seed``."""
     import typing
 
+    from torchrl_jepa.objectives.registry import ENCODER_LOSSES
     from torchrl_jepa.tasks import get_task
+    from torchrl_jepa.training.config import OptimConfig, PredictionSettings
 
+    blocks = {  # the train group's blocks: train.optim, train.loss.<loss>
+        "train.optim": OptimConfig,
+        "train.loss.prediction": PredictionSettings,
+        **{f"train.loss.{n}": spec.settings for n, spec in ENCODER_LOSSES.items()},
+    }
     keys = [("seed", int)]
-    for group, cls in GROUPS.items():
+    for group, cls in {**GROUPS, **blocks}.items():
         for name, hint in typing.get_type_hints(cls).items():
             keys.append((f"{group}.{name}", hint))
     task_hints = typing.get_type_hints(type(get_task("wb")))
@@ -126,13 +147,13 @@ def _numeric_keys() -> list[tuple[str, object]]:
 
 # values above a key's upper bound (the lower bound of every numeric key is 0, 1 or 2)
 TOO_LARGE = {
-    "train.gamma": 1.0,
-    "train.expectile": 1.5,
-    "train.p_trajgoal": 1.5,
-    "train.p_futuregoal": 1.5,
-    "train.min_lr_fraction": 2.0,
-    "train.value_target_tau": 1.5,
-    "train.prediction_target_tau": 1.5,
+    "train.loss.value.gamma": 1.0,
+    "train.loss.value.expectile": 1.5,
+    "train.loss.value.p_trajgoal": 1.5,
+    "train.loss.value.p_futuregoal": 1.5,
+    "train.optim.min_lr_fraction": 2.0,
+    "train.loss.value.target_tau": 1.5,
+    "train.loss.prediction.target_tau": 1.5,
     "task.door_closed": 1.5,
 }
 NUMERIC_KEYS = _numeric_keys()
@@ -243,31 +264,35 @@ def test_the_stored_config_holds_the_value_loss_settings_a_run_uses():
     value_defaults or set directly read the same, and an approach without L_VF stores none."""
     from torchrl_jepa.experiment import stored_config
 
-    defaults = "+train.value_defaults={euclidean: {gamma: 0.99, expectile: 0.8}}"
+    defaults = "+train.loss.value.per_distance={euclidean: {gamma: 0.99, expectile: 0.8}}"
     by_default = stored_config(_compose("approach=VF", defaults))
-    direct = stored_config(_compose("approach=VF", "train.gamma=0.99", "train.expectile=0.8"))
+    direct = stored_config(
+        _compose("approach=VF", "train.loss.value.gamma=0.99", "train.loss.value.expectile=0.8")
+    )
     assert by_default == direct
-    assert (direct["train"]["gamma"], direct["train"]["expectile"]) == (0.99, 0.8)
-    assert direct["train"]["value_defaults"] is None
+    value = direct["train"]["loss"]["value"]
+    assert (value["gamma"], value["expectile"], value["per_distance"]) == (0.99, 0.8, None)
     paper = stored_config(_compose("approach=VF_quasi", defaults))  # IQE: the paper's
-    assert (paper["train"]["gamma"], paper["train"]["expectile"]) == (0.93, 0.6)
+    value = paper["train"]["loss"]["value"]
+    assert (value["gamma"], value["expectile"]) == (0.93, 0.6)
     no_value = stored_config(_compose("approach=pred_VCReg", defaults))
-    assert no_value == stored_config(_compose("approach=pred_VCReg", "train.gamma=0.5"))
-    assert no_value["train"]["gamma"] is None and no_value["train"]["expectile"] is None
+    assert no_value == stored_config(_compose("approach=pred_VCReg", "train.loss.value.gamma=0.5"))
+    value = no_value["train"]["loss"]["value"]
+    assert value["gamma"] is None and value["expectile"] is None
+    assert direct["planner"]["preset"] == "wall_wb"  # resolved once, stored
 
 
 def test_the_table_scale_uses_the_value_settings_the_sweep_selected():
-    """scale=table's train.value_defaults are the appendix procedure's selection at that budget,
+    """scale=table's train.loss.value.per_distance are the appendix procedure's selection at that budget,
     as results/tau_gamma.md lists it (``- VF: gamma 0.99, expectile 0.8``)."""
     import re
 
     from torchrl_jepa.approaches import get_approach
-    from torchrl_jepa.experiment import load_config
 
     text = (CONFIG_DIR.parents[1] / "results" / "tau_gamma.md").read_text()
     selected = re.findall(r"^- (\w+): gamma ([\d.]+), expectile ([\d.]+)$", text, re.MULTILINE)
     assert {a for a, _, _ in selected} == {"VF", "VF_quasi"}
-    defaults = load_config(_compose("scale=table")).train.value_defaults
+    defaults = OmegaConf.to_container(_compose("scale=table").train.loss.value.per_distance)
     for approach, gamma, expectile in selected:
         distance = get_approach(approach).value_distance
         assert defaults[distance] == {"gamma": float(gamma), "expectile": float(expectile)}

@@ -36,7 +36,7 @@ def installed(tmp_path_factory):
 def test_load_run_config_from_an_installed_wheel(installed, tmp_path):
     import offline_vf_jepa
 
-    from torchrl_jepa.tasks import register_config_resolvers
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
     register_config_resolvers()
     run_dir = tmp_path / "run"

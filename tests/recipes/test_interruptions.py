@@ -15,7 +15,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_jepa.experiment import load_config, make_dataset
-from torchrl_jepa.tasks import register_config_resolvers
+from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "offline_vf_jepa.py"

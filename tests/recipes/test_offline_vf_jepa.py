@@ -22,7 +22,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def _compose(*overrides):
-    from torchrl_jepa.tasks import register_config_resolvers
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
 
     register_config_resolvers()  # ${task_attr:...}, also when no recipe was imported yet
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
@@ -142,7 +142,7 @@ def test_maze_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
 
     task = task_from_config(config["task"])
     assert task.in_channels == 3 and task.proprio_dim == 2
-    assert config["train"]["vcreg_over"] == "batch_time"
+    assert config["train"]["loss"]["vcreg"]["over"] == "batch_time"
     assert config["planner"]["preset"] == "maze"
     if approach == "pred_VCReg":  # the attribution ladder runs on a Maze run (Maze oracles)
         import diagnose_planning
@@ -307,12 +307,15 @@ def test_training_length_curve(approach, data_root, tmp_path):
     ("override", "message"),
     [
         ("train.steps=-3", "train.steps must be >= 0, got -3"),
-        ("train.expectile=1.2", r"train.expectile must lie in \(0, 1\), got 1.2"),
-        ("train.gamma=0", r"train.gamma must lie in \(0, 1\), got 0"),
+        (
+            "train.loss.value.expectile=1.2",
+            r"train.loss.value.expectile must lie in \(0, 1\), got 1.2",
+        ),
+        ("train.loss.value.gamma=0", r"train.loss.value.gamma must lie in \(0, 1\), got 0"),
         ("model.encoder=huge", "model.encoder must be one of .*got 'huge'"),
         ("planner.num_samples=0", "planner.num_samples must be >= 1, got 0"),
         ("eval.chunk=0", "eval.chunk must be >= 1, got 0"),
-        ("train.schedule=linear", "train.schedule must be one of"),
+        ("train.optim.schedule=linear", "train.optim.schedule must be one of"),
         ("task.layout=sometimes", "task.layout must be one of"),
         ("eval.episodes=0", "eval.episodes must be >= 1, got 0"),
         ("eval.curve_steps=[2,0]", r"eval.curve_steps must be positive integers, got \[0\]"),

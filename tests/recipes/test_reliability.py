@@ -30,7 +30,7 @@ from torchrl_jepa.experiment import (  # noqa: E402
     make_models,
     make_trainer,
 )
-from torchrl_jepa.tasks import register_config_resolvers  # noqa: E402
+from torchrl_jepa.experiment.resolvers import register_config_resolvers  # noqa: E402
 
 register_config_resolvers()
 
@@ -145,8 +145,8 @@ def test_parallel_runs_wait_for_the_one_generating_their_dataset(tmp_path, capsy
         ("+evl.episodes=5", "unknown key 'evl'.*did you mean 'eval'"),
         ("+train.stpes=5", r"train has no key 'stpes'.*did you mean 'steps'"),
         ("+logger.projet=x", r"logger has no key 'projet'.*did you mean 'project'"),
-        ("train.lr=inf", "train.lr must be finite, got inf"),
-        ("train.weight_decay=-inf", "train.weight_decay must be finite"),
+        ("train.optim.lr=inf", "train.optim.lr must be finite, got inf"),
+        ("train.optim.weight_decay=-inf", "train.optim.weight_decay must be finite"),
         ("run_dir=", "run_dir must name a directory"),
     ],
 )

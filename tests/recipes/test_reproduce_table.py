@@ -624,14 +624,16 @@ def test_layouts_and_variants_get_multiruns_of_their_own():
     J = rt.Job
     jobs = [J("wb", "VF", 0), J("wb-random", "VF", 0), J("wb-random", "VF_quasi", 0),
             J("wb", "VF_quasi", 0, "paper_iqe"), J("wb", "VF_quasi", 1, "paper_iqe")]  # fmt: skip
-    paper_iqe = rt.Variant("paper_iqe", "VF_quasi", "x", ("wb",), (0, 1), ("train.gamma=0.93",))
+    paper_iqe = rt.Variant(
+        "paper_iqe", "VF_quasi", "x", ("wb",), (0, 1), ("train.loss.value.gamma=0.93",)
+    )
     groups = rt.group_jobs(jobs, variants=[paper_iqe])
     assert groups == [
         rt.Group(("wb",), ("VF",), (0,)),
         rt.Group(("wb",), ("VF", "VF_quasi"), (0,), layout="random",
                  overrides=("task.layout=random",)),
         rt.Group(("wb",), ("VF_quasi",), (0, 1), variant="paper_iqe",
-                 overrides=("train.gamma=0.93",)),
+                 overrides=("train.loss.value.gamma=0.93",)),
     ]  # fmt: skip
     assert sorted(j for g in groups for j in g.jobs) == sorted(jobs)
     command = rt.build_command(groups[2], scale="table", outputs="/o", threads=1, logger="none",
@@ -639,7 +641,7 @@ def test_layouts_and_variants_get_multiruns_of_their_own():
     assert "run_dir=/o/${task_attr:label}/${approach.name}/${scale_name}-paper_iqe-seed${seed}" in (
         command
     )
-    assert command[-2:] == ["train.gamma=0.93", "x=1"]
+    assert command[-2:] == ["train.loss.value.gamma=0.93", "x=1"]
 
 
 def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
@@ -653,7 +655,7 @@ def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
     fake_run(outputs, "wb", "VF_quasi", 2, 0.1, 0.5, variant="paper_iqe",
              config={"train": {"gamma": 0.98}, "seed": 2})  # fmt: skip
     paper_iqe = Variant("paper_iqe", "VF_quasi", "VF_quasi at the paper's γ/τ", ("wb",),
-                        (0, 1, 2), ("train.gamma=0.93",))  # fmt: skip
+                        (0, 1, 2), ("train.loss.value.gamma=0.93",))  # fmt: skip
 
     def expected(column, approach, seed, variant=None):  # the variant asks another γ
         return {"train": {"gamma": 0.93 if variant else 0.98}, "seed": seed}
@@ -679,12 +681,12 @@ def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
     assert table.cells["VF_quasi", "wb"].success == [0.9]  # the variant's runs are not cells
     variant_row = next(line for line in text.splitlines() if line.startswith("| VF_quasi at"))
     assert variant_row == (
-        "| VF_quasi at the paper's γ/τ (paper_iqe: `train.gamma=0.93`)"
+        "| VF_quasi at the paper's γ/τ (paper_iqe: `train.loss.value.gamma=0.93`)"
         " | 0.600 ± 0.141 [0.55, 0.65] (2/3 seeds) · paper 0.96 · Spearman 0.50"
         " · table's VF_quasi 0.900 |"
     )
     assert "## Variants (labelled extra rows, not cells)" in text
-    assert "- paper_iqe / wb seed 2: train.gamma: 0.98 -> 0.93" in text
+    assert "- paper_iqe / wb seed 2: train.loss.value.gamma: 0.98 -> 0.93" in text
     assert "WB (random layouts) (trained on a random layout per trajectory" in text
     assert png.read_bytes()[:8] == PNG
 
@@ -701,7 +703,10 @@ def test_the_default_table_asks_for_the_random_layout_column_and_the_variants(tm
         config = stored_config(
             rt.recipe_config("wb", "VF_quasi", "smoke", ["seed=1", *extra], paper_iqe)
         )
-    assert (config["train"]["gamma"], config["train"]["expectile"]) == (0.93, 0.6)
+    assert (
+        config["train"]["loss"]["value"]["gamma"],
+        config["train"]["loss"]["value"]["expectile"],
+    ) == (0.93, 0.6)
     fake_run(outputs, "wb", "VF_quasi", 1, 0.75, 0.5, "smoke", config, variant="paper_iqe")
     common = [SCRIPT, "tasks=[wb]", "approaches=[pred_VCReg,VF_quasi]", "scale=smoke",
               "logger=none", f"outputs={outputs}", f"results={results}",
@@ -721,7 +726,7 @@ def test_the_default_table_asks_for_the_random_layout_column_and_the_variants(tm
     assert commands[1].endswith("task.layout=random 'eval.curve_steps=[]' eval.plots=false"
                                 f" data.root={data}")  # fmt: skip
     assert "${scale_name}-paper_iqe-seed${seed}" in commands[2]
-    assert "train.gamma=0.93 train.expectile=0.6" in commands[2]
+    assert "train.loss.value.gamma=0.93 train.loss.value.expectile=0.6" in commands[2]
     assert "approach=pred_VCReg seed=0 " in commands[3] and "train.steps=3000" in commands[3]
     # the ladders asked (VF is not among the approaches), after the runs
     assert "ladder 1/2 (task=wb approach=VF_quasi seed=0):" in text

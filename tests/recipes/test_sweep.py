@@ -15,17 +15,19 @@ PNG = b"\x89PNG\r\n\x1a\n"
 def test_sweep_configs_expand_to_the_appendix_jobs():
     gamma = sweep_tau_gamma.sweep_jobs("gamma", seeds=2)
     assert len(gamma) == 2 * 8 * 2  # approaches x gammas x seeds
-    assert ["+sweep=gamma", "approach=VF_quasi", "train.gamma=0.93", "seed=1"] in gamma
+    assert ["+sweep=gamma", "approach=VF_quasi", "train.loss.value.gamma=0.93", "seed=1"] in gamma
     tau = sweep_tau_gamma.sweep_jobs("tau_vf_quasi")
-    assert [j[1] for j in tau] == [f"train.expectile={t}" for t in (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)]
+    assert [j[1] for j in tau] == [
+        f"train.loss.value.expectile={t}" for t in (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+    ]
     # the fixed settings of each sweep: WS data of another seed, tau 0.7 / the paper's gamma
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
         g = compose("offline_vf_jepa", overrides=["+sweep=gamma"])
         t = compose("offline_vf_jepa", overrides=["+sweep=tau_vf_quasi"])
-    assert g.task.name == "ws" and g.data.seed == 7 and g.train.expectile == 0.7
-    assert t.approach.name == "VF_quasi" and t.train.gamma == 0.93 and t.data.seed == 7
+    assert g.task.name == "ws" and g.data.seed == 7 and g.train.loss.value.expectile == 0.7
+    assert t.approach.name == "VF_quasi" and t.train.loss.value.gamma == 0.93 and t.data.seed == 7
 
 
 def test_dry_run_prints_the_multirun_and_launches_nothing(tmp_path, capsys):
@@ -45,13 +47,13 @@ def test_a_real_sweep_multirun_and_its_figure(tmp_path):
         str(ROOT / "recipes" / "offline_vf_jepa.py"),
         "-m",
         "+sweep=tau_vf",
-        "train.expectile=0.6,0.9",
+        "train.loss.value.expectile=0.6,0.9",
         "scale=smoke",
         "logger=none",
         "eval.plots=false",
         "train.threads=1",
         f"data.root={tmp_path / 'data'}",
-        f"run_dir={outputs}/tau/${{approach.name}}/tau${{train.expectile}}",
+        f"run_dir={outputs}/tau/${{approach.name}}/tau${{train.loss.value.expectile}}",
         f"hydra.sweep.dir={tmp_path / 'multirun'}",
     ]
     subprocess.run(cmd, check=True, capture_output=True, timeout=600)
@@ -76,11 +78,12 @@ def test_runs_are_shared_between_the_curves_they_lie_on():
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
         dirs = {
             name: compose(
-                "offline_vf_jepa", overrides=[f"+sweep={name}", "train.gamma=0.98", *extra]
+                "offline_vf_jepa",
+                overrides=[f"+sweep={name}", "train.loss.value.gamma=0.98", *extra],
             ).run_dir
             for name, extra in (
-                ("gamma", ["approach=VF", "train.expectile=0.7"]),
-                ("tau_vf", ["train.expectile=0.7"]),
+                ("gamma", ["approach=VF", "train.loss.value.expectile=0.7"]),
+                ("tau_vf", ["train.loss.value.expectile=0.7"]),
             )
         }
     assert dirs["gamma"] == dirs["tau_vf"]
@@ -116,8 +119,12 @@ def test_the_tau_curve_follows_the_gamma_curve_s_best_gamma():
     taus = s.curve_points(records, "tau", "success", s.chosen_gammas(records))
     assert sorted(taus["VF"]) == [0.7, 0.8]
     args = argparse.Namespace(scale="table", seeds=1, launcher="basic", jobs=1, extra=[])
-    assert "train.gamma=0.99" in s.multirun_command("tau_vf", args, s.chosen_gammas(records))
-    assert not any(o.startswith("train.gamma") for o in s.multirun_command("tau_vf", args, {}))
+    assert "train.loss.value.gamma=0.99" in s.multirun_command(
+        "tau_vf", args, s.chosen_gammas(records)
+    )
+    assert not any(
+        o.startswith("train.loss.value.gamma") for o in s.multirun_command("tau_vf", args, {})
+    )
 
 
 def test_the_best_point_is_checked_against_the_runner_up():

@@ -1,6 +1,7 @@
-"""Offline trajectories: generators, the on-disk format and TorchRL replay buffers."""
+"""Offline trajectories: the on-disk format, safe writes and TorchRL replay buffers. Each task
+generates its own (``torchrl_jepa.tasks.<task>.collect``); the training windows are
+:class:`torchrl_jepa.training.WindowSampler`."""
 
-from torchrl_jepa.data.collect import generate_wall_trajectories
 from torchrl_jepa.data.dataset import OfflineDataset, load_dataset
 from torchrl_jepa.data.format import (
     FORMAT_VERSION,
@@ -13,7 +14,6 @@ from torchrl_jepa.data.format import (
 from torchrl_jepa.data.goals import TrajectoryGoals
 from torchrl_jepa.data.storage import FrameStorage, gather
 from torchrl_jepa.data.stream import LatentStream, TrajectoryStream, stream_trajectories
-from torchrl_jepa.data.windows import WindowSampler
 from torchrl_jepa.data.writing import (
     check_free_space,
     check_replaceable,
@@ -33,12 +33,10 @@ __all__ = [
     "OfflineDataset",
     "TrajectoryGoals",
     "TrajectoryStream",
-    "WindowSampler",
     "check_free_space",
     "check_replaceable",
     "check_writable",
     "gather",
-    "generate_wall_trajectories",
     "load_dataset",
     "regenerate_command",
     "remove_stale_writes",

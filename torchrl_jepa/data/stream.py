@@ -14,7 +14,7 @@ holds now, ``[capacity * F]``, trajectory-major: ``episode`` is the slot, ``step
 ``meta`` (the generator's metadata and statistics, for the chunks held), ``replay_buffer``,
 ``trajectory_goals`` and ``encode_latents`` (a :class:`LatentStream` that re-encodes only the
 chunks that arrive). :meth:`TrajectoryStream.advance` moves it to a step; the
-:class:`~torchrl_jepa.data.WindowSampler` calls it before every batch. New chunks are written in
+:class:`~torchrl_jepa.training.WindowSampler` calls it before every batch. New chunks are written in
 place into the same tensors, so replay buffers, goal transforms and latent views built once keep
 sampling the current contents (the episode boundaries never move); do not use a replay buffer
 with ``prefetch`` on a stream (a background thread could read a chunk while it is written).

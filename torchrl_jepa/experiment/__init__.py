@@ -3,6 +3,7 @@ validated config groups, builders, the run directory's lifecycle and the report.
 
 from torchrl_jepa.experiment.build import (
     Models,
+    build_planner,
     check_cached_dataset,
     dataset_path,
     make_dataset,
@@ -69,6 +70,7 @@ __all__ = [
     "make_loggers",
     "make_models",
     "make_planner",
+    "build_planner",
     "make_sampler",
     "make_trainer",
     "run_mpc",

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torchrl.modules.planners import MPCPlannerBase
 
 from torchrl_jepa.data import (
     FORMAT_VERSION,
@@ -35,7 +36,6 @@ from torchrl_jepa.experiment.lock import DirectoryBusy, DirectoryLock
 from torchrl_jepa.models import MappedDistance, Predictor, make_distance, make_encoder
 from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.models.spatial import SpatialEncoder, SpatialHead, SpatialPredictor
-from torchrl_jepa.planners.mppi import MPPIPlanner
 from torchrl_jepa.planners.registry import get_planner
 from torchrl_jepa.training import WindowSampler, WorldModelTrainer
 
@@ -275,12 +275,19 @@ def make_encode(encoder: nn.Module, bf16: bool):
     return encode
 
 
+def build_planner(run: RunConfig, env: LatentGoalEnv, seed: int):
+    """The ``planner.name`` planner (:data:`~torchrl_jepa.planners.PLANNERS`: MPPI, CEM, or one
+    registered) over ``env``, from its settings object (:meth:`PlannerConfig.settings`: the
+    task's defaults, the budget and the ``planner.<name>`` block). The one builder of the recipe
+    (:func:`make_planner`) and of the planning ladder's oracle rows."""
+    return get_planner(run.planner.name).build(env, run.planner.settings(run.task), seed=seed)
+
+
 def make_planner(
     run: RunConfig, predictor: nn.Module, planning_distance: nn.Module, seed: int
-) -> MPPIPlanner:
-    """The ``planner.name`` planner (:data:`~torchrl_jepa.planners.PLANNERS`: MPPI, CEM, or one
-    registered) over the learned model wrapped as a :class:`LatentGoalEnv` (the task's action
-    bound; bf16 imagined states if ``planner.bf16``)."""
+) -> MPCPlannerBase:
+    """:func:`build_planner` over the learned model wrapped as a :class:`LatentGoalEnv` (the
+    task's action bound; bf16 imagined states if ``planner.bf16``)."""
     predictor.eval()
     env = LatentGoalEnv(
         predictor,
@@ -291,5 +298,4 @@ def make_planner(
         device=run.device,
         predictor_dtype=torch.bfloat16 if run.planner.bf16 else None,
     )
-    planner = get_planner(run.planner.name)
-    return planner(env, run.planner.preset, seed=seed, **run.planner.overrides())
+    return build_planner(run, env, seed)

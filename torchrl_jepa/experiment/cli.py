@@ -48,3 +48,18 @@ def expected_errors_exit(task: F) -> F:
             raise SystemExit(2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def refuse_renamed_keys(argv: list[str]) -> None:
+    """Exit with code 2 and a message naming the new key for a command-line override of a
+    ``train`` key renamed when the group got its blocks (``train.lr=...``: hydra would only say
+    that the key is not in the config)."""
+    from torchrl_jepa.compat import RENAMED_KEYS
+    from torchrl_jepa.experiment.config import renamed_message
+
+    for arg in argv:
+        key = arg.lstrip("+~").split("=", 1)[0]
+        if key in RENAMED_KEYS or any(key.startswith(f"{old}.") for old in RENAMED_KEYS):
+            old = next(k for k in RENAMED_KEYS if key == k or key.startswith(f"{k}."))
+            print(f"error: {renamed_message(old)}", file=sys.stderr)
+            raise SystemExit(2)

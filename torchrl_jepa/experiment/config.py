@@ -20,8 +20,11 @@ from torchrl_jepa.data.stream import stream_trajectories
 from torchrl_jepa.device import resolve_bf16, resolve_device
 from torchrl_jepa.models.encoders import ENCODER_SIZES
 from torchrl_jepa.models.spatial import SPATIAL_MAP_SIZES
+from torchrl_jepa.objectives.registry import ENCODER_LOSSES
 from torchrl_jepa.planners.config import PRESETS as PLANNER_PRESETS
-from torchrl_jepa.planners.registry import PLANNERS
+from torchrl_jepa.planners.config import get_config as get_planner_config
+from torchrl_jepa.planners.config import planner_defaults
+from torchrl_jepa.planners.registry import BUDGET_FIELDS, PLANNERS, get_planner
 from torchrl_jepa.tasks import Task, task_from_config
 from torchrl_jepa.training import TrainConfig
 from torchrl_jepa.training.phases import predictor_updates
@@ -141,8 +144,12 @@ class ModelConfig:
 @dataclass(frozen=True)
 class PlannerConfig:
     """``planner``: which planner (``name``: a :data:`~torchrl_jepa.planners.PLANNERS` entry,
-    ``"mppi"`` or ``"cem"`` built in), the MPPI preset of its
-    sampling settings and the fields that override it (None: the preset's)."""
+    ``"mppi"`` or ``"cem"`` built in), the budget every planner shares (None: the task's), the
+    preset of the task's defaults (None: the task's, :func:`~torchrl_jepa.planners.planner_defaults`)
+    and ``options``: the ``planner.<name>`` blocks as given (``planner.mppi.temperature``,
+    ``planner.cem.num_elites``; null keys are left out: the task's). :meth:`settings` is the
+    planner's settings object (an :class:`~torchrl_jepa.planners.MPPIConfig`, a
+    :class:`~torchrl_jepa.planners.CEMConfig`, ...) that builds it."""
 
     name: str = "mppi"
     preset: str | None = None  # None: the task's
@@ -150,6 +157,7 @@ class PlannerConfig:
     horizon: int | None = None
     iterations: int | None = None
     bf16: bool = True
+    options: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         check_types(self)
@@ -159,13 +167,43 @@ class PlannerConfig:
             raise ValueError(
                 f"preset must be one of {sorted(PLANNER_PRESETS)}, got {self.preset!r}"
             )
-        for name in ("num_samples", "horizon", "iterations"):
+        for name in BUDGET_FIELDS:
             check_range(name, getattr(self, name), 1)
+        for planner, values in self.options.items():
+            if planner not in PLANNERS:
+                raise ValueError(f"{planner} is no planner; registered: {sorted(PLANNERS)}")
+            valid = list(PLANNERS[planner].option_fields)
+            unknown = sorted(set(values) - set(valid))
+            if unknown:
+                raise _unknown(f"{planner} has no key", unknown, valid)
+            if planner != self.name and values:
+                raise ValueError(
+                    f"{planner}.{sorted(values)[0]} is set, but the planner is {self.name!r}:"
+                    f" set planner.name={planner}, or planner.{self.name}.* instead"
+                )
 
-    def overrides(self) -> dict[str, int]:
-        """The :class:`~torchrl_jepa.planners.mppi.MPPIConfig` fields this config sets."""
-        fields = ("num_samples", "horizon", "iterations")
-        return {k: getattr(self, k) for k in fields if getattr(self, k) is not None}
+    def overrides(self) -> dict[str, Any]:
+        """The settings this config sets over the task's defaults: the budget and the
+        planner's block (non-null keys)."""
+        budget = {k: getattr(self, k) for k in BUDGET_FIELDS if getattr(self, k) is not None}
+        return {**budget, **self.options.get(self.name, {})}
+
+    def settings(self, task: Task | None = None):
+        """The settings object of the planner: the preset's (or ``task``'s) defaults with
+        :meth:`overrides`; invalid values name their key (``planner.cem.num_elites ...``)."""
+        defaults = (
+            get_planner_config(self.preset) if self.preset is not None else planner_defaults(task)
+        )
+        spec = get_planner(self.name)
+        try:
+            return spec.make_settings(defaults, **self.overrides())
+        except ValueError as err:
+            field = str(err).split(" ", 1)[0]
+            if field in BUDGET_FIELDS:
+                raise ValueError(f"planner.{err}") from None
+            if field in spec.option_fields:
+                raise ValueError(f"planner.{self.name}.{err}") from None
+            raise ValueError(f"planner.{self.name}: {err}") from None
 
 
 @dataclass(frozen=True)
@@ -268,6 +306,7 @@ def _load_config(cfg: Any) -> RunConfig:
         raise ValueError(f"task: {err}") from None
     raw = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     _check_run_keys(raw)
+    _check_renamed(raw.get("train") or {})
     device = resolve_device(raw.get("device", "auto"))
     for group in ("train", "planner"):  # bf16: auto -> what is fast on the device
         if "bf16" in raw[group]:
@@ -288,22 +327,24 @@ def _load_config(cfg: Any) -> RunConfig:
             f" tasks (ws, wb) do fast enough; task {task.name!r} reads its dataset from disk:"
             " use data.source=disk"
         )
-    planner = _group("planner", PlannerConfig, raw["planner"])
-    if planner.preset is None:
+    planner = _planner_group(raw["planner"])
+    if planner.preset is None:  # the task's preset, resolved here only
         planner = dataclasses.replace(planner, preset=task.planner_preset)
-    train = _group("train", TrainConfig, raw["train"])
+    planner.settings()  # every setting valid, before any work
+    train = _group("train", TrainConfig, raw["train"]).for_approach(approach)
     joint = not approach.sep and not approach.two_level
     if joint and train.predictor_steps is not None and train.predictor_steps < train.steps:
         raise ValueError(
             f"train.predictor_steps must be >= train.steps ({train.steps}) for the joint approach"
             f" {approach.name} (its joint steps update the predictor too), got {train.predictor_steps}"
         )
-    batch_losses = sorted({"vcreg", "contrastive"} & set(approach.encoder_losses))
-    if (
-        batch_losses
-        and train.batch_size < 2
-        and (train.vcreg_over == "batch" or "contrastive" in batch_losses)
-    ):
+    batch_losses = [
+        name
+        for name, spec in ENCODER_LOSSES.items()
+        if (name in approach.encoder_losses or spec.joins(train.loss[name]))
+        and spec.min_batch_size(train.loss[name]) > train.batch_size
+    ]
+    if batch_losses:
         raise ValueError(
             f"train.batch_size must be >= 2 for {approach.name} (its {' and '.join(batch_losses)}"
             f" loss takes statistics over the windows of a batch), got {train.batch_size}"
@@ -335,6 +376,38 @@ def _load_config(cfg: Any) -> RunConfig:
     )
 
 
+def _check_renamed(train: dict[str, Any]) -> None:
+    """A ``train`` key of before the group's blocks (``train.lr``) names its key since."""
+    from torchrl_jepa.compat import RENAMED_KEYS
+
+    for key in train:
+        if f"train.{key}" in RENAMED_KEYS:
+            raise ValueError(renamed_message(f"train.{key}"))
+
+
+def renamed_message(key: str) -> str:
+    """``train.lr is now train.optim.lr (...)`` for a key of :data:`~torchrl_jepa.compat.RENAMED_KEYS`."""
+    from torchrl_jepa.compat import RENAMED_KEYS
+
+    return (
+        f"{key} is now {RENAMED_KEYS[key]} (train's settings are grouped since 2027-01:"
+        " train.optim.* and train.loss.<loss>.*; stored runs of the old keys still load)"
+    )
+
+
+def _planner_group(values: dict[str, Any]) -> PlannerConfig:
+    """``planner``: its own keys, and the ``planner.<name>`` block of each registered planner
+    (non-null keys only: null is the task's default)."""
+    values = dict(values)
+    options = {}
+    for name in PLANNERS:
+        given = values.pop(name, None) or {}
+        if not isinstance(given, dict):
+            raise ValueError(f"planner.{name} must be a block of settings, got {given!r}")
+        options[name] = {k: v for k, v in given.items() if v is not None}
+    return _group("planner", PlannerConfig, {**values, "options": options})
+
+
 def _check_model(model: ModelConfig, approach: Approach) -> None:
     """The combinations of ``model`` and ``approach`` a spatial model cannot build."""
     if model.kind != "spatial":
@@ -354,23 +427,23 @@ def _check_model(model: ModelConfig, approach: Approach) -> None:
 
 def stored_config(cfg: Any, run: RunConfig | None = None) -> dict[str, Any]:
     """The resolved config a run directory stores (``config.json``) and Table 2 compares:
-    ``cfg`` resolved, with each group's ``bf16`` the precision it computes in (not ``auto``),
-    and the value loss's ``train.gamma`` / ``train.expectile`` as the run uses them (from
-    ``train.value_defaults`` or the paper's; None for an approach without L_VF, where they
-    change nothing), so that two runs that train alike store the same config."""
+    ``cfg`` resolved, with what :func:`load_config` resolves written in: each group's ``bf16``
+    the precision it computes in (not ``auto``), ``planner.preset`` the preset planned with, and
+    the value loss's ``train.loss.value.gamma`` / ``expectile`` as the run uses them (from
+    ``per_distance`` or the paper's; None for an approach without L_VF, where they change
+    nothing; ``per_distance`` None), so that two runs that train alike store the same config."""
     from omegaconf import DictConfig, OmegaConf
 
     run = load_config(cfg) if run is None else run
     config = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     for group in ("train", "planner"):
         config[group] = {**config[group], "bf16": getattr(run, group).bf16}
-    distance = run.approach.value_distance
-    value = (
-        run.train.value_hyperparameters(distance)
-        if distance is not None
-        else dict.fromkeys(("gamma", "expectile"))
-    )
-    config["train"] = {**config["train"], **value, "value_defaults": None}
+    config["planner"]["preset"] = run.planner.preset
+    value = run.train.loss.value
+    resolved = {"gamma": value.gamma, "expectile": value.expectile, "per_distance": None}
+    loss = dict(config["train"].get("loss") or {})
+    loss["value"] = {**(loss.get("value") or {}), **resolved}
+    config["train"] = {**config["train"], "loss": loss}
     return config
 
 

@@ -93,7 +93,7 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
     :data:`IGNORED_KEYS` (tuples as lists, as JSON stores them)."""
     flat = {
         key: list(value) if isinstance(value, tuple) else value
-        for key, value in flatten(config).items()
+        for key, value in compat.renamed_keys(flatten(config)).items()
         if not is_under(key, IGNORED_KEYS)
     }
     if not flat.get("eval.curve_steps", True):  # no curve: its episode count is unused
@@ -107,15 +107,29 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
     return compat.resolved_value_settings(flat)
 
 
+def _added_defaults(keys) -> dict[str, Any]:
+    """The :data:`ADDED_KEY_DEFAULTS` among ``keys``, and None for each key of a
+    ``planner.<name>`` block (added 2027-01; null is the task's setting, as before them)."""
+    from torchrl_jepa.planners.registry import PLANNERS
+
+    out = {k: v for k, v in ADDED_KEY_DEFAULTS.items() if k in keys}
+    for key in keys:
+        parts = key.split(".")
+        if len(parts) == 3 and parts[0] == "planner" and parts[1] in PLANNERS:
+            out[key] = None
+    return out
+
+
 def differing_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """The keys of two :func:`result_config` dicts whose values differ.
 
     Keys only one side has are skipped: a key added by a later version of the library defaults
     to the behaviour before it, so a directory written before it still matches. A key of
-    :data:`ADDED_KEY_DEFAULTS` that one side lacks is compared at its default value.
+    :data:`ADDED_KEY_DEFAULTS` (or of a ``planner.<name>`` block) that one side lacks is compared
+    at its default value.
     """
-    old = {**{k: v for k, v in ADDED_KEY_DEFAULTS.items() if k in new}, **old}
-    new = {**{k: v for k, v in ADDED_KEY_DEFAULTS.items() if k in old}, **new}
+    old = {**_added_defaults(new.keys() - old.keys()), **old}
+    new = {**_added_defaults(old.keys() - new.keys()), **new}
     return [key for key in sorted(old.keys() & new.keys()) if old[key] != new[key]]
 
 

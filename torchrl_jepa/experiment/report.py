@@ -3,6 +3,7 @@ floor, curve points, plots, ``metrics.json`` and the printed summary."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -136,8 +137,9 @@ class RunReport:
                 "updates": trainer.updates,  # encoder and predictor updates (Table 2: equal)
                 "batch_size": run.train.batch_size,
                 "planner": f"K={p.num_samples} H={p.horizon} I={p.iterations}"
-                f" replan every {run.eval.replan_every}"
-                + (f" ({run.planner.name.upper()})" if run.planner.name != "mppi" else ""),
+                f" replan every {run.eval.replan_every}",
+                "planner_name": run.planner.name,  # the planner used (planner.name)
+                "planner_settings": dataclasses.asdict(p),  # all its settings, resolved
             },
             "seconds": dict(self.seconds),
             "machine": machine_record(run.device),  # of the session that wrote this file
@@ -147,7 +149,7 @@ class RunReport:
     def save_plots(self, encode, distance, plots: Path) -> None:
         """Trajectories, the value landscape (where the task has one), the training curves and
         the training-length curve (if it has points)."""
-        from torchrl_jepa.viz import plot_training_curves, plot_training_length_curve
+        from torchrl_jepa.experiment.plots import plot_training_curves, plot_training_length_curve
 
         plots.mkdir(exist_ok=True)
         task, title = self.run.task, f"{self.run.approach.name} {self.run.task.label.upper()}"
@@ -178,12 +180,19 @@ def _solvable_line(mpc: dict) -> list[str]:
     ]
 
 
+def _planner_name(budget: dict) -> str:
+    """The planner a run used: ``budget.planner_name``; runs stored before it named a planner
+    other than MPPI in the budget's text (``... (CEM)``)."""
+    return budget.get("planner_name", "mppi").upper()
+
+
 def summary(metrics: dict, run_dir: Path) -> str:
     """The printed report of a finished run."""
     m, b = metrics["mpc"], metrics["budget"]
     vq = metrics.get("value_quality", {})
     layout = f", {metrics['layout']} layout" if metrics.get("layout") else ""
-    unit = get_task(metrics["task"]).distance_unit
+    task = get_task(metrics["task"])
+    unit = task.distance_unit
     steps = m["mean_steps_to_success"]
     probe = metrics.get("latent_probe", {})
     lines = [
@@ -195,27 +204,24 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f"  final distance {m['mean_final_distance']:.2f} {unit}; steps to success "
         + ("-" if steps is None else f"{steps:.1f}"),
         *_solvable_line(m),
-        (
-            f"  value quality  Spearman {vq['spearman']:.3f} (opposite sides"
-            f" {vq['spearman_cross']:.3f}), Pearson {vq['pearson']:.3f}"
-            if vq
-            else "  value quality  n/a (no ground-truth distances for this task)"
-        ),
+        "  value quality  " + task.value_quality_summary(vq),
         "  latent probe   held-out R² from latents: "
         + ", ".join(f"{k[:-3]} {v:.3f}" for k, v in probe.items() if k.endswith("_r2")),
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder;"
-        f" {b['train_steps']} steps x {b['batch_size']} windows; MPPI {b['planner']}",
+        f" {b['train_steps']} steps x {b['batch_size']} windows;"
+        f" {_planner_name(b)} {b['planner']}",
         "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
         f"  outputs        {run_dir}/ (metrics.json, checkpoints/)",
         "  plots          " + _plots(Path(run_dir)),
     ]
+    key = task.value_quality_metric or ""
     for point in metrics.get("curve", []):
         mpc, vq_point = point.get("mpc"), point["value_quality"]
         if point.get("final") or (not vq_point and mpc is None):
             continue
         lines.append(
             f"  curve          {point['phase']} step {point['step']}:"
-            + (f" Spearman {vq_point['spearman']:.3f}" if vq_point else "")
+            + (f" {key.capitalize()} {vq_point[key]:.3f}" if key in vq_point else "")
             + ("" if mpc is None else f" success {mpc['success_rate']:.3f} ({mpc['episodes']} eps)")
         )
     return "\n".join(lines)

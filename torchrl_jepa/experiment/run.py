@@ -337,13 +337,12 @@ class RunDir:
         self.metrics_path.unlink()
 
     def previous_metrics(self) -> list[dict]:
-        """The metrics of each earlier evaluation, oldest first (``metrics.previous.json``; a
-        directory written before it was a list holds one)."""
+        """The metrics of each earlier evaluation, oldest first (``metrics.previous.json``)."""
         if not self.previous_metrics_path.exists():
             return []
         try:
-            history = compat.metrics_history(json.loads(self.previous_metrics_path.read_text()))
-            if not all(isinstance(m, dict) for m in history):
+            history = json.loads(self.previous_metrics_path.read_text())
+            if not isinstance(history, list) or not all(isinstance(m, dict) for m in history):
                 raise ValueError("not a list of metrics")
             return history
         except (OSError, ValueError) as err:  # damaged: kept aside, never overwritten
@@ -490,15 +489,10 @@ def _reason(err: BaseException) -> str:
     return " ".join(lines[:2])[:400] or type(err).__name__
 
 
-def load_run_config(
-    run_dir: str | Path, config_dir: str | Path | None = None, device: str | None = None
-):
+def load_run_config(run_dir: str | Path, device: str | None = None):
     """The :class:`~torchrl_jepa.experiment.config.RunConfig` of an existing run directory, from
     the run's own ``config.full.json`` (computing on ``device`` if given): the settings the run
     was made with, whatever the checkout's yaml says now.
-
-    Directories written before ``config.full.json`` existed are rebuilt from the recipe's config
-    (``recipes/config`` beside the package, or ``config_dir``) and the run's hydra overrides.
     """
     from torchrl_jepa.experiment.config import load_config
 
@@ -515,10 +509,7 @@ def load_run_config(
             raise RunDirConflict(f"{full} is not readable ({err})") from None
         if device is not None:
             config["device"] = device
-        return load_config(config)
-    if not (run_dir / "hydra" / "overrides.yaml").is_file():
-        raise RunDirConflict(
-            f"{run_dir} is not a run directory of this library: it has no config.full.json"
-            " (nor the hydra/overrides.yaml of runs made before it existed)"
-        )
-    return compat.load_hydra_run_config(run_dir, config_dir, device)
+        return load_config(compat.renamed_keys(config))  # a config of the keys before 2027-01
+    raise RunDirConflict(
+        f"{run_dir} is not a run directory of this library: it has no config.full.json"
+    )

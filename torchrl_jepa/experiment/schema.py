@@ -32,12 +32,29 @@ def _default(field: dataclasses.Field) -> Any:
     return list(value) if isinstance(value, tuple) else value  # yaml has lists, not tuples
 
 
+def _defaults(cls: type) -> dict[str, Any]:
+    """``{key: default}`` of a dataclass, nested blocks as nested dicts."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        value = _default(f)
+        if dataclasses.is_dataclass(value):
+            value = _defaults(type(value))
+        elif isinstance(value, dict) and all(dataclasses.is_dataclass(v) for v in value.values()):
+            value = {k: _defaults(type(v)) for k, v in value.items()}  # train.loss: its blocks
+        out[f.name] = value
+    return out
+
+
 def recipe_defaults() -> dict[str, dict[str, Any]]:
-    """``{group: {key: default}}`` of every dataclass-backed group."""
-    return {
-        group: {f.name: _default(f) for f in dataclasses.fields(cls)}
-        for group, cls in GROUP_CLASSES.items()
-    }
+    """``{group: {key: default}}`` of every dataclass-backed group; ``planner`` with one block
+    ``planner.<name>`` of each registered planner's settings (null: the task's)."""
+    from torchrl_jepa.planners.registry import PLANNERS
+
+    groups = {group: _defaults(cls) for group, cls in GROUP_CLASSES.items()}
+    planner = {k: v for k, v in groups["planner"].items() if k != "options"}
+    planner.update({name: dict.fromkeys(spec.option_fields) for name, spec in PLANNERS.items()})
+    groups["planner"] = planner
+    return groups
 
 
 def register_schema() -> None:

@@ -19,7 +19,16 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-__all__ = ["COST_MODES", "PAD_MODES", "PRESETS", "MPPIConfig", "get_config", "register_preset"]
+__all__ = [
+    "COST_MODES",
+    "PAD_MODES",
+    "PRESETS",
+    "CEMConfig",
+    "MPPIConfig",
+    "get_config",
+    "planner_defaults",
+    "register_preset",
+]
 
 COST_MODES = ("sum", "terminal", "discounted")
 PAD_MODES = ("zero", "last")
@@ -132,6 +141,20 @@ class MPPIConfig:
         return dataclasses.replace(self, **changes)
 
 
+@dataclass(frozen=True)
+class CEMConfig(MPPIConfig):
+    """:class:`MPPIConfig` plus CEM's ``num_elites``: samples kept per iteration (None: 10 % of
+    ``num_samples``, at least 1). ``temperature``, ``top_k`` and ``control_cost`` are unused."""
+
+    num_elites: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        n, k = self.num_elites, self.num_samples
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= k):
+            raise ValueError(f"num_elites must be an int in [1, num_samples = {k}], got {n!r}")
+
+
 #: The named presets (``planner.preset``), registered by the tasks that own them
 #: (:mod:`torchrl_jepa.tasks.wall`: ``wall_ws``, ``wall_wb``; :mod:`torchrl_jepa.tasks.maze`: ``maze``).
 PRESETS: dict[str, MPPIConfig] = {}
@@ -156,3 +179,10 @@ def get_config(config: MPPIConfig | str | None = None, **overrides) -> MPPIConfi
     elif not isinstance(config, MPPIConfig):
         raise TypeError(f"config must be an MPPIConfig, a preset name or None, got {config!r}")
     return config.replace(**overrides) if overrides else config
+
+
+def planner_defaults(task) -> MPPIConfig:
+    """The planner settings ``task`` is planned with by default: its preset
+    (``task.planner_preset``, registered with :func:`register_preset` by the task's module), the
+    one source of a task's planner defaults."""
+    return get_config(task.planner_preset)

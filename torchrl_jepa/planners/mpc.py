@@ -12,16 +12,35 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import torch
+from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.planners.mppi import MPPIPlanner
 
-if TYPE_CHECKING:
-    from torchrl_jepa.tasks import Task
+
+class EvaluationTask(Protocol):
+    """What :func:`evaluate` needs of a task (a :class:`~torchrl_jepa.tasks.Task` has it; the
+    planners sit below the tasks and never import them)."""
+
+    episode_length: int
+
+    @property
+    def label(self) -> str:
+        """The task's name and variant (the progress bar's)."""
+
+    def evaluation_problems(self, episodes: int, seed: int) -> Any:
+        """Problems with ``len``, slicing and ``layouts`` / ``goal`` tensors."""
+
+    def make_env(self, problems: Any, episode_length: int | None, device: Any, seed: int | None):
+        """A batched env of one episode per problem."""
+
+    def reset(self, env: Any, problems: Any) -> TensorDict: ...
+
+    def encoder_args(self, td: TensorDict, key: str = "pixels") -> tuple[torch.Tensor, ...]: ...
 
 
 @dataclass
@@ -143,7 +162,7 @@ def _run_episodes(task, env, td, goal, encode, planner, steps, replan_every, bar
 
 @torch.no_grad()
 def evaluate(
-    task: Task,
+    task: EvaluationTask,
     encode: Callable[..., torch.Tensor],
     planner: MPPIPlanner,
     episodes: int = 200,

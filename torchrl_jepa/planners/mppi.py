@@ -407,11 +407,15 @@ class CEMPlanner(MPPIPlanner):
     Args:
         env, config, seed, generator, action_key, plan_key, shift, **overrides: as
             :class:`MPPIPlanner`.
-        num_elites: samples kept per iteration (default: 10 % of ``num_samples``, at least 1).
+        num_elites: samples kept per iteration (default: the config's ``num_elites`` if it is a
+            :class:`~torchrl_jepa.planners.config.CEMConfig`, else 10 % of ``num_samples``, at
+            least 1).
     """
 
     def __init__(self, env: LatentGoalEnv, config=None, *, num_elites: int | None = None, **kwargs):
         super().__init__(env, config, **kwargs)
+        if num_elites is None:
+            num_elites = getattr(self.config, "num_elites", None)
         k = self.config.num_samples
         num_elites = max(1, k // 10) if num_elites is None else num_elites
         if (

@@ -3,8 +3,9 @@
 A :class:`Task` owns the observation layout (which frame keys the encoder reads, what a goal
 observation looks like), the action bound, the episode and data lengths, dataset generation, the
 fixed evaluation problems, the batched env that MPC runs on, the random-policy floor, the
-ground-truth value quality, its plots and the name of its planner preset. Code above the tasks
-(recipes, the MPC loop, the table) never branches on a task's name.
+ground-truth value quality (and how a run's summary reports it), its evaluation budget at the
+recipe's scales, the planning ladder's oracles, its plots and the name of its planner preset.
+Code above the tasks (recipes, the MPC loop, the table, the ladder) never branches on a task.
 """
 
 from __future__ import annotations
@@ -20,9 +21,13 @@ from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
 from torchrl_jepa.data.format import DatasetError, DatasetSettingsError
+from torchrl_jepa.tasks.oracles import Oracles
 from torchrl_jepa.validation import check_range, check_types
 
 DeviceLike = torch.device | str
+
+#: ``eval.episodes`` / ``eval.replan_every`` of a task that lists no budget for a scale.
+DEFAULT_EVAL_BUDGET: dict[str, int] = {"episodes": 200, "replan_every": 1}
 
 Encode = Callable[..., torch.Tensor]
 Distance = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -220,9 +225,63 @@ class Task:
         """Success rate of uniformly random actions on the same problems (the floor)."""
         raise NotImplementedError
 
+    #: the evaluation budget (``episodes``, ``replan_every``) at the recipe scales that take it
+    #: from the task (``${task_eval:episodes}`` in ``recipes/config/scale/*.yaml``: paper, cpu),
+    #: by scale name; see :meth:`evaluation_budget`
+    eval_budgets: ClassVar[dict[str, dict[str, int]]] = {}
+
+    def evaluation_budget(self, scale: str) -> dict[str, int]:
+        """``{"episodes", "replan_every"}`` of the recipe's scale ``scale``: the task's entry for
+        it in :attr:`eval_budgets`, else its ``"paper"`` entry, else :data:`DEFAULT_EVAL_BUDGET`
+        (a new task runs at every scale without an entry)."""
+        budgets = self.eval_budgets
+        return {**DEFAULT_EVAL_BUDGET, **budgets.get(scale, budgets.get("paper", {}))}
+
+    #: the headline key of :meth:`value_quality` (the table's per-cell number, the curves'; its
+    #: label is the key capitalized), None for a task without ground-truth distances
+    value_quality_metric: ClassVar[str | None] = None
+
     def value_quality(self, encode: Encode, distance: Distance, num_pairs: int, seed: int) -> dict:
         """Correlation of d(E(s), E(g)) with the true distance; ``{}`` without ground truth."""
         return {}
+
+    def value_quality_summary(self, quality: dict) -> str:
+        """The run summary's value-quality line (after ``value quality  ``) of a
+        :meth:`value_quality` result (``{}``: none)."""
+        if not quality:
+            return "n/a (no ground-truth distances for this task)"
+        return ", ".join(
+            f"{k} {v:.3f}"
+            for k, v in quality.items()
+            if isinstance(v, float | int) and k != "num_pairs"
+        )
+
+    def planning_oracles(
+        self,
+        encode: Encode,
+        distance: Distance,
+        gamma: float,
+        *,
+        problems: Problems,
+        action_norm: float,
+        grid_step: float | None = None,
+        bf16: bool = False,
+    ) -> Oracles:
+        """The planning ladder's truth for this task (``recipes/diagnose_planning.py``).
+
+        Args:
+            encode, distance: the run's trained encoder (eval mode) and planning distance, for
+                row (c)'s table of the learned distance over true states.
+            gamma: the discount of row (b)'s optimal value.
+            problems: the run's evaluation problems (the table's error is measured on the first).
+            action_norm: the dataset's mean action norm (the step length of the optimal value).
+            grid_step: row (c)'s table spacing (None: the task's default).
+            bf16: whether the encoder runs in bf16 (the task may allow its table more error).
+
+        Raises:
+            NotImplementedError: the task has no oracles (the ladder says so).
+        """
+        raise NotImplementedError(f"the ladder has no oracles for the {self.name} task")
 
     def probe_targets(self) -> tuple[str, ...]:
         """Frame keys the latent probes regress on."""

@@ -1,129 +1,126 @@
-"""The trainer's settings: :class:`TrainConfig` (the recipe's ``train`` group) and the
-learning-rate schedule of a phase (:class:`OptimizerSettings`, :func:`lr_factor`)."""
+"""The trainer's settings: :class:`TrainConfig` (the recipe's ``train`` group) with its blocks
+``optim`` (:class:`OptimConfig`, the learning-rate schedule of a phase) and ``loss`` (one block per
+registered encoder loss, :data:`~torchrl_jepa.objectives.registry.ENCODER_LOSSES`, and
+``prediction`` for L_pred), as TorchRL's recipes group ``optim`` and ``loss``."""
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
-from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
-from torchrl_jepa.validation import check_range, check_types
+from torchrl_jepa.objectives.registry import ENCODER_LOSSES, PREDICTION_BLOCK
+from torchrl_jepa.validation import FieldError, check_range, check_types
 
-VALUE_DEFAULTS = PAPER_HYPERPARAMETERS  # the paper's γ, τ per distance
+SCHEDULES = ("cosine", "pldm")
+
+
+def _unknown_keys(where: str, given: dict, valid: list[str]) -> None:
+    unknown = sorted(set(given) - set(valid))
+    if unknown:
+        hints = [difflib.get_close_matches(k, valid, n=1) for k in unknown]
+        named = ", ".join(
+            f"{k!r}" + (f" (did you mean {h[0]!r}?)" if h else "")
+            for k, h in zip(unknown, hints, strict=True)
+        )
+        raise ValueError(f"{where} has no key {named}; valid: {sorted(valid)}")
+
+
+def block(where: str, cls: type, values: Any):
+    """``cls(**values)`` (``values`` a dict, or already a ``cls``), with unknown keys and invalid
+    values named by their full key ``where.field``."""
+    if isinstance(values, cls):
+        return values
+    if not isinstance(values, dict):
+        raise ValueError(f"{where} must be a mapping of settings, got {values!r}")
+    _unknown_keys(where, values, [f.name for f in dataclasses.fields(cls)])
+    try:
+        return cls(**values)
+    except FieldError as err:
+        raise ValueError(f"{where}.{err}") from None
+    except (TypeError, ValueError) as err:
+        message = str(err)
+        raise ValueError(
+            message if message.startswith(f"{where}.") else f"{where}.{message}"
+        ) from None
 
 
 @dataclass
-class TrainConfig:
-    """Hyperparameters of :class:`WorldModelTrainer` (the recipe's ``train`` group mirrors it).
+class PredictionSettings:
+    """``train.loss.prediction``: L_pred. ``target_tau``: the EMA target encoder of pred_EMA;
+    ``teacher_forcing``: L_pred from the true latent at every step (default: rollout)."""
 
-    The update budget: every Table-1 approach ends with ``steps`` (E) encoder updates and
-    ``predictor_steps`` (P, default E) predictor updates. Sep approaches run E encoder steps, then
-    P predictor steps on the frozen encoder; joint approaches run E joint steps (encoder and
-    predictor), then P - E predictor steps on the frozen encoder (P >= E). ``two_level`` runs its
-    three phases of E, E and P steps.
+    target_tau: float = 0.01
+    teacher_forcing: bool = False
+
+    def __post_init__(self):
+        check_types(self)
+        check_range("target_tau", self.target_tau, 0, 1, low_open=True)
+
+
+class LossConfigs(dict):
+    """``train.loss``: ``{name: settings}`` of every registered encoder loss and of
+    ``prediction``, read as ``loss.value.gamma`` or ``loss["value"].gamma``."""
+
+    def __init__(self, values: dict[str, Any] | None = None):
+        values = dict(values or {})
+        names = [*ENCODER_LOSSES, PREDICTION_BLOCK]
+        _unknown_keys("loss", values, names)
+        super().__init__(
+            {
+                name: block(
+                    f"loss.{name}",
+                    ENCODER_LOSSES[name].settings if name in ENCODER_LOSSES else PredictionSettings,
+                    values.get(name, {}),
+                )
+                for name in names
+            }
+        )
+
+    def __getattr__(self, name: str):
+        try:
+            return self[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def replace(self, **blocks) -> LossConfigs:
+        return LossConfigs({**self, **blocks})
+
+
+@dataclass
+class OptimConfig:
+    """``train.optim``: Adam, a linear warm-up and a cosine decay per phase.
+
+    ``schedule="cosine"``: peak ``lr``, ``warmup_steps``, cosine to ``min_lr_fraction`` of the
+    peak, ``weight_decay``, ``grad_clip`` (ours). ``schedule="pldm"``: PLDM's optimiser, ``lr`` read
+    as its base_lr (peak ``lr * batch_size / 256``, 10 % warm-up, decay to 1e-3 of the peak, weight
+    decay 1e-6, no clipping; the other four keys are ignored).
     """
 
-    steps: int = 1000  # E: encoder-updating steps (Sep: the encoder phase; joint: joint steps)
-    predictor_steps: int | None = None  # P: predictor updates (None: E)
-    batch_size: int = 64  # windows per step
-    slice_len: int = 17  # frames per window (16 transitions, the paper's segments)
-    # cosine: peak lr, warmup_steps, cosine to min_lr_fraction, weight_decay, grad_clip (ours);
-    # pldm: PLDM's optimiser, lr read as its base_lr (peak lr * batch / 256, 10 % warm-up, decay
-    # to 1e-3 of the peak, weight decay 1e-6, no clipping; the other four keys are ignored)
     schedule: str = "cosine"
     lr: float = 0.0028
     warmup_steps: int = 50
     min_lr_fraction: float = 0.0
     weight_decay: float = 0.0
     grad_clip: float | None = 1.0
-    # goals of L_VF: batch (the paper's: each window's last frame + num_random_goals batch
-    # frames) | trajectory (also one goal per state from its own trajectory: p_trajgoal geometric
-    # offsets of parameter 1 - gamma, p_futuregoal uniform later frames, the rest random frames)
-    goals: str = "batch"
-    p_trajgoal: float = 0.625
-    p_futuregoal: float = 0.0
-    bf16: bool = False  # bf16 autocast (the recipe's default: auto, where it beats fp32)
-    value_target_tau: float = 1.0  # 1.0: V_bar is a plain stop-gradient (the paper); HILP: 0.005
-    prediction_target_tau: float = 0.01  # the EMA target encoder of pred_EMA
-    gamma: float | None = None  # the value loss's γ for every distance (None: value_defaults)
-    expectile: float | None = None  # its expectile τ for every distance (None: value_defaults)
-    # γ and τ per distance, e.g. {"iqe": {"gamma": 0.98, "expectile": 0.8}} (a distance or a
-    # field left out, or None: the paper's, PAPER_HYPERPARAMETERS); Table 2's scale sets them
-    value_defaults: dict[str, dict[str, float]] | None = None
-    num_random_goals: int = 16
-    vcreg_std_coeff: float | None = None  # None: VCRegLoss's defaults (PLDM's Wall values)
-    vcreg_cov_coeff: float | None = None
-    vcreg_over: str = "batch"  # batch (Wall) | batch_time (Maze): VCReg's statistics
-    vcreg_std_t_coeff: float = 0.0  # PLDM's std over time (Wall 0.24535); 0: off
-    vcreg_sim_t_coeff: float = 0.0  # PLDM's temporal smoothness (Wall 0.74242); 0: off
-    idm_coeff: float = 0.0  # PLDM's inverse-dynamics term (Wall 1.072), fixed random head; 0: off
-    idm_action_scale: float = 1.0  # actions are divided by it for the IDM target
-    contrastive_temperature: float = 1.0
-    teacher_forcing: bool = False  # L_pred from the true latent at every step (default: rollout)
-    checkpoint_every: int = 100  # the recipe's checkpoint period (steps)
-    threads: int = 2  # the recipe's torch threads
-    compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
 
     def __post_init__(self):
         check_types(self)
-        for name in ("steps", "warmup_steps", "num_random_goals", "predictor_steps"):
-            check_range(name, getattr(self, name), 0)
-        for name in ("batch_size", "checkpoint_every", "threads"):
-            check_range(name, getattr(self, name), 1)
-        check_range("slice_len", self.slice_len, 2)
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {list(SCHEDULES)}, got {self.schedule!r}")
-        if self.goals not in GOALS:
-            raise ValueError(f"goals must be one of {list(GOALS)}, got {self.goals!r}")
-        if self.vcreg_over not in ("batch", "batch_time"):
-            raise ValueError(
-                f"vcreg_over must be one of ['batch', 'batch_time'], got {self.vcreg_over!r}"
-            )
-        for name in ("p_trajgoal", "p_futuregoal", "min_lr_fraction"):
-            check_range(name, getattr(self, name), 0, 1)
-        if self.p_trajgoal + self.p_futuregoal > 1:
-            raise ValueError(
-                f"p_trajgoal + p_futuregoal must be <= 1 (the rest are random goals), got"
-                f" {self.p_trajgoal} + {self.p_futuregoal}"
-            )
-        for name in ("lr", "grad_clip", "idm_action_scale", "contrastive_temperature"):
+        check_range("warmup_steps", self.warmup_steps, 0)
+        check_range("min_lr_fraction", self.min_lr_fraction, 0, 1)
+        for name in ("lr", "grad_clip"):
             check_range(name, getattr(self, name), 0, low_open=True)
-        for name in ("gamma", "expectile"):
-            check_range(name, getattr(self, name), 0, 1, low_open=True, high_open=True)
-        _check_value_defaults(self.value_defaults)
-        for name in ("value_target_tau", "prediction_target_tau"):
-            check_range(name, getattr(self, name), 0, 1, low_open=True)
-        for name in (
-            "weight_decay",
-            "vcreg_std_coeff",
-            "vcreg_cov_coeff",
-            "vcreg_std_t_coeff",
-            "vcreg_sim_t_coeff",
-            "idm_coeff",
-        ):
-            check_range(name, getattr(self, name), 0)
+        check_range("weight_decay", self.weight_decay, 0)
 
-    def value_hyperparameters(self, distance: str) -> dict[str, float]:
-        """``{"gamma", "expectile"}`` of the value loss with ``distance``: ``gamma`` /
-        ``expectile`` if set, else ``value_defaults[distance]``, else the paper's."""
-        chosen = {**VALUE_DEFAULTS[distance], **(self.value_defaults or {}).get(distance, {})}
-        for name in ("gamma", "expectile"):
-            if getattr(self, name) is not None:
-                chosen[name] = getattr(self, name)
-        return {name: float(chosen[name]) for name in ("gamma", "expectile")}
-
-    def optimizer_settings(self, phase_steps: int) -> OptimizerSettings:
-        """The Adam + warm-up + cosine settings of one phase of ``phase_steps`` steps.
-
-        ``schedule="cosine"``: peak ``lr``, ``warmup_steps``, decay to ``min_lr_fraction`` of the
-        peak, ``weight_decay``, ``grad_clip``. ``schedule="pldm"``: PLDM's optimiser, reading
-        ``lr`` as PLDM's ``base_lr`` (the paper's "0.0028"): peak ``lr * batch_size / 256``,
-        warm-up over 10 % of the phase, cosine decay to 1e-3 of the peak, weight decay 1e-6,
-        no gradient clipping.
-        """
+    def settings(self, phase_steps: int, batch_size: int) -> OptimizerSettings:
+        """The settings of one phase of ``phase_steps`` steps (``batch_size``: PLDM's peak)."""
         if self.schedule == "pldm":
             return OptimizerSettings(
-                peak_lr=self.lr * self.batch_size / 256,
+                peak_lr=self.lr * batch_size / 256,
                 warmup_steps=int(0.1 * phase_steps),
                 min_lr_fraction=1e-3,
                 weight_decay=1e-6,
@@ -138,29 +135,65 @@ class TrainConfig:
         )
 
 
-SCHEDULES = ("cosine", "pldm")
-GOALS = ("batch", "trajectory")
+@dataclass
+class TrainConfig:
+    """Hyperparameters of :class:`WorldModelTrainer` (the recipe's ``train`` group mirrors it:
+    ``train.steps``, ``train.optim.lr``, ``train.loss.value.gamma``, ...).
 
+    The update budget: every Table-1 approach ends with ``steps`` (E) encoder updates and
+    ``predictor_steps`` (P, default E) predictor updates. Sep approaches run E encoder steps, then
+    P predictor steps on the frozen encoder; joint approaches run E joint steps (encoder and
+    predictor), then P - E predictor steps on the frozen encoder (P >= E). ``two_level`` runs its
+    three phases of E, E and P steps.
 
-def _check_value_defaults(value_defaults: dict | None) -> None:
-    for distance, values in (value_defaults or {}).items():
-        if distance not in VALUE_DEFAULTS or not isinstance(values, dict):
-            raise ValueError(
-                f"value_defaults must map distances among {list(VALUE_DEFAULTS)} to"
-                f" {{gamma, expectile}}, got {distance!r}: {values!r}"
-            )
-        for name, value in values.items():
-            key = f"value_defaults.{distance}.{name}"
-            if name not in ("gamma", "expectile"):
-                raise ValueError(f"{key} is no setting; valid: gamma, expectile")
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{key} must be a number, got {value!r}")
-            check_range(key, value, 0, 1, low_open=True, high_open=True)
+    ``optim`` and ``loss`` take dicts too (``TrainConfig(optim={"lr": 1e-3})``).
+    """
+
+    steps: int = 1000  # E: encoder-updating steps (Sep: the encoder phase; joint: joint steps)
+    predictor_steps: int | None = None  # P: predictor updates (None: E)
+    batch_size: int = 64  # windows per step
+    slice_len: int = 17  # frames per window (16 transitions, the paper's segments)
+    bf16: bool = False  # bf16 autocast (the recipe's default: auto, where it beats fp32)
+    checkpoint_every: int = 100  # the recipe's checkpoint period (steps)
+    threads: int = 2  # the recipe's torch threads
+    compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfigs = field(default_factory=LossConfigs)
+
+    def __post_init__(self):
+        self.optim = block("optim", OptimConfig, self.optim)
+        if not isinstance(self.loss, LossConfigs):
+            if not isinstance(self.loss, dict):
+                raise ValueError(f"loss must be a mapping of loss blocks, got {self.loss!r}")
+            self.loss = LossConfigs(self.loss)
+        check_types(self)
+        for name in ("steps", "predictor_steps"):
+            check_range(name, getattr(self, name), 0)
+        for name in ("batch_size", "checkpoint_every", "threads"):
+            check_range(name, getattr(self, name), 1)
+        check_range("slice_len", self.slice_len, 2)
+
+    def for_approach(self, approach) -> TrainConfig:
+        """This config with the value loss's γ and τ resolved for ``approach`` (its value
+        distance; None for an approach without L_VF): what a run trains with and stores."""
+        value = self.loss.value.resolved(approach.value_distance)
+        return dataclasses.replace(self, loss=self.loss.replace(value=value))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as plain nested dicts (``train``'s keys; what a checkpoint stores)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["optim"] = dataclasses.asdict(self.optim)
+        out["loss"] = {name: dataclasses.asdict(block) for name, block in self.loss.items()}
+        return out
+
+    def optimizer_settings(self, phase_steps: int) -> OptimizerSettings:
+        """``optim``'s settings of one phase of ``phase_steps`` steps."""
+        return self.optim.settings(phase_steps, self.batch_size)
 
 
 @dataclass(frozen=True)
 class OptimizerSettings:
-    """What :meth:`TrainConfig.optimizer_settings` resolves a schedule to."""
+    """What :meth:`OptimConfig.settings` resolves a schedule to."""
 
     peak_lr: float
     warmup_steps: int

@@ -86,7 +86,10 @@ def build_phases(
         return [joint] + ([predictor_phase(p - cfg.steps)] if p > cfg.steps else [])
     level = get_approach(a.planning_level)  # then the planning space, then the map into it
     planning = encoder_losses(cfg, level, planning_encoder, distance)
-    latent_map_loss = (LatentMapLoss(encoder, planning_encoder, latent_map), cfg.value_target_tau)
+    latent_map_loss = (
+        LatentMapLoss(encoder, planning_encoder, latent_map),
+        cfg.loss.value.target_tau,
+    )
     return [
         joint,
         _phase("planning", planning, cfg.steps, planning_encoder, frozen=(encoder, predictor)),

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict
 from typing import Any
 
 import torch
@@ -13,7 +12,6 @@ from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
-from torchrl_jepa import compat
 from torchrl_jepa.approaches import Approach, get_approach
 from torchrl_jepa.device import autocast, module_device, to_device
 from torchrl_jepa.training.config import TrainConfig
@@ -62,7 +60,8 @@ class WorldModelTrainer:
     ):
         self.approach = get_approach(approach)
         self.input_keys = input_keys
-        self.config = config or TrainConfig()
+        # the value loss's γ / τ resolved once (a recipe's config comes resolved already)
+        self.config = (config or TrainConfig()).for_approach(self.approach)
         if self.approach.uses_value and distance is None:
             raise ValueError(f"approach {self.approach.name} needs a value distance module")
         if self.approach.two_level and (planning_encoder is None or latent_map is None):
@@ -121,9 +120,7 @@ class WorldModelTrainer:
     @property
     def value_gamma(self) -> float | None:
         """γ of the value loss (None if the approach has none)."""
-        if self.approach.value_distance is None:
-            return None
-        return self.config.value_hyperparameters(self.approach.value_distance)["gamma"]
+        return self.config.loss.value.gamma
 
     @property
     def updates(self) -> dict[str, int]:
@@ -254,7 +251,7 @@ class WorldModelTrainer:
         scheduler, position, history and the global torch RNG state."""
         return {
             "approach": self.approach.name,
-            "config": asdict(self.config),
+            "config": self.config.to_dict(),
             "encoder": self.encoder.state_dict(),
             "predictor": self.predictor.state_dict(),
             "distance": None if self.distance is None else self.distance.state_dict(),
@@ -307,9 +304,7 @@ class WorldModelTrainer:
         self.history = list(state["history"])
         self._start_phase()  # before loading targets: SoftUpdate's constructor re-initialises them
         for phase, losses in zip(self.phases, state["losses"], strict=True):
-            phase.losses.load_state_dict(
-                compat.without_unused_targets(losses, phase.losses.state_dict().keys())
-            )
+            phase.losses.load_state_dict(losses)
         if not self.done:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])

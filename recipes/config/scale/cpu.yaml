@@ -14,13 +14,15 @@ train:
   steps: 1000
   predictor_steps: 1000
   batch_size: 64
-  num_random_goals: 4
+  loss:
+    value:
+      num_random_goals: 4
   compile: true  # 1.15x per VF_quasi encoder step for ~40 s of compiling (bench_trainer_phases.py)
 eval:
-  episodes: "${per_task:{ws: 200, wb: 200, maze: 80}}"  # the paper's
+  episodes: ${task_eval:episodes}  # the task's at this scale: the paper's (200 Wall, 80 Maze)
   curve_steps: [100, 250, 500, 1000]
   curve_episodes: 50
-  replan_every: "${per_task:{ws: 2, wb: 2, maze: 4}}"  # paper: 1 Wall, 4 Maze
+  replan_every: ${task_eval:replan_every}  # the task's at this scale: 2 Wall (paper 1), 4 Maze
 planner:
   num_samples: 500
   horizon: null  # the task preset's (WB 64, WS 96)

@@ -9,7 +9,9 @@ train:
   steps: 300
   predictor_steps: 300
   batch_size: 64
-  num_random_goals: 4
+  loss:
+    value:
+      num_random_goals: 4
 eval:
   episodes: 50
   replan_every: 4

@@ -13,10 +13,12 @@ train:
   steps: 7500
   predictor_steps: 7500
   batch_size: 64
-  num_random_goals: 16
+  loss:
+    value:
+      num_random_goals: 16
 eval:
-  episodes: "${per_task:{ws: 200, wb: 200, maze: 80}}"  # the paper's protocol
-  replan_every: "${per_task:{ws: 1, wb: 1, maze: 4}}"
+  episodes: ${task_eval:episodes}  # the task's: the paper's protocol (200 Wall, 80 Maze)
+  replan_every: ${task_eval:replan_every}  # the task's: the paper's (1 Wall, 4 Maze)
 planner:
   num_samples: null
   horizon: null

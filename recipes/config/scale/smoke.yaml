@@ -13,7 +13,8 @@ train:
   steps: 4
   predictor_steps: null
   batch_size: 4
-  warmup_steps: 1
+  optim:
+    warmup_steps: 1
   checkpoint_every: 2
 eval:
   episodes: 2

@@ -8,7 +8,7 @@
 # The value loss's γ / τ per distance: the appendix's procedure run at this budget (WS data of
 # data.seed=7, 2-3 seeds at the best points; results/tau_gamma.md, "selected"). They apply to the
 # VF family (Euclidean: VF, VF_pred, VF_VCReg, VF_VCReg_pred; IQE: VF_quasi, VF_quasi_pred);
-# train.gamma / train.expectile override them (the paper's: Euclidean 0.98 / 0.8, IQE 0.93 / 0.6).
+# train.loss.value.gamma / .expectile override them (the paper's: Euclidean 0.98 / 0.8, IQE 0.93 / 0.6).
 # fp32 throughout (bf16 off, not `auto`): the cells are run on whatever CPU a session gets
 # (AMX, AVX-512 bf16, AVX2 only) and `auto` would train some in bf16 and others in fp32.
 defaults:
@@ -19,8 +19,10 @@ scale_name: table
 train:
   bf16: false
   predictor_steps: 3000
-  value_defaults:
-    euclidean: {gamma: 0.99, expectile: 0.8}
-    iqe: {gamma: 0.98, expectile: 0.8}
+  loss:
+    value:
+      per_distance:
+        euclidean: {gamma: 0.99, expectile: 0.8}
+        iqe: {gamma: 0.98, expectile: 0.8}
 planner:
   bf16: false

@@ -9,11 +9,13 @@ defaults:
 data:
   seed: 7
 train:
-  expectile: 0.7
-run_dir: outputs/sweeps/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
+  loss:
+    value:
+      expectile: 0.7
+run_dir: outputs/sweeps/${approach.name}/gamma${train.loss.value.gamma}-tau${train.loss.value.expectile}-${scale_name}-seed${seed}
 
 hydra:
   sweeper:
     params:
       approach: VF,VF_quasi
-      train.gamma: 0.5,0.7,0.8,0.9,0.93,0.95,0.98,0.99
+      train.loss.value.gamma: 0.5,0.7,0.8,0.9,0.93,0.95,0.98,0.99

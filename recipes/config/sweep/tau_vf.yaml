@@ -9,10 +9,12 @@ defaults:
 data:
   seed: 7
 train:
-  gamma: 0.98
-run_dir: outputs/sweeps/${approach.name}/gamma${train.gamma}-tau${train.expectile}-${scale_name}-seed${seed}
+  loss:
+    value:
+      gamma: 0.98
+run_dir: outputs/sweeps/${approach.name}/gamma${train.loss.value.gamma}-tau${train.loss.value.expectile}-${scale_name}-seed${seed}
 
 hydra:
   sweeper:
     params:
-      train.expectile: 0.5,0.6,0.7,0.8,0.9,0.95
+      train.loss.value.expectile: 0.5,0.6,0.7,0.8,0.9,0.95

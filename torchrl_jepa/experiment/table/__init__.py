@@ -36,7 +36,6 @@ from torchrl_jepa.experiment.table.claims import CLAIMS, COLUMN_CLAIMS, kendall_
 from torchrl_jepa.experiment.table.columns import (
     RUN_DIR_TEMPLATE,
     TASK_ORDER,
-    WALL_TASKS,
     column_label,
     column_task,
     hydra_run_dir,
@@ -94,7 +93,6 @@ __all__ = [
     "PAPER_TABLE2",
     "RUN_DIR_TEMPLATE",
     "TASK_ORDER",
-    "WALL_TASKS",
     "Cell",
     "ExpectedConfig",
     "Table",

@@ -52,7 +52,7 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 @dataclass(frozen=True)
 class Variant:
     """A labelled extra row: ``approach`` at the table's settings plus ``overrides`` (recipe
-    overrides, e.g. ``train.gamma=0.93``), run on ``columns`` with ``seeds``, in run directories
+    overrides, e.g. ``train.loss.value.gamma=0.93``), run on ``columns`` with ``seeds``, in run directories
     ``<scale>-<name>-seed<k>``. Never a cell of the table."""
 
     name: str

@@ -13,7 +13,6 @@ from pathlib import Path
 from torchrl_jepa.tasks import TASKS, Task, get_task
 
 TASK_ORDER: tuple[str, ...] = ("ws", "wb", "maze")
-WALL_TASKS = ("ws", "wb")  # tasks with ground-truth distances, hence a value-quality metric
 
 # The run directory of one job; the reproduction passes the same layout to the recipe as
 # run_dir=<outputs>/${task_attr:label}/${approach.name}/${scale_name}-seed${seed}, where the

@@ -6,7 +6,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from torchrl_jepa.experiment.table.cells import Cell
-from torchrl_jepa.experiment.table.columns import WALL_TASKS, is_paper_protocol
+from torchrl_jepa.experiment.table.columns import column_task, is_paper_protocol
 
 
 def format_measured(cell: Cell) -> str:
@@ -25,14 +25,15 @@ def format_measured(cell: Cell) -> str:
 
 
 def format_cell(cell: Cell | None) -> str:
-    """The Markdown cell: measured success, the paper's, and (Wall) the mean Spearman; ``–``
+    """The Markdown cell: measured success, the paper's, and the mean Spearman where the task
+    measures it (:attr:`~torchrl_jepa.tasks.Task.value_quality_metric`: Wall); ``–``
     for an approach not asked in that column."""
     if cell is None:
         return "–"
     parts = [format_measured(cell)]
     if is_paper_protocol(cell.task):  # the paper has no other layout modes
         parts.append("paper " + ("n/a" if cell.paper is None else f"{cell.paper:.2f}"))
-    if cell.base_task in WALL_TASKS and cell.runs:
+    if column_task(cell.task).value_quality_metric == "spearman" and cell.runs:
         rho = cell.spearman
         parts.append("Spearman " + ("n/a" if rho is None else f"{rho:.2f}"))
     return " · ".join(parts)

@@ -135,7 +135,7 @@ def ladders_section(table: Table) -> list[str]:
         " the cell by the planner's sampling noise only). The largest drop names the part that"
         " holds success back. On the Maze the true dynamics are the ball's exact free-space step"
         " with walls as sliding contacts (MuJoCo's to first order,"
-        " `torchrl_jepa.diagnostics.maze`).",
+        " `torchrl_jepa.tasks.maze.oracles`).",
         "",
         *md_table(
             ["Row", "Column", "seed", "(a)", "(b)", "(c)", "(d)", "the largest drop points at"],

@@ -30,7 +30,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from torchrl_jepa.data.format import trajectory_fields
-from torchrl_jepa.envs import wall
+from torchrl_jepa.tasks.wall import sim as wall
 
 VON_MISES_KAPPA = 5.0
 
@@ -134,14 +134,14 @@ def generate_wall_trajectories(
     """Generate a WS/WB offline dataset.
 
     Args:
-        preset: ``"ws"``, ``"wb"`` or a :class:`~torchrl_jepa.envs.wall.WallPreset`.
+        preset: ``"ws"``, ``"wb"`` or a :class:`~torchrl_jepa.tasks.wall.sim.WallPreset`.
         num_trajectories: number of trajectories; ``num_trajectories // 2`` of them cross the wall
             and the others never change side.
         seed: seed of every random draw; the same arguments give byte-identical arrays.
         length: actions per trajectory (frames = ``length + 1``).
         progress: show a tqdm progress bar.
         layouts: ``long [P, 2]``, the layouts a trajectory's own layout is drawn from
-            (:func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
+            (:func:`~torchrl_jepa.tasks.wall.sim.layout_pool`); None: all layouts.
         noise: σ (px) of the Gaussian noise added to every executed step (0: none, and no
             draw: the arrays of the noiseless dataset).
         door_closed: probability that a trajectory's door is closed (a solid wall). The door is

@@ -19,8 +19,8 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from torchrl_jepa.data.format import trajectory_fields
-from torchrl_jepa.envs import maze
 from torchrl_jepa.interrupt import worker_pool
+from torchrl_jepa.tasks.maze import layouts as maze
 
 CHUNK = 10  # trajectories per worker task
 
@@ -28,7 +28,7 @@ _ENVS: dict[bytes, object] = {}  # per-process MazeEnv cache, one per layout
 
 
 def _env(cells: np.ndarray, substeps: int):
-    from torchrl_jepa.envs.maze_env import MazeEnv
+    from torchrl_jepa.tasks.maze.env import MazeEnv
 
     key = cells.tobytes() + bytes([substeps])
     if key not in _ENVS:
@@ -59,7 +59,7 @@ def _trajectories(
     indices: list[int], layouts: list[np.ndarray], seed: int, length: int, substeps: int
 ) -> dict[str, np.ndarray]:
     """Simulate and render the trajectories ``indices`` (runs in a worker)."""
-    from torchrl_jepa.envs.maze_env import MAX_SPEED
+    from torchrl_jepa.tasks.maze.env import MAX_SPEED
 
     frames = length + 1
     out = _empty_arrays(len(indices), length)

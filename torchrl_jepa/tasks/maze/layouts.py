@@ -6,7 +6,7 @@ gymnasium-robotics ``maze_map`` (1 = wall, 0 = free). World coordinates are gymn
 cell size 1, the map spans ``[-3, 3]²``, map row 0 is at the top (``+y``).
 
 Everything here is plain numpy and deterministic from a seed; the MuJoCo env is in
-:mod:`torchrl_jepa.envs.maze_env`.
+:mod:`torchrl_jepa.tasks.maze.env`.
 """
 
 from __future__ import annotations
@@ -39,6 +39,8 @@ HALF = MAP_SIZE / 2  # the map spans [-HALF, HALF]^2
 OPEN_CELLS = (8, 9)  # 50-60 % of 16
 MIN_CELL_DISTANCE = 3  # start/goal cells at least this far apart on the cell graph
 AGENT_RADIUS = 0.1  # PointMaze's particle geom
+MAX_SPEED = 5.0  # the bound of a target-velocity action
+EPISODE_LENGTH = 200  # time limit of an evaluation episode (PLDM, the paper)
 TRAIN_LAYOUT_SEED = 0
 EVAL_LAYOUT_SEED = 1
 

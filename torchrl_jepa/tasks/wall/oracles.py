@@ -6,7 +6,7 @@ drops between rungs say what holds success back (``recipes/diagnose_planning.py`
 * :func:`read_wall_state` — an oracle "encoder": pixels -> ``(x, y, wall_x, door_y, c2g_0..3)``,
   the agent position read back from the frame, the layout, and the true shortest-path lengths
   from the four door corners to this position (used when the frame is a goal);
-* :class:`TrueWallDynamics` — the real simulator (:func:`~torchrl_jepa.envs.wall.step_positions`)
+* :class:`TrueWallDynamics` — the real simulator (:func:`~torchrl_jepa.tasks.wall.sim.step_positions`)
   on those latents;
 * :class:`GeodesicCost` — the true shortest-path distance to the goal;
 * :class:`DiscountedValueCost` — the optimal discounted value of the reaching cost for a
@@ -28,8 +28,8 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from torchrl_jepa.diagnostics.value import check_discount, discounted_cost
-from torchrl_jepa.envs import wall
+from torchrl_jepa.tasks.oracles import check_discount, discounted_cost
+from torchrl_jepa.tasks.wall import sim as wall
 
 STATE_DIM = 8  # (x, y, wall_x, door_y, c2g_0..3)
 

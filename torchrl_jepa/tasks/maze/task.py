@@ -11,9 +11,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
-from torchrl_jepa.envs import maze
 from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.oracles import Oracles
 from torchrl_jepa.validation import FieldError, check_range
 
 #: Paper, Maze: 500 samples, noise 5 (PLDM variance, raw units), λ 0.0025, horizon 100.
@@ -34,7 +35,7 @@ class MazeTask(Task):
     """PointMaze (gymnasium-robotics + MuJoCo): 5 training layouts, unseen evaluation layouts.
 
     ``split="validation"`` is the model-selection protocol: the data of 4 of the training layouts,
-    evaluation on the fifth (:func:`~torchrl_jepa.envs.maze.split_layouts`); the held-out
+    evaluation on the fifth (:func:`~torchrl_jepa.tasks.maze.layouts.split_layouts`); the held-out
     evaluation layouts are in neither."""
 
     num_eval_layouts: int = 40
@@ -42,6 +43,11 @@ class MazeTask(Task):
     distance_unit: ClassVar[str] = "cells"
     proprio_key: ClassVar[str | None] = "velocity"
     table_label: ClassVar[str] = "Maze"
+    #: the paper's protocol: 80 problems, 4 actions executed per plan
+    eval_budgets: ClassVar[dict[str, dict[str, int]]] = {
+        "paper": {"episodes": 80, "replan_every": 4},
+        "cpu": {"episodes": 80, "replan_every": 4},
+    }
 
     def __post_init__(self):
         super().__post_init__()
@@ -60,7 +66,7 @@ class MazeTask(Task):
         return maze.split_layouts(self.split, part, self.num_eval_layouts)
 
     def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
-        from torchrl_jepa.data.collect_maze import generate_maze_trajectories
+        from torchrl_jepa.tasks.maze.collect import generate_maze_trajectories
 
         data, stats = generate_maze_trajectories(
             num_trajectories,
@@ -103,7 +109,7 @@ class MazeTask(Task):
         device: DeviceLike = "cpu",
         seed: int | None = None,  # unused: the Maze's dynamics are deterministic
     ) -> EnvBase:
-        from torchrl_jepa.envs.maze_env import MazeBatchEnv  # MuJoCo: on the CPU
+        from torchrl_jepa.tasks.maze.env import MazeBatchEnv  # MuJoCo: on the CPU
 
         return MazeBatchEnv(
             list(problems.layouts.numpy()), episode_length=episode_length or self.episode_length
@@ -113,7 +119,7 @@ class MazeTask(Task):
         return env.reset_to(problems.start, problems.goal)
 
     def random_policy_success(self, episodes, seed, episode_length=None, policy_seed=0):
-        from torchrl_jepa.envs.maze_env import MazeEnv
+        from torchrl_jepa.tasks.maze.env import MazeEnv
 
         steps = episode_length or self.episode_length
         problems = self.evaluation_problems(episodes, seed)
@@ -137,8 +143,36 @@ class MazeTask(Task):
             env.close()
         return successes / episodes
 
+    def planning_oracles(
+        self, encode, distance, gamma, *, problems, action_norm, grid_step=None, bf16=False
+    ):
+        """The ball's exact free-space step with walls as sliding contacts (MuJoCo's contacts to
+        first order), the path through the doorways' midpoints, the mean free-space step as the
+        step length, and a table of the learned latents over a position grid (0.1 units)."""
+        from torchrl_jepa.tasks.maze import oracles
+        from torchrl_jepa.tasks.maze.env import MazeEnv
+
+        env = MazeEnv(maze.train_layouts()[0])
+        alpha, beta = env.free_space_step()
+        env.close()
+        rtol = oracles.BF16_AFFINE_RTOL if bf16 else oracles.FP32_AFFINE_RTOL
+        table = oracles.LearnedMazeDistanceTable(
+            encode, distance, grid_step=grid_step or 0.1, affine_rtol=rtol
+        )
+        return Oracles(
+            oracles.read_maze_state,
+            oracles.TrueMazeDynamics(self.action_bound, alpha, beta),
+            oracles.STATE_DIM,
+            oracles.MazeGeodesicCost(),
+            # steady speed |a|: a step moves (alpha + beta) |a|
+            oracles.MazeDiscountedValueCost(gamma, (alpha + beta) * action_norm),
+            table,
+            table.interpolation_error(problems.layouts[0], problems.goal[0]),
+            "cell units",
+        )
+
     def plot_trajectories(self, result, path, title=""):
-        from torchrl_jepa.viz import plot_maze_trajectories
+        from torchrl_jepa.tasks.maze.plots import plot_maze_trajectories
 
         return plot_maze_trajectories(
             result.positions, result.layouts, result.goals, result.success, path, title=title
@@ -147,14 +181,12 @@ class MazeTask(Task):
 
 def maze_task(**options: Any) -> Task:
     """The PointMaze task, with ``options`` replacing its fields."""
-    from torchrl_jepa.envs.maze_env import EPISODE_LENGTH, MAX_SPEED
-
     task = MazeTask(
         name="maze",
         in_channels=3,
         proprio_dim=2,
-        action_bound=MAX_SPEED,
-        episode_length=EPISODE_LENGTH,
+        action_bound=maze.MAX_SPEED,
+        episode_length=maze.EPISODE_LENGTH,
         data_length=100,
         planner_preset=MAZE.name,
         vcreg_over="batch_time",

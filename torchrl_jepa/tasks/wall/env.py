@@ -1,4 +1,4 @@
-"""Wall goal-reaching environments over the batched simulator of :mod:`torchrl_jepa.envs.wall`.
+"""Wall goal-reaching environments over the batched simulator of :mod:`torchrl_jepa.tasks.wall.sim`.
 
 * :class:`WallEnv` — a gymnasium env (``gymnasium.make("torchrl_jepa/Wall-v0", preset="ws")``),
   usable through TorchRL's ``GymEnv`` / ``GymWrapper``;
@@ -18,7 +18,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_jepa.envs import wall
+from torchrl_jepa.envs.info import goal_info_reader
+from torchrl_jepa.tasks.wall import sim as wall
 
 OBS_SHAPE = (2, wall.SIZE, wall.SIZE)
 _DYNAMICS_STREAM = 0xD00E  # the dynamics generator's seed: SeedSequence([seed, this])
@@ -318,19 +319,6 @@ class WallBatchEnv(EnvBase):
         )
 
 
-def wall_info_reader():
-    """An info-dict reader that exposes ``position``, ``goal_position`` and ``is_success``.
-
-    Example:
-        >>> from torchrl.envs import GymEnv
-        >>> env = GymEnv("torchrl_jepa/Wall-v0", preset="ws")
-        >>> env = env.set_info_dict_reader(wall_info_reader())
-    """
-    from torchrl.envs.libs.gym import default_info_dict_reader
-
-    spec = Composite(
-        position=Unbounded((2,)),
-        goal_position=Unbounded((2,)),
-        is_success=Binary(shape=(), dtype=torch.bool),
-    )
-    return default_info_dict_reader(list(spec.keys()), spec=spec)
+#: Reads ``position``, ``goal_position`` and ``is_success`` from the info dict:
+#: ``GymEnv("torchrl_jepa/Wall-v0", preset="ws").set_info_dict_reader(wall_info_reader())``.
+wall_info_reader = goal_info_reader

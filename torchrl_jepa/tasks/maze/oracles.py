@@ -8,7 +8,7 @@ position, used when the observation is a goal.
 
 * :func:`read_maze_state` — the oracle "encoder": ``(pixels, velocity) -> latent``;
 * :class:`TrueMazeDynamics` — the ball's exact free-space step (the env's target-velocity
-  control, :meth:`~torchrl_jepa.envs.maze_env.MazeEnv.free_space_step`) with walls as axis-wise sliding contacts;
+  control, :meth:`~torchrl_jepa.tasks.maze.env.MazeEnv.free_space_step`) with walls as axis-wise sliding contacts;
 * :class:`MazeGeodesicCost` — the shortest path to the goal through the doorways' midpoints
   (straight inside the goal's cell): the true geodesic along a corridor, an upper bound of it
   (by at most a few tenths of a cell) where the best path would cut a doorway's corner;
@@ -26,10 +26,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from torchrl_jepa.diagnostics.value import check_discount, discounted_cost
-from torchrl_jepa.envs import maze
 from torchrl_jepa.envs.latent import project_actions
-from torchrl_jepa.envs.maze_env import IMAGE_SIZE, MazeEnv, to_pixel
+from torchrl_jepa.tasks.maze import layouts as maze
+from torchrl_jepa.tasks.maze.env import IMAGE_SIZE, MazeEnv, to_pixel
+from torchrl_jepa.tasks.oracles import check_discount, discounted_cost
 
 STATE_DIM = 44  # (x, y, vx, vy, G[24], open[16])
 GEO = slice(4, 28)
@@ -130,7 +130,7 @@ def _in_wall(xy: torch.Tensor, open_cells: torch.Tensor) -> torch.Tensor:
 
 def position_is_free(xy: torch.Tensor, open_cells: torch.Tensor, radius: float) -> torch.Tensor:
     """bool [...]: the square of half-side ``radius`` around ``xy [..., 2]`` lies in open cells
-    (``open_cells bool [..., 16]``, row-major), as :func:`torchrl_jepa.envs.maze.is_free`."""
+    (``open_cells bool [..., 16]``, row-major), as :func:`torchrl_jepa.tasks.maze.layouts.is_free`."""
     free = torch.ones(xy.shape[:-1], dtype=torch.bool, device=xy.device)
     for dx in (-radius, radius):
         for dy in (-radius, radius):

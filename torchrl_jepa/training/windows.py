@@ -49,10 +49,10 @@ class WindowSampler:
         self.trainer, self.dataset = trainer, dataset
         self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
         self.bf16, self.progress = bf16, progress
-        config = trainer.config
+        config = trainer.config.loss.value
         if config.goals == "trajectory" and trainer.value_gamma is None:
             raise ValueError(
-                f"train.goals='trajectory' relabels the goals of the value loss, but"
+                f"train.loss.value.goals='trajectory' relabels the goals of the value loss, but"
                 f" {trainer.approach.name} has none"
             )
         self.streaming = callable(getattr(dataset, "advance", None))

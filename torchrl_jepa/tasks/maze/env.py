@@ -1,7 +1,7 @@
 """PointMaze goal-reaching on gymnasium-robotics + MuJoCo, with target-velocity actions.
 
 :class:`MazeEnv` (``gymnasium.make("torchrl_jepa/PointMaze-v0", layout=...)``) builds
-gymnasium-robotics' ``PointMazeEnv`` for one layout of :mod:`torchrl_jepa.envs.maze` and changes
+gymnasium-robotics' ``PointMazeEnv`` for one layout of :mod:`torchrl_jepa.tasks.maze.layouts` and changes
 three things, as the paper's Maze task needs:
 
 * **Actions are target velocities** (norm ≤ ``max_speed`` = 5). Each step applies the constant
@@ -23,6 +23,7 @@ Rendering uses MuJoCo's EGL backend headless (``MUJOCO_GL=egl``); this module se
 from __future__ import annotations
 
 import gc
+import importlib.util
 import math
 import os
 import weakref
@@ -31,25 +32,36 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")
 
 import gymnasium as gym  # noqa: E402
-import mujoco  # noqa: E402
+
+try:
+    import mujoco  # noqa: E402
+except ImportError as err:
+    raise ImportError(
+        "MazeEnv needs the maze extra (mujoco is missing): pip install torchrl-jepa[maze]"
+    ) from err
+if importlib.util.find_spec("gymnasium_robotics") is None:  # imported by MazeEnv (PointMazeEnv)
+    raise ImportError(
+        "MazeEnv needs the maze extra (gymnasium-robotics is missing):"
+        " pip install torchrl-jepa[maze]"
+    )
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from tensordict import TensorDict, TensorDictBase  # noqa: E402
 from torchrl.data import Binary, Bounded, Composite, Unbounded  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 
-from torchrl_jepa.envs import maze  # noqa: E402
-from torchrl_jepa.envs.wall_env import wall_info_reader  # noqa: E402
+from torchrl_jepa.envs.info import goal_info_reader  # noqa: E402
+from torchrl_jepa.tasks.maze import layouts as maze  # noqa: E402
 
 __all__ = ["MazeBatchEnv", "MazeEnv", "maze_info_reader", "orthographic_fovy", "to_pixel"]
 
 IMAGE_SIZE = 64
 CAMERA_DISTANCE = 10.0  # metres above the map (any distance: the view is orthographic)
-MAX_SPEED = 5.0
-EPISODE_LENGTH = 200  # time limit of an evaluation episode (PLDM, the paper)
+MAX_SPEED = maze.MAX_SPEED
+EPISODE_LENGTH = maze.EPISODE_LENGTH
 
 #: Reads ``position``, ``goal_position`` and ``is_success`` from the info dict (as for Wall).
-maze_info_reader = wall_info_reader
+maze_info_reader = goal_info_reader
 
 
 def to_pixel(xy) -> np.ndarray:
@@ -112,7 +124,7 @@ class MazeEnv(gym.Env):
 
     Args:
         layout: a 4×4 grid of open cells (1 = open), an int seed of
-            :func:`~torchrl_jepa.envs.maze.sample_layout`, or None (the first training layout).
+            :func:`~torchrl_jepa.tasks.maze.layouts.sample_layout`, or None (the first training layout).
         episode_length: time limit in agent steps.
         substeps: MuJoCo steps (0.01 s each) per agent step.
         max_speed: bound on the norm of the target velocity (longer actions are scaled down).

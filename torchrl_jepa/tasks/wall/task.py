@@ -10,11 +10,12 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDict
 
-from torchrl_jepa.envs import wall
-from torchrl_jepa.envs.wall_env import WallBatchEnv, sample_tasks
 from torchrl_jepa.metrics import pearson, spearman
 from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
+from torchrl_jepa.tasks.oracles import Oracles
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.env import WallBatchEnv, sample_tasks
 from torchrl_jepa.validation import FieldError, check_range
 
 #: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
@@ -58,7 +59,7 @@ def wall_value_quality(
         num_pairs: number of pairs; half of them are forced onto opposite sides of the wall.
         seed: seed of the pairs (keep it apart from the training data seed).
         layouts: ``long [P, 2]``, the layouts the pairs are drawn on (the task's evaluation
-            layouts, :func:`~torchrl_jepa.envs.wall.layout_pool`); None: all layouts.
+            layouts, :func:`~torchrl_jepa.tasks.wall.sim.layout_pool`); None: all layouts.
 
     Returns:
         ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
@@ -91,12 +92,12 @@ def wall_value_quality(
 
 @dataclass(frozen=True)
 class WallTask(Task):
-    """Wall WS / WB: a 64 x 64 arena split by a wall with a door (see :mod:`~torchrl_jepa.envs.wall`).
+    """Wall WS / WB: a 64 x 64 arena split by a wall with a door (see :mod:`~torchrl_jepa.tasks.wall.sim`).
 
     ``layout="fixed"`` uses PLDM's single layout everywhere; ``layout="random"`` gives every
     trajectory its own layout from the train layouts and evaluates on held-out layouts;
     ``layout="validation"`` is ``random``'s model-selection split: data from part of the train
-    layouts, evaluation on the rest of them (:func:`~torchrl_jepa.envs.wall.layout_pool`).
+    layouts, evaluation on the rest of them (:func:`~torchrl_jepa.tasks.wall.sim.layout_pool`).
 
     A stochastic Wall (the paper's conclusion: IQL's expectile value is optimistic where chance
     decides): ``noise`` σ (px) of Gaussian noise on every executed step, ``door_closed`` the
@@ -116,6 +117,12 @@ class WallTask(Task):
     distance_unit: ClassVar[str] = "px"
     layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
     streamable: ClassVar[bool] = True  # batched torch: data.source=stream
+    #: the paper's protocol (200 problems, replanning every step); cpu: replanning every 2 steps
+    eval_budgets: ClassVar[dict[str, dict[str, int]]] = {
+        "paper": {"episodes": 200, "replan_every": 1},
+        "cpu": {"episodes": 200, "replan_every": 2},
+    }
+    value_quality_metric: ClassVar[str | None] = "spearman"
 
     def __post_init__(self):
         super().__post_init__()
@@ -139,7 +146,7 @@ class WallTask(Task):
         return wall.layout_pool(self.layout, split)
 
     def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
-        from torchrl_jepa.data.collect import generate_wall_trajectories
+        from torchrl_jepa.tasks.wall.collect import generate_wall_trajectories
 
         data, stats = generate_wall_trajectories(
             self.preset,
@@ -211,18 +218,46 @@ class WallTask(Task):
     def value_quality(self, encode, distance, num_pairs, seed):
         return wall_value_quality(encode, distance, num_pairs, seed, layouts=self.layouts("eval"))
 
+    def value_quality_summary(self, quality):
+        if not quality:
+            return super().value_quality_summary(quality)
+        return (
+            f"Spearman {quality['spearman']:.3f} (opposite sides"
+            f" {quality['spearman_cross']:.3f}), Pearson {quality['pearson']:.3f}"
+        )
+
+    def planning_oracles(
+        self, encode, distance, gamma, *, problems, action_norm, grid_step=None, bf16=False
+    ):
+        """The simulator itself and exact geodesics (of the deterministic, door-open world: on a
+        stochastic Wall row (a) is a mean-dynamics planner, optimistic where a door may close)."""
+        from torchrl_jepa.tasks.wall import oracles
+
+        table = oracles.LearnedDistanceTable(encode, distance, grid_step=grid_step or 1.0)
+        layout = tuple(problems.layouts[0].tolist())
+        return Oracles(
+            oracles.read_wall_state,
+            oracles.TrueWallDynamics(self.action_bound),
+            oracles.STATE_DIM,
+            oracles.GeodesicCost(),
+            oracles.DiscountedValueCost(gamma, action_norm),  # an action is a step, in px
+            table,
+            table.interpolation_error(problems.goal[0], layout),
+            "px",
+        )
+
     def probe_targets(self) -> tuple[str, ...]:
         return ("position",) if self.layout == "fixed" else ("position", "layout")
 
     def plot_trajectories(self, result, path, title=""):
-        from torchrl_jepa.viz import plot_wall_trajectories
+        from torchrl_jepa.tasks.wall.plots import plot_wall_trajectories
 
         return plot_wall_trajectories(
             result.positions, result.layouts, result.goals, result.success, path, title=title
         )
 
     def plot_value(self, encode, distance, path):
-        from torchrl_jepa.viz import plot_value_landscape
+        from torchrl_jepa.tasks.wall.plots import plot_value_landscape
 
         layout = self.layouts("eval")[0]
         goals = torch.tensor([[12.0, 12.0], [50.0, 50.0], [50.0, 20.0]])
@@ -230,7 +265,7 @@ class WallTask(Task):
 
 
 def wall_task(name: str, planner: MPPIConfig) -> Callable[..., Task]:
-    """The factory of the Wall task ``name`` (a :data:`~torchrl_jepa.envs.wall.PRESETS` entry)
+    """The factory of the Wall task ``name`` (a :data:`~torchrl_jepa.tasks.wall.sim.PRESETS` entry)
     planned with ``planner``."""
 
     def make(**options: Any) -> Task:

@@ -1,0 +1,53 @@
+"""Every committed run config still means what it meant: read through today's config code, each
+``results/**/config.json`` / ``config.full.json`` has the identity it had before the ``train``
+group got its blocks (keys renamed by :data:`~torchrl_jepa.compat.RENAMED_KEYS`), and each run
+the same label, γ / τ, planner settings and optimiser. The fixture was written by
+``committed_configs_snapshot.py`` on the checkout before the change (see its docstring)."""
+
+import dataclasses
+import gzip
+import json
+from pathlib import Path
+
+import pytest
+
+from torchrl_jepa import compat
+from torchrl_jepa.experiment.config import load_config
+from torchrl_jepa.experiment.identity import result_config
+
+ROOT = Path(__file__).resolve().parents[2]
+BEFORE = json.loads(
+    gzip.open(Path(__file__).parent / "data" / "committed_configs.before.json.gz").read()
+)
+
+
+def test_the_fixture_covers_every_committed_config():
+    committed = {
+        p.relative_to(ROOT).as_posix()
+        for p in ROOT.glob("results/**/config*.json")
+        if p.name in ("config.json", "config.full.json")
+    }
+    assert committed == set(BEFORE) and len(BEFORE) > 200
+
+
+@pytest.mark.parametrize("rel", sorted(BEFORE))
+def test_a_committed_config_keeps_its_identity(rel):
+    stored = json.loads((ROOT / rel).read_text())
+    before = BEFORE[rel]
+    assert result_config(stored) == {
+        compat.renamed_key(k): v for k, v in before["identity"].items()
+    }
+    if "label" not in before:
+        return
+    run = load_config({**compat.renamed_keys(stored), "device": "cpu"})
+    value = run.train.loss.value
+    settings = dataclasses.asdict(run.planner.settings())
+    settings.pop("name")
+    assert run.task.label == before["label"] and run.approach.name == before["approach"]
+    assert before["value"] == (
+        None
+        if run.approach.value_distance is None
+        else {"gamma": value.gamma, "expectile": value.expectile}
+    )
+    assert {"name": run.planner.name, **settings} == before["planner"]
+    assert dataclasses.asdict(run.train.optimizer_settings(run.train.steps)) == before["optim"]
