@@ -60,7 +60,7 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
         }
     probe = metrics["latent_probe"]  # the layout is probed only where it varies
     assert set(probe) == {"num_frames", "position_r2"} | (
-        {"layout_r2"} if metrics["layout"] == "random" else set()
+        {"layout_r2"} if metrics["layout"] in ("random", "validation") else set()
     )
     assert all(v <= 1.0 for k, v in probe.items() if k.endswith("_r2"))
     seconds = metrics["seconds"]
@@ -100,6 +100,23 @@ def test_every_approach_runs_end_to_end_at_smoke_scale(approach, task, data_root
     )
     assert metrics["budget"]["train_steps"] == (8 if APPROACHES[approach].sep else 4)
     _check_outputs(run_dir, approach, task)
+
+
+@pytest.mark.parametrize("approach", ["VF", "VF_quasi"])
+def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
+    """``+experiment=generalize`` (issue #38's recipe): the spatial model with own-trajectory
+    goals only, on the validation split of the Wall layouts."""
+    run_dir = tmp_path / "run"
+    overrides = ["+experiment=generalize", "task=wb", "task.layout=validation",
+                 f"approach={approach}", "scale=smoke", "logger=csv", f"run_dir={run_dir}",
+                 f"data.root={data_root}"]  # fmt: skip
+    config = json.loads(json.dumps(dict(_compose(*overrides)["train"]["loss"]["value"])))
+    assert (config["goals"], config["num_random_goals"]) == ("trajectory", 0)
+    assert config["p_trajgoal"] + config["p_futuregoal"] == 1.0  # every goal is reachable
+    _run_in_process(overrides)
+    stored = json.loads((run_dir / "config.json").read_text())
+    assert stored["model.kind"] == "spatial" and stored["model.map_size"] == 8
+    _check_outputs(run_dir, approach, "wb")
 
 
 def test_two_level_runs_end_to_end_at_smoke_scale(data_root, tmp_path):
