@@ -27,7 +27,7 @@ def config_from_metrics(metrics_path: Path) -> dict[str, Any] | None:
 
 
 #: the ``train`` keys before the group was grouped into ``train.optim`` and ``train.loss.<loss>``
-#: (2027-01), each with its key since; a key under an old one (``train.value_defaults.iqe.gamma``)
+#: (2026-12), each with its key since; a key under an old one (``train.value_defaults.iqe.gamma``)
 #: moves with it. Stored configs of run directories are read through :func:`renamed_keys`;
 #: remove once no run directory of that time is resumed, re-evaluated or tabled.
 RENAMED_KEYS: dict[str, str] = {

@@ -390,7 +390,7 @@ def renamed_message(key: str) -> str:
     from torchrl_jepa.compat import RENAMED_KEYS
 
     return (
-        f"{key} is now {RENAMED_KEYS[key]} (train's settings are grouped since 2027-01:"
+        f"{key} is now {RENAMED_KEYS[key]} (train's settings are grouped since 2026-12:"
         " train.optim.* and train.loss.<loss>.*; stored runs of the old keys still load)"
     )
 

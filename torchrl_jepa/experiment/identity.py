@@ -109,7 +109,7 @@ def result_config(config: dict[str, Any]) -> dict[str, Any]:
 
 def _added_defaults(keys) -> dict[str, Any]:
     """The :data:`ADDED_KEY_DEFAULTS` among ``keys``, and None for each key of a
-    ``planner.<name>`` block (added 2027-01; null is the task's setting, as before them)."""
+    ``planner.<name>`` block (added 2026-12; null is the task's setting, as before them)."""
     from torchrl_jepa.planners.registry import PLANNERS
 
     out = {k: v for k, v in ADDED_KEY_DEFAULTS.items() if k in keys}

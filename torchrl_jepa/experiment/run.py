@@ -509,7 +509,7 @@ def load_run_config(run_dir: str | Path, device: str | None = None):
             raise RunDirConflict(f"{full} is not readable ({err})") from None
         if device is not None:
             config["device"] = device
-        return load_config(compat.renamed_keys(config))  # a config of the keys before 2027-01
+        return load_config(compat.renamed_keys(config))  # a config of the keys before 2026-12
     raise RunDirConflict(
         f"{run_dir} is not a run directory of this library: it has no config.full.json"
     )
