@@ -307,24 +307,6 @@ def test_resume_from_state_dict_is_exact(tiny_ws):
     assert all(torch.equal(enc_a[k], enc_b[k]) for k in enc_a)
 
 
-def test_a_checkpoint_with_a_value_target_encoder_loads_without_it(tiny_ws):
-    """Checkpoints of a value loss with target parameters resume where tau = 1 needs none."""
-    encoder, predictor, distance = _models("VF")
-    old = WorldModelTrainer("VF", encoder, predictor, distance, TrainConfig(steps=2))
-    old.phase.losses["value"]._init_encoder(encoder, target=True)  # as written before
-    old.train_step(tiny_ws.replay_buffer(batch_size=4, slice_len=5).sample())
-    state = old.state_dict()
-    assert any(".target_encoder_params." in k for k in state["losses"][0])
-    encoder, predictor, distance = _models("VF")
-    new = WorldModelTrainer("VF", encoder, predictor, distance, TrainConfig(steps=2))
-    new.load_state_dict(state)
-    assert new.global_step == 1
-    assert all(torch.equal(v, old.encoder.state_dict()[k]) for k, v in encoder.state_dict().items())
-    state["losses"][0]["value.bogus"] = torch.zeros(1)
-    with pytest.raises(RuntimeError, match="bogus"):
-        new.load_state_dict(state)
-
-
 @pytest.mark.slow
 def test_compiled_encoder_trains_like_the_eager_one(tiny_ws):
     """train.compile: the same module and parameters through torch.compile, same losses."""

@@ -21,13 +21,27 @@ BEFORE = json.loads(
 )
 
 
-def test_the_fixture_covers_every_committed_config():
-    committed = {
+def _committed() -> set[str]:
+    return {
         p.relative_to(ROOT).as_posix()
         for p in ROOT.glob("results/**/config*.json")
         if p.name in ("config.json", "config.full.json")
     }
-    assert committed == set(BEFORE) and len(BEFORE) > 200
+
+
+def test_every_config_of_the_fixture_is_still_committed():
+    assert set(BEFORE) <= _committed() and len(BEFORE) > 200
+
+
+@pytest.mark.parametrize("rel", sorted(_committed() - set(BEFORE)))
+def test_a_config_committed_since_reads_through_todays_code(rel):
+    """Runs committed after the fixture (e.g. by a queue still on the older code) read as well."""
+    stored = json.loads((ROOT / rel).read_text())
+    identity = result_config(stored)
+    assert identity and all(compat.renamed_key(k) == k for k in identity)
+    if rel.endswith("config.full.json"):
+        run = load_config({**compat.renamed_keys(stored), "device": "cpu"})
+        assert run.approach.name == stored.get("approach", {}).get("name", run.approach.name)
 
 
 @pytest.mark.parametrize("rel", sorted(BEFORE))

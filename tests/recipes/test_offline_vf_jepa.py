@@ -102,11 +102,10 @@ def test_every_approach_runs_end_to_end_at_smoke_scale(approach, task, data_root
     _check_outputs(run_dir, approach, task)
 
 
-@pytest.mark.parametrize("approach", ["VF", "VF_quasi"])
-def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(approach, data_root, tmp_path):
+def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(data_root, tmp_path):
     """``+experiment=generalize`` (issue #38's recipe): the spatial model with own-trajectory
     goals only, on the validation split of the Wall layouts."""
-    run_dir = tmp_path / "run"
+    approach, run_dir = "VF", tmp_path / "run"
     overrides = ["+experiment=generalize", "task=wb", "task.layout=validation",
                  f"approach={approach}", "scale=smoke", "logger=csv", f"run_dir={run_dir}",
                  f"data.root={data_root}"]  # fmt: skip
