@@ -26,7 +26,7 @@ def test_readme_stays_short():
 
 
 def test_every_relative_link_resolves():
-    for page in [*PAGES, ROOT / "results" / "table2-findings.md"]:
+    for page in [*PAGES, *(ROOT / "results").glob("*.md")]:
         for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", page.read_text()):
             assert (page.parent / target).exists(), f"{page.name} links to a missing {target}"
 
