@@ -9,6 +9,8 @@
 #   batch goals): a batch goal is almost always a frame of another layout, which teaches the
 #   encoder "other layout = far" instead of distances within a layout. Ladder row (c) (true
 #   dynamics + the learned distance) 0.52 -> 0.84, Spearman 0.49 -> 0.68 on validation layouts.
+# For random layouts only: on held-out layouts (seed 0) it plans 0.38 like the table's recipe, and on
+# the fixed layout it HURTS (VF_quasi 0.54 against 1.00): there the batch goals are reachable.
 model:
   kind: spatial
   map_size: 8
