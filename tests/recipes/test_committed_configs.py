@@ -41,7 +41,10 @@ def test_a_config_committed_since_reads_through_todays_code(rel):
     assert identity and all(compat.renamed_key(k) == k for k in identity)
     if rel.endswith("config.full.json"):
         run = load_config({**compat.renamed_keys(stored), "device": "cpu"})
-        assert run.approach.name == stored.get("approach", {}).get("name", run.approach.name)
+        assert run.approach.name == stored["approach"]["name"]
+        assert run.task.name == stored["task"]["name"]
+        if "goals" in stored["train"]:  # a flat key of that time, read under its new name
+            assert run.train.loss.value.goals == stored["train"]["goals"]
 
 
 @pytest.mark.parametrize("rel", sorted(BEFORE))
