@@ -46,6 +46,12 @@ variants:
     columns: [wb]
     seeds: 1
     overrides: [train.steps=3000]
+  two_level:
+    approach: two_level
+    label: "two_level: pred_VCReg's space for prediction, VF's for planning (the appendix; paper WS 0.60)"
+    columns: [ws]
+    seeds: 3
+    overrides: []
 # attribution ladders (recipes/diagnose_planning.py), run after the runs on seed `ladder_seed`
 # of {column: [approaches]} (any column; null for none); table2.md shows them
 ladders:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torchrl_jepa.experiment.table.cells import Variant
+from torchrl_jepa.experiment.table.cells import APPROACH_ORDER, Variant
 from torchrl_jepa.experiment.table.columns import (
     TASK_ORDER,
     is_paper_protocol,
@@ -126,7 +126,8 @@ def variants_asked(
     variants: dict[str, dict[str, Any]], columns: Sequence[str], approaches: Sequence[str]
 ) -> list[Variant]:
     """The configured variants (``{name: {approach, label, columns, seeds, overrides}}``) of an
-    approach asked, on the tasks asked (variants left with no column are dropped)."""
+    approach asked, or of an approach outside Table 1 (``two_level``: never a cell), on the
+    tasks asked (variants left with no column are dropped)."""
     tasks = {parse_column(c)[0] for c in columns}
     out = []
     for name, spec in variants.items():
@@ -147,7 +148,8 @@ def variants_asked(
             overrides=tuple(map(str, spec.get("overrides", ()))),
         )
         kept = tuple(c for c in variant.columns if parse_column(c)[0] in tasks)
-        if variant.approach in approaches and kept:
+        asked = variant.approach in approaches or variant.approach not in APPROACH_ORDER
+        if asked and kept:
             out.append(dataclasses.replace(variant, columns=kept))
     return out
 
