@@ -87,6 +87,55 @@ def test_mix_fractions():
     assert everywhere.min() > 0, "random goals cover the dataset"
 
 
+def _with_layouts(layout_of_trajectory: torch.Tensor) -> TensorDict:
+    data = _frames()
+    data.set("layout", layout_of_trajectory.repeat_interleave(F, dim=0))
+    return data
+
+
+def test_random_goals_from_the_state_s_own_layout():
+    # 50 trajectories over 7 layouts (2-D ids as the Wall's), one layout with a single trajectory
+    layout_id = torch.tensor([0] * 12 + [1] * 9 + [2] * 8 + [3] * 8 + [4] * 6 + [5] * 6 + [6])
+    layouts = torch.stack([layout_id * 3, 40 - layout_id], -1)[torch.randperm(N)]
+    gen = torch.Generator().manual_seed(0)
+    goals = TrajectoryGoals(
+        _with_layouts(layouts), F, 0.9, 0.0, 0.0, generator=gen, layout_key="layout"
+    )
+    episode, step = _states(60_000)
+    idx = goals.goal_indices(episode, step)
+    goal_traj = idx // F
+    assert torch.equal(layouts[goal_traj], layouts[episode]), "always the state's own layout"
+    for e in range(N):  # uniform over the layout's trajectories, itself included, and its frames
+        mates = (layouts == layouts[e]).all(-1).nonzero().squeeze(-1)
+        mine = episode == e
+        counts = torch.bincount(goal_traj[mine], minlength=N)[mates].float()
+        expected = mine.sum().item() / len(mates)
+        assert (counts - expected).abs().max() < 5 * math.sqrt(expected) + 1
+    alone = (layouts == torch.tensor([18, 34])).all(-1).nonzero().item()  # layout 6's one
+    assert torch.equal(goal_traj[episode == alone], episode[episode == alone])
+    frames = torch.bincount(idx % F, minlength=F).float()
+    assert frames.min() > 0.8 * frames.mean(), "any frame of the trajectory, earlier ones too"
+
+
+def test_one_layout_draws_from_the_whole_dataset():
+    data = _with_layouts(torch.tensor([[7, 30]]).expand(N, 2))
+    episode, step = _states(20_000)
+    idx = TrajectoryGoals(data, F, 0.9, 0.0, 0.0, layout_key="layout").goal_indices(
+        episode, step
+    )
+    per_trajectory = torch.bincount(idx // F, minlength=N).float()
+    assert per_trajectory.min() > 0.7 * per_trajectory.mean()
+
+
+def test_bad_layout_key():
+    with pytest.raises(KeyError, match="layout_key 'layout' is not in the data"):
+        TrajectoryGoals(_frames(), F, 0.9, layout_key="layout")
+    data = _with_layouts(torch.arange(N)[:, None].expand(N, 2).clone())
+    data["layout"][3] = 999  # one frame of trajectory 0 in another layout
+    with pytest.raises(ValueError, match="'layout' must be constant along each trajectory"):
+        TrajectoryGoals(data, F, 0.9, layout_key="layout")
+
+
 def test_bad_options():
     data = _frames()
     with pytest.raises(ValueError, match="p_trajgoal \\+ p_futuregoal must be <= 1"):

@@ -195,13 +195,15 @@ class OfflineDataset:
         p_futuregoal: float = 0.0,
         generator: torch.Generator | None = None,
         keys: tuple[str, ...] | None = None,
+        layout_key: str | None = None,
     ) -> TrajectoryGoals:
         """A :class:`~torchrl_jepa.data.goals.TrajectoryGoals` transform over this dataset, for
         ``replay_buffer(...).append_transform(...)``: one goal per frame from its own trajectory
         (geometric offsets of parameter ``1 - gamma`` with probability ``p_trajgoal``, uniform
         later frames with ``p_futuregoal``, random dataset frames otherwise). ``keys``: the
         frame keys a goal carries (the task's encoder inputs; None: ``pixels`` and, where the
-        data has it, ``velocity``)."""
+        data has it, ``velocity``); ``layout_key``: random goals from the state's own layout
+        (the task's :attr:`~torchrl_jepa.tasks.Task.layout_key`; None: from the whole dataset)."""
         if keys is None:
             keys = tuple(k for k in ("pixels", "velocity") if k in self.data.keys())
         return TrajectoryGoals(
@@ -212,6 +214,7 @@ class OfflineDataset:
             p_futuregoal=p_futuregoal,
             keys=keys,
             generator=generator,
+            layout_key=layout_key,
         )
 
     @torch.no_grad()

@@ -8,7 +8,11 @@ with goals from the state's own trajectory gives reachable goals at every distan
   (``k >= 1``, mean ``1 / (1 - gamma)``), clipped to the trajectory's last frame;
 * with probability ``p_futuregoal``: a frame uniform over the later frames of the trajectory
   (the last frame for the last state);
-* otherwise (``p_randomgoal = 1 - p_trajgoal - p_futuregoal``): a frame uniform over the dataset.
+* otherwise (``p_randomgoal = 1 - p_trajgoal - p_futuregoal``): a frame uniform over the dataset
+  or, with a ``layout_key``, uniform over the trajectories of the state's own layout (itself
+  included): reachable goals beyond its own trajectory, e.g. across the wall, where a dataset of
+  many layouts holds several trajectories of one. With a single layout (PLDM's fixed Wall) both
+  are the same draw.
 
 :class:`TrajectoryGoals` is a TorchRL :class:`~torchrl.envs.Transform` appended to the window
 replay buffer (:meth:`~torchrl_jepa.data.OfflineDataset.replay_buffer`); it adds a ``goal``
@@ -42,6 +46,9 @@ class TrajectoryGoals(Transform):
         generator: the sampling generator (pass the replay buffer's, so one checkpointed state
             reproduces windows and goals).
         out_key: the sub-TensorDict the goals go to.
+        layout_key: a frame key constant along each trajectory that names its layout (Wall:
+            ``"layout"``, Maze: ``"layout_id"``): random goals are then drawn from the state's
+            layout (None: from the whole dataset).
     """
 
     def __init__(
@@ -54,6 +61,7 @@ class TrajectoryGoals(Transform):
         keys: tuple[str, ...] = ("pixels",),
         generator: torch.Generator | None = None,
         out_key: str = "goal",
+        layout_key: str | None = None,
     ) -> None:
         super().__init__()
         if not 0.0 < gamma < 1.0:
@@ -84,6 +92,9 @@ class TrajectoryGoals(Transform):
         self.data, self.frames_per_trajectory = data, f
         self.gamma, self.p_trajgoal, self.p_futuregoal = float(gamma), p_trajgoal, p_futuregoal
         self.keys, self.generator, self.out_key = tuple(keys), generator, out_key
+        self.layout_key = layout_key
+        if layout_key is not None:
+            self._layout_groups()  # a missing key or a layout that changes mid-trajectory
 
     @property
     def p_randomgoal(self) -> float:
@@ -105,10 +116,41 @@ class TrajectoryGoals(Transform):
             step + torch.ceil(torch.rand(shape, generator=g, dtype=torch.float64) * later).long()
         )
         future = torch.where(later > 0, torch.maximum(future, step + 1).clamp_max(f - 1), step)
-        random = torch.randint(self.data.batch_size[0], shape, generator=g)
+        if self.layout_key is None:
+            random = torch.randint(self.data.batch_size[0], shape, generator=g)
+        else:
+            random = self._same_layout_frames(episode, g)
         goal_step = torch.where(u < self.p_trajgoal, geometric, future)
         same_traj = episode * f + goal_step
         return torch.where(u < self.p_trajgoal + self.p_futuregoal, same_traj, random)
+
+    def _layout_groups(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(group [num_trajectories], members, first, size)``: each trajectory's layout group,
+        the trajectories sorted by group, where each group starts in ``members`` and its size. Read from the
+        data at each call: a :class:`~torchrl_jepa.data.TrajectoryStream` replaces trajectories
+        in place."""
+        key, f = self.layout_key, self.frames_per_trajectory
+        if key not in self.data.keys():
+            raise KeyError(
+                f"layout_key {key!r} is not in the data (keys: {list(self.data.keys())})"
+            )
+        n = self.data.batch_size[0] // f
+        per_frame = self.data[key].reshape(n, f, -1)
+        first = per_frame[:, 0]
+        if not torch.equal(per_frame, first[:, None].expand_as(per_frame)):
+            raise ValueError(f"{key!r} must be constant along each trajectory to name its layout")
+        _, group = torch.unique(first, dim=0, return_inverse=True)
+        counts = torch.bincount(group)
+        return group, torch.argsort(group, stable=True), torch.cumsum(counts, 0) - counts, counts
+
+    def _same_layout_frames(self, episode: torch.Tensor, g: torch.Generator | None) -> torch.Tensor:
+        """A frame uniform over the trajectories of each ``episode``'s layout ``long [...]``."""
+        group, members, first, size = self._layout_groups()
+        own = group[episode]
+        pick = (torch.rand(episode.shape, generator=g, dtype=torch.float64) * size[own]).long()
+        trajectory = members[first[own] + pick.clamp_max(size[own] - 1)]
+        f = self.frames_per_trajectory
+        return trajectory * f + torch.randint(f, episode.shape, generator=g)
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
         episode = tensordict["episode"].reshape(tensordict.shape)

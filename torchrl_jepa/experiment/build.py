@@ -257,7 +257,13 @@ def make_sampler(
             flush=True,
         )
     return WindowSampler(
-        trainer, dataset, t.batch_size, t.slice_len, generator=generator, bf16=t.bf16
+        trainer,
+        dataset,
+        t.batch_size,
+        t.slice_len,
+        generator=generator,
+        bf16=t.bf16,
+        layout_key=run.task.layout_key,
     )
 
 

@@ -353,6 +353,11 @@ def _load_config(cfg: Any) -> RunConfig:
         raise ValueError(
             f"train.slice_len must lie in [2, data.length + 1 = {data.length + 1}], got {train.slice_len}"
         )
+    if train.loss.value.random_goals == "layout" and task.layout_key is None:
+        raise ValueError(
+            "train.loss.value.random_goals='layout' draws goals from the state's layout, but"
+            f" task {task.name!r} names no layout key in its data (Task.layout_key)"
+        )
     model = _group("model", ModelConfig, raw["model"])
     _check_model(model, approach)
     evaluation = _group("eval", EvalConfig, raw["eval"])

@@ -56,6 +56,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "task.noise": 0.0,
     "task.door_closed": 0.0,
     "task.split": "test",
+    "train.loss.value.random_goals": "dataset",
 }
 
 # keys that only a streamed dataset reads (data.source=stream): dropped from a disk run's identity

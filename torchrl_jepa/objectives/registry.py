@@ -104,6 +104,8 @@ def get_encoder_loss(name: str) -> EncoderLoss:
 
 #: ``train.loss.value.goals``
 GOALS = ("batch", "trajectory")
+#: ``train.loss.value.random_goals``: where the random part of the trajectory goals comes from
+RANDOM_GOALS = ("dataset", "layout")
 
 
 @dataclass
@@ -118,7 +120,10 @@ class ValueSettings:
     ``goals``: batch (the paper's: each window's last frame + ``num_random_goals`` batch
     frames) | trajectory (also one goal per state from its own trajectory: ``p_trajgoal``
     geometric offsets of parameter 1 - gamma, ``p_futuregoal`` uniform later frames, the rest
-    random frames). ``target_tau``: 1.0, V_bar a plain stop-gradient (the paper); HILP: 0.005.
+    random frames). ``random_goals``: those random frames drawn from the whole dataset
+    (HILP's), or from the trajectories of the state's own layout (``layout``: reachable goals
+    beyond its own trajectory; the same draw where the data has one layout). ``target_tau``:
+    1.0, V_bar a plain stop-gradient (the paper); HILP: 0.005.
     """
 
     gamma: float | None = None
@@ -129,6 +134,7 @@ class ValueSettings:
     goals: str = "batch"
     p_trajgoal: float = 0.625
     p_futuregoal: float = 0.0
+    random_goals: str = "dataset"
 
     def __post_init__(self):
         check_types(self)
@@ -145,6 +151,18 @@ class ValueSettings:
             raise ValueError(
                 f"p_trajgoal + p_futuregoal must be <= 1 (the rest are random goals), got"
                 f" {self.p_trajgoal} + {self.p_futuregoal}"
+            )
+        if self.random_goals not in RANDOM_GOALS:
+            raise ValueError(
+                f"random_goals must be one of {list(RANDOM_GOALS)}, got {self.random_goals!r}"
+            )
+        if self.random_goals != "dataset" and (
+            self.goals != "trajectory" or self.p_trajgoal + self.p_futuregoal >= 1
+        ):
+            raise ValueError(
+                f"random_goals={self.random_goals!r} picks where the random trajectory goals come"
+                " from, but there are none: set goals=trajectory and p_trajgoal + p_futuregoal"
+                f" < 1 (got goals={self.goals!r}, {self.p_trajgoal} + {self.p_futuregoal})"
             )
 
     def resolved(self, distance: str | None) -> ValueSettings:

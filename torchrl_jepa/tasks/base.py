@@ -74,6 +74,9 @@ class Task:
     vcreg_over: str
     action_dim: int = 2
     distance_unit: ClassVar[str] = ""
+    #: the frame key of the offline data that names a trajectory's layout (constant along it),
+    #: None where the data has none; ``train.loss.value.random_goals=layout`` reads it
+    layout_key: ClassVar[str | None] = None
 
     def __post_init__(self):
         check_types(self)

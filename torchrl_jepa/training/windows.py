@@ -34,6 +34,8 @@ class WindowSampler:
         generator: the sampling generator (its state is what a checkpoint stores).
         bf16: encode under bf16 autocast.
         progress: show the encoding progress.
+        layout_key: the data's layout key (the task's), for
+            ``train.loss.value.random_goals=layout``.
     """
 
     def __init__(
@@ -45,6 +47,7 @@ class WindowSampler:
         generator: torch.Generator | None = None,
         bf16: bool = False,
         progress: bool = True,
+        layout_key: str | None = None,
     ) -> None:
         self.trainer, self.dataset = trainer, dataset
         self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
@@ -59,6 +62,11 @@ class WindowSampler:
         if self.streaming:  # where the trainer stands (a finished one: its last step)
             dataset.advance(self._step())
         self.frames = dataset.replay_buffer(batch_size, slice_len, generator=generator)
+        if config.random_goals == "layout" and layout_key is None:
+            raise ValueError(
+                "train.loss.value.random_goals='layout' draws goals from the state's layout,"
+                " but the task names no layout key (Task.layout_key)"
+            )
         if config.goals == "trajectory":
             self.frames.append_transform(
                 dataset.trajectory_goals(
@@ -67,6 +75,7 @@ class WindowSampler:
                     config.p_futuregoal,
                     generator,
                     keys=trainer.input_keys,
+                    layout_key=layout_key if config.random_goals == "layout" else None,
                 )  # fmt: skip
             )
         self.latents = None  # the latent replay buffer of the current frozen-encoder phase

@@ -41,6 +41,7 @@ class MazeTask(Task):
     num_eval_layouts: int = 40
     split: str = "test"
     distance_unit: ClassVar[str] = "cells"
+    layout_key: ClassVar[str | None] = "layout_id"
     proprio_key: ClassVar[str | None] = "velocity"
     table_label: ClassVar[str] = "Maze"
     #: the paper's protocol: 80 problems, 4 actions executed per plan

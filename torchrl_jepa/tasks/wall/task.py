@@ -115,6 +115,7 @@ class WallTask(Task):
     door_closed: float = 0.0  # probability that an episode's door is closed (a solid wall)
     identity_options: ClassVar[tuple[str, ...]] = ("noise", "door_closed")
     distance_unit: ClassVar[str] = "px"
+    layout_key: ClassVar[str | None] = "layout"  # [wall x, door y], fixed layout too
     layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
     streamable: ClassVar[bool] = True  # batched torch: data.source=stream
     #: the paper's protocol (200 problems, replanning every step); cpu: replanning every 2 steps
