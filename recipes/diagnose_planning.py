@@ -2,6 +2,7 @@
 
     python recipes/diagnose_planning.py outputs/wb-fixed/VF_quasi/default-seed0
     python recipes/diagnose_planning.py RUN_DIR --episodes 100 --budgets 200:1 500:2 2000:4
+    python recipes/diagnose_planning.py RUN_DIR --rows none --budgets 200:4:16 --name horizon
     python recipes/diagnose_planning.py outputs/maze/VF/table-seed0
 
 Each row replaces learned parts of the loop by the truth, on the same problems (the run's task,
@@ -14,7 +15,11 @@ Each row replaces learned parts of the loop by the truth, on the same problems (
 * (c) true dynamics + the learned distance ``d(E(render(s)), E(g))`` (a per-goal table over a
   position grid, bilinear; its error against exact encodings is reported): the value's own error;
 * (d) the learned predictor + the learned distance: the run's own evaluation, then at the budgets
-  ``--budgets K:replan_every`` and with fp32 instead of bf16 imagined states.
+  ``--budgets K:replan_every[:horizon]`` and with fp32 instead of bf16 imagined states.
+
+``--rows`` keeps some of the rows (``--rows d``: the learned model's only, no oracle; ``none``:
+only the ``--budgets`` rows, which always run);
+``--name`` names the report's files (``diagnosis/<name>.{json,md,png}``, default ``ladder``).
 
 Each task brings its oracles (:meth:`Task.planning_oracles <torchrl_jepa.tasks.Task.planning_oracles>`).
 Wall runs (WS, WB, either layout mode) use :mod:`torchrl_jepa.tasks.wall.oracles`: the simulator
@@ -132,10 +137,11 @@ def row(name: str, result, seconds: float, **extra) -> dict:
 def ladder(
     run_dir: Path,
     episodes: int | None,
-    budgets: list[tuple[int, int]],
+    budgets: list[tuple[int, int, int | None]],
     grid_step: float | None,
     fp32: bool,
     data_root: Path | None = None,
+    rows_asked: str = "abcd",
 ) -> tuple[list[dict], str]:
     """The ladder's rows, and the units of its distances. The run's dataset (for its mean step
     length) is read from ``data_root`` (default: the run's ``data.root``, relative to the
@@ -160,38 +166,45 @@ def ladder(
     p = run.planner.settings(run.task)
     name = "" if run.planner.name == "mppi" else f"{run.planner.name.upper()} "
     budget = f"{name}K={p.num_samples} H={p.horizon} replan {replan}"
-    measure(
-        f"(a) true dynamics + true geodesic [{budget}]",
-        oracle_planner(oracles, oracles.geodesic, run, run.seed),
-        oracles.read_state,
-    )
-    measure(
-        f"(b) true dynamics + optimal value, gamma {gamma} [{budget}]",
-        oracle_planner(oracles, oracles.discounted, run, run.seed),
-        oracles.read_state,
-    )
-    measure(
-        f"(c) true dynamics + learned distance [{budget}]",
-        oracle_planner(oracles, oracles.table, run, run.seed),
-        oracles.read_state,
-        table_error=oracles.table_error,
-        grid_step=oracles.table.grid_step,
-    )
-    measure(
-        f"(d) learned predictor + learned distance [{budget}]",
-        make_planner(run, models.predictor, distance, seed=run.seed),
-        encode,
-    )
-    for k, every in budgets:
-        run_k = dataclasses.replace(run, planner=dataclasses.replace(run.planner, num_samples=k))
+    if "a" in rows_asked:
         measure(
-            f"(d) learned model, K={k} H={p.horizon} replan {every}",
+            f"(a) true dynamics + true geodesic [{budget}]",
+            oracle_planner(oracles, oracles.geodesic, run, run.seed),
+            oracles.read_state,
+        )
+    if "b" in rows_asked:
+        measure(
+            f"(b) true dynamics + optimal value, gamma {gamma} [{budget}]",
+            oracle_planner(oracles, oracles.discounted, run, run.seed),
+            oracles.read_state,
+        )
+    if "c" in rows_asked:  # the table of learned distances costs minutes: only when asked
+        measure(
+            f"(c) true dynamics + learned distance [{budget}]",
+            oracle_planner(oracles, oracles.table, run, run.seed),
+            oracles.read_state,
+            table_error=oracles.table_error,
+            grid_step=oracles.table.grid_step,
+        )
+    if "d" in rows_asked:
+        measure(
+            f"(d) learned predictor + learned distance [{budget}]",
+            make_planner(run, models.predictor, distance, seed=run.seed),
+            encode,
+        )
+    for k, every, horizon in budgets:  # (d) at other budgets: whenever asked
+        horizon = horizon or p.horizon
+        planner_k = dataclasses.replace(run.planner, num_samples=k, horizon=horizon)
+        run_k = dataclasses.replace(run, planner=planner_k)
+        measure(
+            f"(d) learned model, K={k} H={horizon} replan {every}",
             make_planner(run_k, models.predictor, distance, seed=run.seed),
             encode,
             replan_every=every,
             num_samples=k,
+            horizon=horizon,
         )
-    if fp32 and run.planner.bf16:
+    if "d" in rows_asked and fp32 and run.planner.bf16:
         run_32 = dataclasses.replace(run, planner=dataclasses.replace(run.planner, bf16=False))
         measure(
             f"(d) learned model, fp32 imagined states [{budget}]",
@@ -201,7 +214,7 @@ def ladder(
     return rows, oracles.units
 
 
-def write_report(run_dir: Path, rows: list[dict], units: str = "px") -> Path:
+def write_report(run_dir: Path, rows: list[dict], units: str = "px", name: str = "ladder") -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -209,7 +222,7 @@ def write_report(run_dir: Path, rows: list[dict], units: str = "px") -> Path:
 
     out = run_dir / "diagnosis"
     out.mkdir(exist_ok=True)
-    atomic_write_json(out / "ladder.json", {"rows": rows})
+    atomic_write_json(out / f"{name}.json", {"rows": rows})
     lines = [
         f"# Planning ladder of `{run_dir}`",
         "",
@@ -230,7 +243,7 @@ def write_report(run_dir: Path, rows: list[dict], units: str = "px") -> Path:
             f" {err['max_abs_error']:.3f} at a mean learned distance of {err['mean_distance']:.2f}"
             f" ({err['positions']} random free positions, first problem's goal).",
         ]
-    (out / "ladder.md").write_text("\n".join(lines) + "\n")
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(8, 0.45 * len(rows) + 1.2))
     names = [r["row"] for r in rows][::-1]
     values = [r["success"] for r in rows][::-1]
@@ -243,19 +256,34 @@ def write_report(run_dir: Path, rows: list[dict], units: str = "px") -> Path:
     ax.set_xlabel("success rate (95 % Wilson interval)")
     ax.tick_params(axis="y", labelsize=7)
     fig.tight_layout()
-    fig.savefig(out / "ladder.png", dpi=120)
+    fig.savefig(out / f"{name}.png", dpi=120)
     plt.close(fig)
     return out
 
 
-def parse_budget(text: str) -> tuple[int, int]:
+def parse_budget(text: str) -> tuple[int, int, int | None]:
+    """``K:replan_every[:horizon]`` as ``(K, replan_every, horizon or None)``."""
     try:
-        k, every = text.split(":")
-        return int(k), int(every)
+        k, every, *horizon = (int(part) for part in text.split(":"))
+        if len(horizon) > 1 or min(k, every, *horizon) < 1:
+            raise ValueError
+        return k, every, horizon[0] if horizon else None
     except ValueError as err:
         raise argparse.ArgumentTypeError(
-            f"a budget is K:replan_every, e.g. 500:2, got {text!r}"
+            f"a budget is K:replan_every[:horizon] of positive integers, e.g. 500:2 or 200:4:16,"
+            f" got {text!r}"
         ) from err
+
+
+def parse_rows(text: str) -> str:
+    """Letters among ``abcd``, or ``none`` (only the ``--budgets`` rows)."""
+    if text == "none":
+        return ""
+    if not text or set(text) - set("abcd"):
+        raise argparse.ArgumentTypeError(
+            f"rows are letters among abcd (e.g. cd) or none, got {text!r}"
+        )
+    return text
 
 
 @tool_errors_exit
@@ -272,7 +300,13 @@ def main(argv: list[str] | None = None) -> None:
         type=parse_budget,
         nargs="*",
         default=[],
-        help="extra (d) rows, K:replan_every (paper's grid: 200:1 200:2 200:4 500:1 ... 2000:4)",
+        help="extra (d) rows, K:replan_every[:horizon] (paper's grid: 200:1 200:2 ... 2000:4)",
+    )
+    parser.add_argument(
+        "--rows", type=parse_rows, default="abcd", help="the rows to run, or none (default: abcd)"
+    )
+    parser.add_argument(
+        "--name", default="ladder", help="the report's file stem under diagnosis/ (default: ladder)"
     )
     parser.add_argument(
         "--grid-step",
@@ -288,10 +322,18 @@ def main(argv: list[str] | None = None) -> None:
         help="where the run's dataset is cached (default: its data.root, from the working dir)",
     )
     args = parser.parse_args(argv)
+    if not args.name.isidentifier():
+        parser.error(f"--name must be a plain file stem (letters, digits, _), got {args.name!r}")
     rows, units = ladder(
-        args.run_dir, args.episodes, args.budgets, args.grid_step, not args.no_fp32, args.data_root
+        args.run_dir,
+        args.episodes,
+        args.budgets,
+        args.grid_step,
+        not args.no_fp32,
+        args.data_root,
+        args.rows,
     )
-    out = write_report(args.run_dir, rows, units)
+    out = write_report(args.run_dir, rows, units, args.name)
     print(json.dumps({"written": str(out)}))
 
 

@@ -143,3 +143,19 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
     report = (run_dir / "diagnosis" / "ladder.md").read_text()
     assert report.count("| (") == 5 + bf16 and "|table − exact|" in report
     assert (run_dir / "diagnosis" / "ladder.png").stat().st_size > 1000
+    # only the budget rows, one with its own horizon, into a report of another name
+    out = subprocess.run(
+        [*ladder, "--rows", "none", "--budgets", "16:4:5", "--name", "horizon",
+         "--data-root", str(tmp_path / "data")],
+        check=True, cwd=tmp_path, env=env, capture_output=True, text=True,
+    )  # fmt: skip
+    rows = json.loads((run_dir / "diagnosis" / "horizon.json").read_text())["rows"]
+    assert [(r["row"], r["num_samples"], r["horizon"]) for r in rows] == [
+        ("(d) learned model, K=16 H=5 replan 4", 16, 5)
+    ]
+    assert (run_dir / "diagnosis" / "ladder.md").read_text() == report, "left as it was"
+    for bad, says in ((["--budgets", "16:0"], "positive integers"), (["--rows", "e"], "abcd"),
+                      (["--name", "../x"], "plain file stem")):  # fmt: skip
+        refused = subprocess.run([*ladder, *bad], cwd=tmp_path, env=env, capture_output=True,
+                                 text=True)  # fmt: skip
+        assert refused.returncode == 2 and says in refused.stderr
