@@ -21,7 +21,7 @@ from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
 
 BEGIN, END = "<!-- ablation:begin -->", "<!-- ablation:end -->"
 HEADER = (
-    "| split | approach | variant | seed | success [95 % CI] | ladder (c) / (d) | Spearman"
+    "| split | approach | variant | seed | success [95 % CI] | ladder (c) / (d) (problems) | Spearman"
     " | probe R² position | train + eval min |\n|---|---|---|---|---|---|---|---|---|"
 )
 
@@ -41,7 +41,12 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
     mpc, sec = m["mpc"], m["seconds"]
     variant, _, seed = name.rpartition("-seed")
     ladder = load_ladder(run)
-    rungs = f"{ladder['(c)']['success']:.2f} / {ladder['(d)']['success']:.2f}" if ladder else "–"
+    rungs = (
+        f"{ladder['(c)']['success']:.2f} / {ladder['(d)']['success']:.2f}"
+        f" ({ladder['(d)']['episodes']})"
+        if ladder
+        else "–"
+    )
     quality = (m.get("value_quality") or {}).get("spearman")
     probe = (m.get("latent_probe") or {}).get("position_r2")
     minutes = (sec.get("train", 0) + sec.get("eval", 0)) / 60
