@@ -38,7 +38,7 @@ def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
     text = (out / "generalization.md").read_text()
     assert text.startswith("intro\n") and text.endswith("after\n") and "old" not in text
     assert (
-        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 | 0.50 | 0.80 | 12 |"
+        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 (50) | 0.50 | 0.80 | 12 |"
         in text
     )
     assert "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – |" in text
