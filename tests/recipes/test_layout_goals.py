@@ -39,7 +39,7 @@ def _goals(tmp_path, *overrides):
     dataset = make_dataset(run, progress=False)
     trainer = make_trainer(run, make_models(run))
     batch = make_sampler(run, trainer, dataset, torch.Generator().manual_seed(0))()
-    layout = dataset.data["layout"]
+    layout = dataset.data["layout"].clone()
     frames = dataset.frames_per_trajectory
     goal_index = batch["goal", "episode"] * frames + batch["goal", "step"]
     state_index = batch["episode"] * frames + batch["step"]
@@ -51,6 +51,11 @@ def test_goals_come_from_the_state_s_layout(tmp_path):
         tmp_path, "task=wb", "task.layout=random", *LAYOUT_GOALS
     )
     assert torch.equal(goal_layout, state_layout)
+    stream = ("data.source=stream", "data.stream_capacity=16", "data.stream_refresh=8")
+    goal_layout, state_layout, _, _ = _goals(
+        tmp_path, "task=wb", "task.layout=random", *stream, *LAYOUT_GOALS
+    )
+    assert torch.equal(goal_layout, state_layout), "the stream's layouts too"
     # the fixed layout: every trajectory is of the state's layout, so other ones are drawn
     goal_layout, state_layout, goal_episode, episode = _goals(
         tmp_path, "task=wb", "task.layout=fixed", *LAYOUT_GOALS
