@@ -74,7 +74,8 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
         "AVX2",
         "other",
     }
-    if get_approach(approach).sep:  # the one-off encoding of the Sep predictor phase, in train
+    a = get_approach(approach)  # the one-off encoding of a frozen-encoder phase, in train (at
+    if a.sep or a.two_level:  # P = E: Sep's predictor phase, two_level's map phase)
         assert 0 < seconds["train_encode_latents"] <= seconds["train"]
     else:
         assert "train_encode_latents" not in seconds
@@ -103,15 +104,15 @@ def test_every_approach_runs_end_to_end_at_smoke_scale(approach, task, data_root
 
 
 def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(data_root, tmp_path):
-    """``+experiment=generalize`` (issue #38's recipe): the spatial model with own-trajectory
-    goals only, on the validation split of the Wall layouts."""
+    """``+experiment=generalize`` (issue #38's recipe): the spatial model with goals from the
+    state's own layout only, on the validation split of the Wall layouts."""
     approach, run_dir = "VF", tmp_path / "run"
     overrides = ["+experiment=generalize", "task=wb", "task.layout=validation",
                  f"approach={approach}", "scale=smoke", "logger=csv", f"run_dir={run_dir}",
                  f"data.root={data_root}"]  # fmt: skip
     config = json.loads(json.dumps(dict(_compose(*overrides)["train"]["loss"]["value"])))
     assert (config["goals"], config["num_random_goals"]) == ("trajectory", 0)
-    assert config["p_trajgoal"] + config["p_futuregoal"] == 1.0  # every goal is reachable
+    assert config["random_goals"] == "layout"  # every goal is of the state's layout
     _run_in_process(overrides)
     stored = json.loads((run_dir / "config.json").read_text())
     assert stored["model.kind"] == "spatial" and stored["model.map_size"] == 8
@@ -119,7 +120,8 @@ def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(data_root, tmp
 
 
 def test_two_level_runs_end_to_end_at_smoke_scale(data_root, tmp_path):
-    """approach=two_level: three phases (joint, planning, map), planning cost through h."""
+    """approach=two_level: at P = E three phases (joint, planning, map: on both encoders'
+    cached latents), planning cost through h."""
     run_dir = tmp_path / "run"
     metrics = _run_in_process(
         [

@@ -5,12 +5,14 @@
 # - a spatial world model (PLDM's shape): an 8 x 8 x 16 latent map, a residual conv predictor with
 #   the action as two channels, the value distance on a head over the map; it closes the
 #   predictor's gap of the flat MLP on new layouts (ladder (d) >= (c));
-# - L_VF's goals from each state's own trajectory only (HILP's geometric + uniform-future mix, no
-#   batch goals): a batch goal is almost always a frame of another layout, which teaches the
-#   encoder "other layout = far" instead of distances within a layout. Ladder row (c) (true
-#   dynamics + the learned distance) 0.52 -> 0.84, Spearman 0.49 -> 0.68 on validation layouts.
-# For random layouts only: on held-out layouts (seed 0) it plans 0.38 like the table's recipe, and on
-# the fixed layout it HURTS (VF_quasi 0.54 against 1.00): there the batch goals are reachable.
+# - L_VF's goals from each state's own layout, never from another one (HILP's relabelling: 0.625
+#   geometric offsets along the trajectory, the other 0.375 uniform over the frames of the
+#   trajectories of the state's layout; no batch goals). A batch goal is almost always a frame of
+#   another layout, which teaches the encoder "other layout = far" instead of distances within a
+#   layout. On validation layouts (seed 0): Spearman 0.49 -> 0.81, ladder row (c) 0.52 -> 0.80
+#   (25 / 50 problems); success 0.40 -> 0.42: the predictor is what holds it back now.
+# On the fixed layout the layout is the whole dataset, so the random goals are the dataset's:
+# VF_quasi 0.94, Spearman 0.94 (Table 2: 1.00, 0.95; own-trajectory goals only: 0.54, 0.36).
 model:
   kind: spatial
   map_size: 8
@@ -19,5 +21,6 @@ train:
     value:
       goals: trajectory
       p_trajgoal: 0.625
-      p_futuregoal: 0.375
+      p_futuregoal: 0.0
+      random_goals: layout
       num_random_goals: 0
