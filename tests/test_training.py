@@ -199,6 +199,18 @@ def test_encode_latents_encodes_every_frame_in_eval_mode(tiny_ws):
     assert torch.equal(encoded.data["action"], tiny_ws.data["action"].contiguous())
     with pytest.raises(ValueError, match="batch_size must be >= 1"):
         tiny_ws.encode_latents(encoder, batch_size=0)
+    # several encoders, each under its key, in one pass over the frames
+    other = StateEncoder(in_channels=2, widths=(8, 16, 16, 16), latent_dim=16).train()
+    both = tiny_ws.encode_latents({"latent": encoder, "planning_latent": other}, batch_size=7)
+    assert other.training and both.data["planning_latent"].shape == (len(tiny_ws.data), 16)
+    assert torch.equal(both.data["latent"], encoded.data["latent"])
+    other.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(
+            both.data["planning_latent"][:20], other(tiny_ws.data["pixels"][:20])
+        )
+    with pytest.raises(ValueError, match=r"latent keys \['action'\] are keys of the data"):
+        tiny_ws.encode_latents({"action": encoder})
 
 
 def test_sep_predictor_phase_on_cached_latents_matches_frames(tiny_ws):
@@ -368,21 +380,53 @@ def _two_level_models(latent_dim=32):
     return make(), Predictor(latent_dim=latent_dim, hidden_dims=(64,)), make(), latent_map
 
 
+def _two_level_trainer(steps, predictor_steps=None, latent_dim=32, **optim):
+    e1, predictor, e2, h = _two_level_models(latent_dim)
+    cfg = TrainConfig(steps=steps, predictor_steps=predictor_steps, optim=optim)
+    trainer = WorldModelTrainer("two_level", e1, predictor, EuclideanDistance(), cfg,
+                                planning_encoder=e2, latent_map=h)  # fmt: skip
+    return trainer, (e1, predictor, e2, h)
+
+
+def test_two_level_runs_pred_VCRegs_phases_then_the_planning_space_then_the_map():
+    """Table 2's budget: the prediction level gets pred_VCReg's E joint steps and P - E
+    predictor steps (P predictor updates), then E planning steps and P map steps."""
+    trainer, (e1, predictor, e2, h) = _two_level_trainer(3, 10)
+    reference = WorldModelTrainer("pred_VCReg", e1, predictor, None,
+                                  TrainConfig(steps=3, predictor_steps=10))  # fmt: skip
+    phases = [(p.name, p.steps) for p in trainer.phases]
+    assert phases == [("joint", 3), ("predictor", 7), ("planning", 3), ("map", 10)]
+    assert phases[:2] == [(p.name, p.steps) for p in reference.phases]
+    for ours, theirs in zip(trainer.phases[:2], reference.phases, strict=True):
+        assert {k: type(v) for k, v in ours.losses.items()} == {
+            k: type(v) for k, v in theirs.losses.items()
+        }
+        assert ours.latent_inputs == theirs.latent_inputs
+    assert trainer.updates == {"encoder": 3, "predictor": 10} == reference.updates
+    assert trainer.total_steps == 23
+    predictor_phase, planning, latent_map = trainer.phases[1:]
+    assert predictor_phase.latent_encoders == {"latent": e1}
+    assert planning.latent_encoders == {} and planning.trains_encoder
+    assert latent_map.latent_encoders == {"latent": e1, "planning_latent": e2}
+    assert all(any(m is f for f in latent_map.frozen) for m in (e1, predictor, e2))
+    # P = E: no predictor-only phase (as pred_VCReg)
+    trainer, _ = _two_level_trainer(3)
+    assert [(p.name, p.steps) for p in trainer.phases] == [
+        ("joint", 3), ("planning", 3), ("map", 3)
+    ]  # fmt: skip
+    with pytest.raises(ValueError, match=r"predictor_steps \(2\) must be >= train.steps \(3\)"):
+        _two_level_trainer(3, 2)
+
+
 def test_two_level_trains_each_space_in_its_phase_only(tiny_ws):
-    """joint (E1 + predictor) -> planning (E2 with L_VF) -> map (h); each freezes the others."""
+    """joint (E1 + predictor) -> predictor -> planning (E2 with L_VF) -> map (h); each freezes
+    the others (fed frames throughout: the frozen-encoder phases take frames too)."""
     e1, predictor, e2, h = _two_level_models()
     with pytest.raises(ValueError, match="needs a planning_encoder and a latent_map"):
         WorldModelTrainer("two_level", e1, predictor, EuclideanDistance())
-    trainer = WorldModelTrainer(
-        "two_level",
-        e1,
-        predictor,
-        EuclideanDistance(),
-        TrainConfig(steps=2, optim={"warmup_steps": 1}),
-        planning_encoder=e2,
-        latent_map=h,
-    )
-    assert [p.name for p in trainer.phases] == ["joint", "planning", "map"]
+    trainer, (e1, predictor, e2, h) = _two_level_trainer(2, 4, warmup_steps=1)
+    names = ["joint", "predictor", "planning", "map"]
+    assert [p.name for p in trainer.phases] == names
     rb = tiny_ws.replay_buffer(
         batch_size=4, slice_len=9, generator=torch.Generator().manual_seed(0)
     )
@@ -391,39 +435,104 @@ def test_two_level_trains_each_space_in_its_phase_only(tiny_ws):
     states = {"e1": snap(e1), "pred": snap(predictor), "e2": snap(e2), "h": snap(h)}
     expected = {
         "joint": {"e1", "pred"},
+        "predictor": {"pred"},
         "planning": {"e2"},
         "map": {"h"},
     }
-    for phase in ("joint", "planning", "map"):
-        for _ in range(2):
+    for phase in names:
+        assert trainer.phase.name == phase
+        for _ in range(trainer.phase.steps):
             metrics = trainer.train_step(rb.sample())
         now = {"e1": snap(e1), "pred": snap(predictor), "e2": snap(e2), "h": snap(h)}
         moved = {k for k in now if changed(states[k], now[k])}
         assert moved == expected[phase], f"phase {phase} moved {moved}"
         states = now
-    assert trainer.done and "loss_map" in metrics and "loss_value" in trainer.history[2]
+    assert trainer.done and "loss_map" in metrics and "loss_value" in trainer.history[4]
     assert {"loss_vcreg_std", "loss_vcreg_cov", "loss_pred"} <= set(trainer.history[0])
+    assert set(trainer.history[2]) >= {"loss_pred"} and "loss_vcreg_std" not in trainer.history[2]
 
     # the checkpoint restores the second encoder and the map too
     state = trainer.state_dict()
-    e1b, pb, e2b, hb = _two_level_models()
+    other, (_, _, e2b, hb) = _two_level_trainer(2, 4, warmup_steps=1)
     torch.manual_seed(1)
     for p in list(e2b.parameters()) + list(hb.parameters()):
         p.data.normal_()
-    other = WorldModelTrainer(
-        "two_level",
-        e1b,
-        pb,
-        EuclideanDistance(),
-        TrainConfig(steps=2, optim={"warmup_steps": 1}),
-        planning_encoder=e2b,
-        latent_map=hb,
-    )
     other.load_state_dict(state)
     for a, b in ((e2, e2b), (h, hb)):
         assert all(
             torch.equal(x, y) for x, y in zip(snap(a).values(), snap(b).values(), strict=True)
         )
+    # a checkpoint of the former two_level phases (joint E, planning E, map P) is refused
+    old = {**state, "phase_steps": [2, 2, 4], "losses": state["losses"][:1] + state["losses"][2:]}
+    lengths = r"phase lengths \[2, 2, 4\] \(this run: \[2, 2, 2, 4\]\)"
+    with pytest.raises(ValueError, match=lengths):
+        other.load_state_dict(old)
+
+
+def test_two_level_prediction_level_reproduces_pred_VCReg(tiny_ws):
+    """Same seed, same data: after its joint and predictor phases, two_level's E_1 and
+    predictor are pred_VCReg's, bit for bit (the planning encoder and the map are built after
+    them, and those phases draw from the sampling generator only, as pred_VCReg's do)."""
+
+    def train(approach):
+        torch.manual_seed(0)  # the recipe's order: E_1, the predictor, then E_2 and h
+        e1 = StateEncoder(in_channels=2, widths=(8, 16, 16, 16), latent_dim=32)
+        predictor = Predictor(latent_dim=32, hidden_dims=(64,))
+        cfg = TrainConfig(steps=2, predictor_steps=5, optim={"warmup_steps": 1})
+        if approach == "two_level":
+            e2 = StateEncoder(in_channels=2, widths=(8, 16, 16, 16), latent_dim=32)
+            extra = {"planning_encoder": e2, "latent_map": torch.nn.Linear(32, 32)}
+            trainer = WorldModelTrainer(approach, e1, predictor, EuclideanDistance(), cfg, **extra)
+        else:
+            trainer = WorldModelTrainer(approach, e1, predictor, None, cfg)
+        sample = WindowSampler(trainer, tiny_ws, 4, slice_len=9, progress=False,
+                               generator=torch.Generator().manual_seed(0))  # fmt: skip
+        while not trainer.done and trainer.phase.name in ("joint", "predictor"):
+            trainer.train_step(sample())
+        return trainer, e1, predictor
+
+    reference, e1_ref, pred_ref = train("pred_VCReg")
+    trainer, e1, predictor = train("two_level")
+    assert reference.done and trainer.phase.name == "planning" and len(trainer.history) == 5
+    assert trainer.history == reference.history
+    for ours, theirs in ((e1, e1_ref), (predictor, pred_ref)):
+        theirs = theirs.state_dict()
+        assert all(torch.equal(v, theirs[k]) for k, v in ours.state_dict().items())
+
+
+def test_two_level_map_phase_samples_cached_latents_of_both_encoders(tiny_ws):
+    """The map phase's windows carry E_1's latents (``latent``) and E_2's
+    (``planning_latent``), encoded once: no encoder runs in its steps, and its loss is the one
+    computed from the frames of the same windows."""
+    trainer, (e1, _, e2, h) = _two_level_trainer(1, 2, warmup_steps=0)
+    gen = torch.Generator().manual_seed(0)
+    sample = WindowSampler(trainer, tiny_ws, 4, slice_len=9, generator=gen, progress=False)
+    while trainer.phase.name != "map":
+        trainer.train_step(sample())
+    # a latent batch without E_2's latents (and no frames) is refused with what it lacks
+    latents = tiny_ws.encode_latents(e1).replay_buffer(4, 9).sample()
+    with pytest.raises(ValueError, match=r"the batch lacks \['planning_latent'\]"):
+        trainer.train_step(latents)
+    calls = []
+    for encoder in (e1, e2):
+        encoder.register_forward_hook(lambda m, args, out: calls.append(m))
+    for _ in range(2):
+        same = torch.Generator()
+        same.set_state(gen.get_state())  # the frame windows the sampler will draw
+        batch = sample()  # (the first: encodes the dataset with both encoders, once)
+        pixels = tiny_ws.replay_buffer(4, 9, generator=same).sample()
+        assert "pixels" not in batch.keys() and {"latent", "planning_latent"} <= batch.keys()
+        assert torch.equal(batch["episode"], pixels["episode"])
+        assert torch.equal(batch["step"], pixels["step"])
+        e1.eval(), e2.eval()
+        with torch.no_grad():
+            expected = trainer.phase.losses["map"](pixels)
+        calls.clear()
+        metrics = trainer.train_step(batch)
+        assert calls == [], "the map phase must not run an encoder per step"
+        assert metrics["loss_map"] == pytest.approx(expected["loss_map"].item(), rel=1e-5)
+        assert metrics["map/map_r2"] == pytest.approx(expected["map_r2"].item(), rel=1e-4)
+    assert trainer.done and sample.encode_seconds > 0
 
 
 def test_latent_map_loss_learns_a_map_between_two_spaces():
@@ -453,6 +562,44 @@ def test_latent_map_loss_learns_a_map_between_two_spaces():
     assert first < 0.2 and out["map_r2"].item() > 0.97
     with pytest.raises(ValueError, match="does not match the target encoder's latents"):
         LatentMapLoss(e1, e2, torch.nn.Linear(8, 5))(td)
+
+
+def test_latent_map_loss_reads_precomputed_latents_of_both_encoders():
+    """With ``set_keys(latent=..., planning_latent=...)`` the loss runs neither encoder where
+    the window carries their latents, and gives the loss of the frames; without, it encodes."""
+    from tensordict import TensorDict
+
+    from torchrl_jepa.objectives import LatentMapLoss
+
+    torch.manual_seed(0)
+    e1 = torch.nn.Sequential(torch.nn.Flatten(-3), torch.nn.Linear(2 * 4 * 4, 8))
+    e2 = torch.nn.Sequential(torch.nn.Flatten(-3), torch.nn.Linear(2 * 4 * 4, 6))
+    loss_fn = LatentMapLoss(e1, e2, torch.nn.Linear(8, 6))
+    pixels = torch.rand(3, 5, 2, 4, 4)
+    frames = TensorDict(pixels=pixels, batch_size=[3, 5])
+    expected = loss_fn(frames)
+    with torch.no_grad():
+        cached = TensorDict(latent=e1(pixels), planning_latent=e2(pixels), batch_size=[3, 5])
+    with pytest.raises(KeyError, match="no 'pixels' entry"):  # keys not set: not read
+        loss_fn(cached)
+    loss_fn.set_keys(latent="latent", planning_latent="planning_latent")
+    calls = []
+    for encoder in (e1, e2):
+        encoder.register_forward_hook(lambda m, args, out: calls.append(m))
+    out = loss_fn(cached)
+    assert calls == []
+    torch.testing.assert_close(out["loss_map"], expected["loss_map"])
+    torch.testing.assert_close(out["map_r2"], expected["map_r2"])
+    out["loss_map"].backward()  # h learns from the cached latents
+    assert loss_fn.latent_map.weight.grad is not None
+    torch.testing.assert_close(loss_fn(frames)["loss_map"], expected["loss_map"])  # frames too
+    assert len(calls) == 2
+    with pytest.raises(ValueError, match=r"'planning_latent' must have shape \[3, 5, D_2\]"):
+        loss_fn(cached.set("planning_latent", torch.zeros(3, 5)))
+    with pytest.raises(
+        KeyError, match="no 'pixels' for the target encoder and no 'planning_latent'"
+    ):
+        loss_fn(TensorDict(latent=cached["latent"], batch_size=[3, 5]))
 
 
 def test_mapped_distance_measures_in_the_second_space():

@@ -9,10 +9,9 @@ distance the planner uses as its cost.
 * **Joint** (one phase): the sum of L_pred and the encoder losses trains all networks.
 
 Beyond Table 1, ``two_level`` (appendix "Separate predictive and planning representations")
-learns a prediction space as pred_VCReg and a second, planning space with L_VF on a second
-encoder; a learned map ``h`` takes prediction latents to the planning space, where MPPI pays
-``d(h(z_t), h(z_g))`` (see :class:`~torchrl_jepa.models.MappedDistance`).
-"""
+learns a prediction space as pred_VCReg (its phases and budget) and a second, planning space with
+L_VF on a second encoder; a learned map ``h`` takes prediction latents to the planning space,
+where MPPI pays ``d(h(z_t), h(z_g))`` (see :class:`~torchrl_jepa.models.MappedDistance`)."""
 
 from __future__ import annotations
 

@@ -68,11 +68,12 @@ def test_the_ring_replaces_the_oldest_chunk():
 
 def test_a_stream_rebuilt_at_a_step_equals_one_advanced_to_it():
     """What a resumed run rebuilds from its step alone; latents encoded on arrival equal
-    latents encoded all at once."""
+    latents encoded all at once (of one encoder, or of several under their keys)."""
     torch.manual_seed(0)
-    encoder = make_encoder("tiny", 2, 0, 8)
+    encoder, other = make_encoder("tiny", 2, 0, 8), make_encoder("tiny", 2, 0, 4)
+    encoders = {"latent": encoder, "planning_latent": other}
     walked = _stream(length=4)
-    latents = walked.encode_latents(encoder, batch_size=16)
+    latents = walked.encode_latents(encoders, batch_size=16)
     for step in range(7):
         latents.advance(step)
     rebuilt = _stream(length=4)
@@ -82,6 +83,10 @@ def test_a_stream_rebuilt_at_a_step_equals_one_advanced_to_it():
     at_once = rebuilt.encode_latents(encoder, batch_size=16)
     assert torch.equal(latents.data["latent"], at_once.data["latent"])
     assert torch.equal(latents.data["episode"], at_once.data["episode"])
+    both = rebuilt.encode_latents(encoders, batch_size=16).data
+    assert "pixels" not in both.keys() and both["planning_latent"].shape[-1] == 4
+    assert torch.equal(latents.data["planning_latent"], both["planning_latent"])
+    assert torch.equal(both["latent"], at_once.data["latent"])
 
 
 @pytest.mark.parametrize("layout", ["random", "validation"])
@@ -195,6 +200,29 @@ def test_a_streamed_sep_run_resumes_bit_exactly(capsys):
             assert torch.equal(value, resumed[key][name]), f"{key}.{name}"
     assert reference["history"] == resumed["history"]
     assert sampler.dataset.chunk_ids == [4, 3]  # last step 3: chunks 3 and 4, 4 in slot 0
+
+
+def test_a_streamed_two_level_run_resumes_bit_exactly_in_its_map_phase(capsys):
+    """two_level on a stream (a refresh every step): 2 joint steps, 1 predictor step and 3 map
+    steps on latents (E_1's; then E_1's and E_2's) re-encoded as chunks arrive; interrupted in
+    the map phase."""
+    overrides = [
+        "task=wb", "task.layout=validation", "approach=two_level", "scale=smoke",
+        "data.source=stream", "data.stream_capacity=8", "data.stream_refresh=4",
+        "data.stream_refresh_every=1", "data.length=16", "train.slice_len=9", "train.steps=2",
+        "train.predictor_steps=3",
+    ]  # fmt: skip
+    reference, resumed, sampler = _resume_pair(overrides, stop=6)
+    assert "streaming 36 distinct trajectories over 8 steps" in capsys.readouterr().out
+    assert reference["phase_steps"] == [2, 1, 2, 3]
+    for key in ("encoder", "predictor", "planning_encoder", "latent_map"):
+        for name, value in reference[key].items():
+            assert torch.equal(value, resumed[key][name]), f"{key}.{name}"
+    assert reference["history"] == resumed["history"]
+    assert all("loss_map" in m for m in reference["history"][5:])
+    assert sampler.dataset.chunk_ids == sampler._encoded.chunk_ids == [8, 7]
+    latents = sampler._encoded.data
+    assert {"latent", "planning_latent"} <= latents.keys() and "pixels" not in latents.keys()
 
 
 def test_the_smoke_recipe_runs_on_a_stream(tmp_path):

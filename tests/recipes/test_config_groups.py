@@ -236,19 +236,23 @@ def test_a_registered_planner_plugs_in_without_editing_the_builder():
 
 
 def test_the_table_scale_gives_every_approach_the_same_updates():
-    """scale=table: E = 300 encoder updates and P = 3000 predictor updates for all ten."""
+    """scale=table: E = 300 encoder updates and P = 3000 predictor updates for all ten, and
+    for two_level (its prediction level: 300 joint steps, then 2700 predictor steps)."""
     from torchrl_jepa.approaches import APPROACHES
     from torchrl_jepa.experiment import load_config, make_models, make_trainer
 
-    for approach in APPROACHES:
+    for approach in [*APPROACHES, "two_level"]:
         run = load_config(_compose("scale=table", f"approach={approach}", "model.encoder=tiny",
                                    "model.latent_dim=16", "device=cpu"))  # fmt: skip
         trainer = make_trainer(run, make_models(run))
         assert trainer.updates == {"encoder": 300, "predictor": 3000}, approach
         # one precision on every CPU type (bf16=auto would differ between AMX and AVX2 hosts)
         assert run.planner.bf16 is False and run.train.bf16 is False
-    with pytest.raises(ValueError, match="predictor_steps must be >= train.steps"):
-        load_config(_compose("approach=pred_VCReg", "train.predictor_steps=100"))
+    two_level = [(p.name, p.steps) for p in trainer.phases]
+    assert two_level == [("joint", 300), ("predictor", 2700), ("planning", 300), ("map", 3000)]
+    for approach in ("pred_VCReg", "two_level"):
+        with pytest.raises(ValueError, match="predictor_steps must be >= train.steps"):
+            load_config(_compose(f"approach={approach}", "train.predictor_steps=100"))
 
 
 def test_the_run_directory_is_written_once():

@@ -10,6 +10,7 @@ default a sample of its content, is checked against ``meta.json`` (see
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -220,7 +221,7 @@ class OfflineDataset:
     @torch.no_grad()
     def encode_latents(
         self,
-        encoder: nn.Module,
+        encoder: nn.Module | Mapping[str, nn.Module],
         *,
         bf16: bool = False,
         batch_size: int = 2048,
@@ -229,48 +230,63 @@ class OfflineDataset:
     ) -> OfflineDataset:
         """The same trajectories with every frame encoded once by a frozen ``encoder``.
 
-        For training phases whose encoder is frozen (the Sep predictor phase): sampling windows
-        of ``latent`` instead of encoding ``pixels`` at every step gives the same latents (the
-        encoder runs in eval mode) for a fraction of the cost. The replay buffer of the returned
-        dataset samples the same windows as this one's for the same generator state.
+        For training phases whose encoders are frozen (the Sep predictor phase, two-level's map
+        phase): sampling windows of latents instead of encoding ``pixels`` at every step gives
+        the same latents (the encoders run in eval mode) for a fraction of the cost. The replay
+        buffer of the returned dataset samples the same windows as this one's for the same
+        generator state.
 
         Args:
             encoder: ``encoder(pixels[, proprio]) -> [..., D]``, run in eval mode under
-                ``torch.no_grad`` (its previous mode is restored).
+                ``torch.no_grad`` (its previous mode is restored); or a mapping ``{key:
+                encoder}`` of several, each batch of frames read once for all of them.
             bf16: encode under bf16 autocast, as bf16 training does.
             batch_size: frames per encoder call.
-            proprio_key: the key of the proprioceptive input, read when the encoder has
+            proprio_key: the key of the proprioceptive input, read for encoders with
                 ``proprio_dim > 0``.
             progress: show a progress bar.
 
         Returns:
-            an in-memory :class:`OfflineDataset` with ``latent`` [num_frames, D] (the encoder's
-            output dtype, on the CPU; frames are encoded on the encoder's device) and every key
-            but ``pixels``.
+            an in-memory :class:`OfflineDataset` with ``latent`` [num_frames, D] (for a mapping:
+            each encoder's latents under its key; the encoders' output dtype, on the CPU; frames
+            are encoded on each encoder's device) and every key but ``pixels``.
         """
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        proprio = getattr(encoder, "proprio_dim", 0) > 0
-        if proprio and proprio_key not in self.data.keys():
+        encoders = {"latent": encoder} if isinstance(encoder, nn.Module) else dict(encoder)
+        if not encoders:
+            raise ValueError("encode_latents needs at least one encoder")
+        taken = [k for k in encoders if k in self.data.keys()]
+        if taken:
+            raise ValueError(f"latent keys {taken} are keys of the data already")
+        proprio = {k: getattr(m, "proprio_dim", 0) > 0 for k, m in encoders.items()}
+        if any(proprio.values()) and proprio_key not in self.data.keys():
             raise KeyError(f"the encoder takes proprioception but the data has no {proprio_key!r}")
-        device = module_device(encoder)
-        modes = [(m, m.training) for m in encoder.modules()]
-        encoder.eval()
-        chunks = []
+        devices = {k: module_device(m) for k, m in encoders.items()}
+        modes = [(m, m.training) for e in encoders.values() for m in e.modules()]
+        for e in encoders.values():
+            e.eval()
+        chunks: dict[str, list[torch.Tensor]] = {k: [] for k in encoders}
         try:
             num = self.data.batch_size[0]
             for start in tqdm(
                 range(0, num, batch_size), desc="encode frames", disable=not progress
             ):
-                frames = to_device(self.data[start : start + batch_size], device)
-                args = (frames["pixels"],) + ((frames[proprio_key],) if proprio else ())
-                with autocast(device, bf16):
-                    chunks.append(encoder(*args).cpu())
+                batch, moved = self.data[start : start + batch_size], {}
+                for key, module in encoders.items():
+                    device = devices[key]
+                    if device not in moved:  # the frames read (and moved) once per device
+                        moved[device] = to_device(batch, device)
+                    frames = moved[device]
+                    args = (frames["pixels"],) + ((frames[proprio_key],) if proprio[key] else ())
+                    with autocast(device, bf16):
+                        chunks[key].append(module(*args).cpu())
         finally:
             for module, mode in modes:
                 module.training = mode
         data = self.data.exclude("pixels").to_tensordict()
-        data.set("latent", torch.cat(chunks))
+        for key, parts in chunks.items():
+            data.set(key, torch.cat(parts))
         return OfflineDataset(data, dict(self.meta), None)
 
     def __repr__(self) -> str:

@@ -23,7 +23,7 @@ with ``prefetch`` on a stream (a background thread could read a chunk while it i
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -212,15 +212,15 @@ class TrajectoryStream(OfflineDataset):
     # ---------------------------------------------------------------- frozen-encoder latents
     def encode_latents(
         self,
-        encoder: nn.Module,
+        encoder: nn.Module | Mapping[str, nn.Module],
         *,
         bf16: bool = False,
         batch_size: int = 2048,
         proprio_key: str = "velocity",
         progress: bool = False,
     ) -> LatentStream:
-        """The stream's frames encoded by a frozen ``encoder`` (see
-        :meth:`OfflineDataset.encode_latents`), as a :class:`LatentStream` whose
+        """The stream's frames encoded by a frozen ``encoder`` (or a mapping ``{key: encoder}``
+        of several; see :meth:`OfflineDataset.encode_latents`), as a :class:`LatentStream` whose
         :meth:`~LatentStream.advance` also encodes each chunk that arrives, and only those."""
         return LatentStream(
             self,
@@ -240,7 +240,8 @@ class TrajectoryStream(OfflineDataset):
 
 class LatentStream(OfflineDataset):
     """The frames of a :class:`TrajectoryStream` encoded once each by a frozen encoder:
-    ``data`` holds ``latent`` [capacity * F, D] and every key but ``pixels``.
+    ``data`` holds ``latent`` [capacity * F, D] (for a mapping ``{key: encoder}``: each
+    encoder's latents under its key) and every key but ``pixels``.
 
     Each slot is encoded on its own (batches aligned to the slot), so a slot's latents are the
     same whether it was encoded on arrival or all at once after a resume. :meth:`advance` moves
@@ -255,7 +256,7 @@ class LatentStream(OfflineDataset):
     def __init__(
         self,
         source: TrajectoryStream,
-        encoder: nn.Module,
+        encoder: nn.Module | Mapping[str, nn.Module],
         *,
         bf16: bool = False,
         batch_size: int = 2048,

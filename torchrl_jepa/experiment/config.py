@@ -332,7 +332,7 @@ def _load_config(cfg: Any) -> RunConfig:
         planner = dataclasses.replace(planner, preset=task.planner_preset)
     planner.settings()  # every setting valid, before any work
     train = _group("train", TrainConfig, raw["train"]).for_approach(approach)
-    joint = not approach.sep and not approach.two_level
+    joint = not approach.sep  # two_level too: its prediction level trains as pred_VCReg
     if joint and train.predictor_steps is not None and train.predictor_steps < train.steps:
         raise ValueError(
             f"train.predictor_steps must be >= train.steps ({train.steps}) for the joint approach"

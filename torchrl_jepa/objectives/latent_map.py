@@ -5,6 +5,10 @@ prediction space (encoder E_1) and pays the planning cost in a second space (enc
 with L_VF). A map ``h`` bridges them; it is regressed on the data with both encoders frozen::
 
     L_map = mean_{b,t} (1/D_2) || h(E_1(s_{b,t})) - E_2(s_{b,t}) ||^2
+
+Both encoders being frozen, their latents may come precomputed (the trainer's map phase samples
+windows of latents encoded once per dataset: E_1's under ``latent``, E_2's under
+``planning_latent``); the loss then runs neither encoder.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torch import nn
 
 from torchrl_jepa.objectives.common import WindowKeys, WindowLoss, check_reduction, reduce
@@ -28,8 +33,9 @@ class LatentMapLoss(WindowLoss):
 
     Args:
         source_encoder: E_1, the prediction-space encoder (its latents may come precomputed
-            under ``latent``).
-        target_encoder: E_2, the planning-space encoder.
+            under the ``latent`` key, once set with ``set_keys(latent=...)``).
+        target_encoder: E_2, the planning-space encoder (its latents may come precomputed
+            under the ``planning_latent`` key, once set with ``set_keys(planning_latent=...)``).
         latent_map: h, ``[..., D_1] -> [..., D_2]``.
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` (per frame ``[B, T+1]``).
 
@@ -54,8 +60,17 @@ class LatentMapLoss(WindowLoss):
     @dataclass
     class _AcceptedKeys(WindowKeys):
         """Configurable tensordict keys (``loss.set_keys(name=key)``): those of
-        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``).
+        :class:`~torchrl_jepa.objectives.common.WindowKeys` (``pixels``, ``proprio``, ``latent``)
+        and:
+
+        Attributes:
+            planning_latent (NestedKey, optional): the entry of E_2's precomputed latents
+                ``[B, T+1, D_2]``, read instead of encoding ``pixels`` with E_2 where the
+                window has it. Defaults to ``None``: always encode (as ``latent``, it is read
+                only when asked for with ``set_keys(planning_latent=...)``).
         """
+
+        planning_latent: NestedKey | None = None
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -77,16 +92,35 @@ class LatentMapLoss(WindowLoss):
         self.latent_map = latent_map
         self.reduction = check_reduction(reduction)
 
+    def planning_latents(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """E_2's latents ``[B, T+1, D_2]``: the precomputed ones if the ``planning_latent`` key
+        is set and present, else E_2 on the frames (without gradient)."""
+        key = self.tensor_keys.planning_latent
+        z2 = None if key is None else tensordict.get(key, None)
+        if z2 is not None:
+            if z2.ndim != 3 or z2.shape[:2] != tensordict.shape:
+                raise ValueError(
+                    f"{key!r} must have shape [{tensordict.shape[0]}, {tensordict.shape[1]}, D_2],"
+                    f" got {list(z2.shape)}"
+                )
+            return z2.detach()
+        pixels = tensordict.get(self.tensor_keys.pixels, None)
+        if pixels is None:
+            raise KeyError(
+                f"the window has no {self.tensor_keys.pixels!r} for the target encoder"
+                + (f" and no {key!r}" if key is not None else "")
+            )
+        with torch.no_grad():
+            if getattr(self.planning_encoder, "proprio_dim", 0) > 0:
+                return self.planning_encoder(pixels, tensordict.get(self.tensor_keys.proprio))
+            return self.planning_encoder(pixels)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute ``loss_map`` on a ``[B, T+1]`` window."""
         self.check_window(tensordict, min_frames=1)
         with torch.no_grad():
             z1 = self.online_latents(tensordict)
-            pixels = tensordict.get(self.tensor_keys.pixels)
-            if getattr(self.planning_encoder, "proprio_dim", 0) > 0:
-                z2 = self.planning_encoder(pixels, tensordict.get(self.tensor_keys.proprio))
-            else:
-                z2 = self.planning_encoder(pixels)
+            z2 = self.planning_latents(tensordict)
         pred = self.latent_map(z1.detach())
         if pred.shape != z2.shape:
             raise ValueError(

@@ -143,8 +143,9 @@ class TrainConfig:
     The update budget: every Table-1 approach ends with ``steps`` (E) encoder updates and
     ``predictor_steps`` (P, default E) predictor updates. Sep approaches run E encoder steps, then
     P predictor steps on the frozen encoder; joint approaches run E joint steps (encoder and
-    predictor), then P - E predictor steps on the frozen encoder (P >= E). ``two_level`` runs its
-    three phases of E, E and P steps.
+    predictor), then P - E predictor steps on the frozen encoder (P >= E). ``two_level`` trains its
+    prediction level as pred_VCReg (E joint steps, P - E predictor steps), then its planning
+    encoder (E steps), then the map h between the two (P steps on both frozen encoders' latents).
 
     ``optim`` and ``loss`` take dicts too (``TrainConfig(optim={"lr": 1e-3})``).
     """

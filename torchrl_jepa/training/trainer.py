@@ -42,9 +42,11 @@ class WorldModelTrainer:
         >>> trainer.fit(lambda: replay_buffer.sample())
 
     The window is encoded once per step (with gradient when the phase trains the encoder) and
-    handed to every loss under the ``latent`` key. The trainer computes where the encoder's
-    parameters live (:attr:`device`): move the modules there first; batches (sampled on the
-    CPU) are moved to it at each step.
+    handed to every loss under the ``latent`` key; phases whose encoders are frozen
+    (``latent_inputs``) also take windows of latents encoded once (what
+    :class:`~torchrl_jepa.training.WindowSampler` samples there). The trainer computes where the
+    encoder's parameters live (:attr:`device`): move the modules there first; batches (sampled
+    on the CPU) are moved to it at each step.
     """
 
     def __init__(
@@ -155,14 +157,21 @@ class WorldModelTrainer:
                     f"phase {phase.name!r} trains from frames: a batch of precomputed "
                     "'latent' is only accepted by phases with latent_inputs (frozen encoder)"
                 )
+            missing = [k for k in phase.latent_encoders if k not in batch.keys()]
+            if missing and "pixels" not in batch.keys():
+                raise ValueError(
+                    f"phase {phase.name!r} reads the precomputed latents"
+                    f" {list(phase.latent_encoders)}; the batch lacks {missing}"
+                )
         elif phase.encoder is not None:
             td.set("latent", self._encode(phase.encoder, batch, grad=phase.trains_encoder))
         return {name: loss(td) for name, loss in phase.losses.items()}
 
     def train_step(self, batch: TensorDictBase) -> dict[str, float]:
         """One gradient step of the current phase on a ``[B, T+1]`` window batch (of frames, or
-        of precomputed ``latent`` when the phase has ``latent_inputs``): sum the loss terms, read
-        every metric in one host copy, backward, clip, step, update the targets."""
+        of precomputed latents under the keys of its :attr:`~Phase.latent_encoders` when the
+        phase has ``latent_inputs``): sum the loss terms, read every metric in one host copy,
+        backward, clip, step, update the targets."""
         if self.done:
             raise RuntimeError("training is finished")
         phase = self.phase

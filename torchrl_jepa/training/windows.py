@@ -1,5 +1,5 @@
 """The window sampler of :meth:`~torchrl_jepa.training.WorldModelTrainer.fit`: frames, or the
-frozen encoder's latents, from an offline dataset's replay buffers."""
+frozen encoders' latents, from an offline dataset's replay buffers."""
 
 from __future__ import annotations
 
@@ -17,11 +17,14 @@ if TYPE_CHECKING:
 
 class WindowSampler:
     """``sample()`` for :meth:`WorldModelTrainer.fit`: windows of frames from ``dataset``, or,
-    in phases with ``latent_inputs``, windows of latents encoded once by the frozen encoder.
+    in phases with ``latent_inputs``, windows of latents encoded once by the frozen encoders
+    (the phase's :attr:`~torchrl_jepa.training.Phase.latent_encoders`, each under its key: the
+    Sep and joint predictor phases read ``latent``, two-level's map phase ``latent`` and
+    ``planning_latent``).
 
     The latents are computed when such a phase is first sampled (also after a resume) with the
-    trainer's encoder as it is then; both replay buffers share ``generator``, so the windows are
-    those the frame buffer would have drawn.
+    trainer's encoders as they are then, in one pass over the frames; both replay buffers share
+    ``generator``, so the windows are those the frame buffer would have drawn.
 
     A dataset with an ``advance(step)`` method (a :class:`~torchrl_jepa.data.TrajectoryStream`)
     is moved to the trainer's step before every batch (and, when built, to the step the trainer
@@ -97,7 +100,7 @@ class WindowSampler:
             keys = self.trainer.input_keys  # the task's encoder inputs (None: the defaults)
             proprio = {"proprio_key": keys[1]} if keys and len(keys) > 1 else {}
             encoded = self.dataset.encode_latents(
-                phase.encoder, bf16=self.bf16, progress=self.progress, **proprio
+                phase.latent_encoders, bf16=self.bf16, progress=self.progress, **proprio
             )
             self.encode_seconds += time.perf_counter() - tic
             self.latents = encoded.replay_buffer(
