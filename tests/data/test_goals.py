@@ -120,9 +120,7 @@ def test_random_goals_from_the_state_s_own_layout():
 def test_one_layout_draws_from_the_whole_dataset():
     data = _with_layouts(torch.tensor([[7, 30]]).expand(N, 2))
     episode, step = _states(20_000)
-    idx = TrajectoryGoals(data, F, 0.9, 0.0, 0.0, layout_key="layout").goal_indices(
-        episode, step
-    )
+    idx = TrajectoryGoals(data, F, 0.9, 0.0, 0.0, layout_key="layout").goal_indices(episode, step)
     per_trajectory = torch.bincount(idx // F, minlength=N).float()
     assert per_trajectory.min() > 0.7 * per_trajectory.mean()
 
