@@ -126,9 +126,9 @@ class TrajectoryGoals(Transform):
 
     def _layout_groups(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(group [num_trajectories], members, first, size)``: each trajectory's layout group,
-        the trajectories sorted by group, where each group starts in ``members`` and its size. Read from the
-        data at each call: a :class:`~torchrl_jepa.data.TrajectoryStream` replaces trajectories
-        in place."""
+        the trajectories sorted by group, where each group starts in ``members``, and its size.
+        Read from the data at each call: a :class:`~torchrl_jepa.data.TrajectoryStream` replaces
+        trajectories in place."""
         key, f = self.layout_key, self.frames_per_trajectory
         if key not in self.data.keys():
             raise KeyError(
