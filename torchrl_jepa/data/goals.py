@@ -94,7 +94,15 @@ class TrajectoryGoals(Transform):
         self.keys, self.generator, self.out_key = tuple(keys), generator, out_key
         self.layout_key = layout_key
         if layout_key is not None:
-            self._layout_groups()  # a missing key or a layout that changes mid-trajectory
+            if layout_key not in data.keys():
+                raise KeyError(
+                    f"layout_key {layout_key!r} is not in the data (keys: {list(data.keys())})"
+                )
+            per_frame = data[layout_key].reshape(n // f, f, -1)
+            if not torch.equal(per_frame, per_frame[:, :1].expand_as(per_frame)):
+                raise ValueError(
+                    f"{layout_key!r} must be constant along each trajectory to name its layout"
+                )
 
     @property
     def p_randomgoal(self) -> float:
@@ -127,18 +135,10 @@ class TrajectoryGoals(Transform):
     def _layout_groups(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(group [num_trajectories], members, first, size)``: each trajectory's layout group,
         the trajectories sorted by group, where each group starts in ``members``, and its size.
-        Read from the data at each call: a :class:`~torchrl_jepa.data.TrajectoryStream` replaces
-        trajectories in place."""
-        key, f = self.layout_key, self.frames_per_trajectory
-        if key not in self.data.keys():
-            raise KeyError(
-                f"layout_key {key!r} is not in the data (keys: {list(self.data.keys())})"
-            )
-        n = self.data.batch_size[0] // f
-        per_frame = self.data[key].reshape(n, f, -1)
-        first = per_frame[:, 0]
-        if not torch.equal(per_frame, first[:, None].expand_as(per_frame)):
-            raise ValueError(f"{key!r} must be constant along each trajectory to name its layout")
+        Read from each trajectory's first frame at each call (a
+        :class:`~torchrl_jepa.data.TrajectoryStream` replaces trajectories in place)."""
+        f = self.frames_per_trajectory
+        first = self.data[self.layout_key].reshape(self.data.batch_size[0] // f, f, -1)[:, 0]
         _, group = torch.unique(first, dim=0, return_inverse=True)
         counts = torch.bincount(group)
         return group, torch.argsort(group, stable=True), torch.cumsum(counts, 0) - counts, counts
