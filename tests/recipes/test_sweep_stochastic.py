@@ -1,0 +1,154 @@
+"""The stochastic Wall experiment's tool: its jobs, records, the hypothesis check, the report."""
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import sweep_stochastic as s  # noqa: E402
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def fake_run(root: Path, job: s.Job, success: float, *, scale="table", spearman=0.9, **extra):
+    """A finished run's metrics.json where ``job`` would write it."""
+    run = job.run_dir(root, scale)
+    run.mkdir(parents=True)
+    task = {"name": "wb", "layout": "fixed", "noise": job.noise, "door_closed": job.door_closed}
+    metrics = {
+        "approach": job.approach,
+        "seed": job.seed,
+        "scale": scale,
+        "config": {"task": task, "train": {}},
+        "mpc": {"success_rate": success, "episodes": 50, **extra},
+        "value_quality": {"spearman": spearman, "spearman_cross": spearman - 0.1},
+    }
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    return run
+
+
+def test_jobs_name_their_run_dirs_and_compose_to_valid_configs():
+    job = s.Job("VF_quasi", door_closed=0.5, expectile=0.9, seed=1)
+    assert job.label == "wb-fixed-door_closed0.5"
+    assert job.run_dir(Path("out"), "table") == Path(
+        "out/wb-fixed-door_closed0.5/VF_quasi/table-tau0.9-seed1"
+    )
+    assert s.Job("VF", noise=1.0).run_dir(Path("o"), "smoke") == Path(
+        "o/wb-fixed-noise1/VF/smoke-seed0"
+    )
+    assert len(s.noise_jobs([1.0, 2.0], [0])) == 8  # 4 approaches x 2 levels
+    assert [(j.approach, j.expectile) for j in s.door_jobs(0.5, [0.6, 0.9])] == [
+        ("VF_quasi", 0.6), ("VF_quasi", 0.9), ("pred_VCReg", None)
+    ]  # fmt: skip
+
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_jepa.experiment import load_config
+    from torchrl_jepa.experiment.resolvers import register_config_resolvers
+
+    register_config_resolvers()
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        cfg = compose("offline_vf_jepa", overrides=job.overrides(Path("out"), "table"))
+    run = load_config(cfg)
+    assert run.task.door_closed == 0.5 and run.task.label == job.label
+    assert cfg.train.loss.value.expectile == 0.9 and cfg.seed == 1 and cfg.train.threads == 1
+
+
+def test_collect_keeps_the_experiments_runs_only(tmp_path):
+    fake_run(tmp_path / "out", s.Job("VF", noise=1.0), 0.6)
+    fake_run(tmp_path / "table", s.Job("VF"), 1.0)
+    fake_run(tmp_path / "table", s.Job("VF", noise=1.0), 0.1)  # also in out/: out/ wins
+    fake_run(tmp_path / "out", s.Job("VF_quasi", noise=1.0), 0.5, scale="smoke")  # other scale
+    other = fake_run(tmp_path / "table", s.Job("VF", seed=1), 1.0)
+    other.rename(other.with_name("table-paper_iqe-seed0"))  # another variant's run
+    ws = fake_run(tmp_path / "table", s.Job("pred_VCReg"), 0.3)
+    meta = json.loads((ws / "metrics.json").read_text())
+    meta["config"]["task"]["name"] = "ws"
+    (ws / "metrics.json").write_text(json.dumps(meta))
+    (tmp_path / "out" / "broken-seed0").mkdir()
+    (tmp_path / "out" / "broken-seed0" / "metrics.json").write_text("{")
+    records = s.collect([tmp_path / "out", tmp_path / "table"], "table")
+    assert sorted((r["approach"], r["noise"], r["success"]) for r in records) == [
+        ("VF", 0.0, 1.0), ("VF", 1.0, 0.6)
+    ]  # fmt: skip
+
+
+def test_separating_level_is_where_the_approaches_differ_most(tmp_path):
+    rates = {1.0: (0.9, 0.9, 0.8, 0.85), 2.0: (0.3, 0.4, 0.8, 0.7)}
+    for level, by_approach in rates.items():
+        for approach, rate in zip(s.APPROACHES, by_approach, strict=True):
+            fake_run(tmp_path, s.Job(approach, noise=level), rate)
+    assert s.separating_level(s.collect([tmp_path], "table")) == 2.0
+    fake_run(tmp_path, s.Job("VF", noise=3.0), 0.0)  # a level not every approach has run
+    assert s.separating_level(s.collect([tmp_path], "table")) == 2.0
+    assert s.separating_level([]) is None
+
+
+def test_the_difference_of_drops_and_its_z():
+    runs = lambda rate, n=1: [{"success": rate, "episodes": 50}] * n  # noqa: E731
+    gap, z = s.difference_of_drops_z((runs(0.9, 3), runs(0.3)), (runs(0.9, 3), runs(0.86)))
+    assert gap == pytest.approx(0.6 - 0.04)
+    var = 0.9 * 0.1 / 150 + 0.3 * 0.7 / 50 + 0.9 * 0.1 / 150 + 0.86 * 0.14 / 50
+    assert z == pytest.approx(gap / math.sqrt(var))
+    assert s.difference_of_drops_z((runs(1.0), runs(1.0)), (runs(0.0), runs(0.0))) == (0.0, 0.0)
+
+
+def test_the_hypothesis_verdicts_and_the_report(tmp_path):
+    for approach in s.APPROACHES:
+        for seed in range(3):
+            fake_run(tmp_path, s.Job(approach, seed=seed), 0.96)
+    for approach, rate in zip(s.APPROACHES, (0.3, 0.36, 0.9, 0.88), strict=True):
+        fake_run(tmp_path, s.Job(approach, noise=2.0), rate)  # IQL breaks, prediction holds
+    for approach in s.APPROACHES:
+        fake_run(tmp_path, s.Job(approach, noise=1.0), 0.94)  # nobody breaks
+    fake_run(tmp_path, s.Job("VF_quasi", door_closed=0.5, expectile=0.9), 0.5,
+             success_rate_solvable=0.8)  # fmt: skip
+    records = s.collect([tmp_path], "table")
+    gaps = {(g["noise"], g["iql"], g["prediction"]): g for g in s.robustness_gaps(records)}
+    assert len(gaps) == 2 * 2 * 2
+    assert gaps[(2.0, "VF", "pred_VCReg")]["verdict"] == "supports the hypothesis"
+    assert gaps[(1.0, "VF_quasi", "Regressive")]["verdict"] == "within noise"
+
+    md = s.write_markdown(records, tmp_path / "res" / "stochastic.md", "table").read_text()
+    assert "| VF | 0.96 [" in md and "3 seeds" in md and "σ = 2" in md
+    assert "VF vs pred_VCReg: gap +0.60" in md and "supports the hypothesis" in md
+    assert "| VF_quasi | 0.9 | 0.5 | 0.50 [" in md and "0.800" in md  # the door variant
+    png = s.plot(records, tmp_path / "res" / "stochastic.png")
+    assert png.read_bytes()[:8] == PNG
+    empty = s.write_markdown([], tmp_path / "res" / "empty.md", "table").read_text()
+    assert "No finished run yet." in empty and "Not run yet." in empty
+    assert s.plot([], tmp_path / "res" / "empty.png").read_bytes()[:8] == PNG
+
+
+def test_main_dry_run_and_bad_arguments(tmp_path, capsys):
+    s.main(["--dry-run", "--outputs", str(tmp_path / "o"), "--table-runs", str(tmp_path / "t")])
+    out = capsys.readouterr().out
+    assert "8 runs, 0 finished, 8 to run" in out and "task.noise=2 " in out
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(SystemExit, match="stage seeds needs"):
+        s.main(
+            ["--stage", "seeds", "--outputs", str(tmp_path / "o"), "--table-runs", str(tmp_path)]
+        )
+    for bad in (["--noise", "0"], ["--door", "1.5"], ["--expectiles", "1.0"]):
+        with pytest.raises(SystemExit):
+            s.main(["--dry-run", *bad])
+        assert "must be" in capsys.readouterr().err
+
+
+def test_a_real_noisy_run_lands_where_the_report_reads_it(tmp_path):
+    """One smoke-scale run of the sweep's overrides (σ = 1), collected back as its record."""
+    args = argparse.Namespace(
+        outputs=tmp_path / "out", scale="smoke", jobs=1, dry_run=False,
+        extra=[f"data.root={tmp_path / 'data'}", "eval.plots=false"],
+    )  # fmt: skip
+    s.launch([s.Job("VF", noise=1.0)], args)
+    (record,) = s.collect([tmp_path / "out"], "smoke")
+    assert (record["approach"], record["noise"], record["door_closed"]) == ("VF", 1.0, 0.0)
+    assert 0 <= record["success"] <= 1 and record["episodes"] > 0
+    assert list((tmp_path / "data").iterdir())[0].name.startswith("wb-fixed-noise1")
