@@ -607,3 +607,108 @@ def test_a_flat_slice_sampler_batch_is_refused_with_the_reshape():
         loss(flat)
     out = loss(flat.reshape(-1, 6))  # the fix
     assert torch.isfinite(out["loss_pred"])
+
+
+# --------------------------------------------------------------------------- the planning distance term
+
+
+def toy_distance(latent_dim=LATENT, out_dim=2, seed=1):
+    """A planning distance on a learned linear head: ``||h(x) - h(y)||``."""
+    from torchrl_jepa.models import MappedDistance, make_distance
+
+    torch.manual_seed(seed)
+    return MappedDistance(nn.Linear(latent_dim, out_dim), make_distance("euclidean", out_dim))
+
+
+def test_the_distance_term_matches_a_hand_computation():
+    distance = toy_distance()
+    plain = make_loss("detach")
+    loss = make_loss("detach", distance=distance, distance_coeff=0.5)
+    td = toy_window()
+    out, base = loss(td), plain(td)
+    z = loss.encoder(td["pixels"])
+    preds = manual_rollout(loss.predictor, z[:, 0], td["action"][:, :-1])
+    err = (preds - z[:, 1:]).pow(2).mean(-1)
+    d = distance(preds, z[:, 1:])
+    torch.testing.assert_close(out["loss_pred"], (err + 0.5 * d.pow(2)).mean())
+    torch.testing.assert_close(out["pred_distance_last"], d[:, -1].mean())
+    assert "pred_distance_last" in loss.out_keys and "pred_distance_last" not in plain.out_keys
+    unused = make_loss("detach", distance=distance, distance_coeff=0.0)  # λ = 0: the paper's
+    torch.testing.assert_close(unused(td)["loss_pred"], base["loss_pred"])
+    assert "pred_distance_last" not in unused(td).keys() and unused.distance is None
+
+
+def test_the_distance_is_frozen_with_the_encoder():
+    distance = toy_distance()
+    loss = make_loss("detach", train_encoder=False, distance=distance, distance_coeff=1.0)
+    loss(toy_window())["loss_pred"].backward()
+    assert all(p.grad is None for p in distance.parameters())  # no gradient to the head
+    assert all(p.requires_grad for p in distance.parameters())  # flags restored
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.predictor.parameters())
+    joint = make_loss("online", distance=toy_distance(), distance_coeff=1.0)
+    joint(toy_window())["loss_pred"].backward()
+    assert all(p.grad is not None for p in joint.distance.parameters())  # trained jointly
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"distance_coeff": -1.0, "distance": toy_distance()}, "distance_coeff must be"),
+        ({"distance_coeff": float("nan"), "distance": toy_distance()}, "distance_coeff must be"),
+        ({"distance_coeff": 1.0}, "needs a planning distance"),
+    ],
+)
+def test_bad_distance_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_loss("detach", **kwargs)
+
+
+def test_learning_the_distance_term_spends_the_predictor_where_the_planner_reads(one_thread):
+    """``z' = z + a`` in 2-D through a predictor that can carry one direction of the action only
+    (a rank-1 bottleneck): L_pred alone spends it on the action's larger coordinate (std 1), a
+    head reading only the other one (std 0.5) sees the whole error; with λ d^2 on that head the
+    bottleneck carries what the head reads, and its error there falls to a fraction."""
+
+    class Fixed(nn.Module):  # z = the observation itself, frozen
+        latent_dim = 2
+
+        def forward(self, pixels):
+            return pixels
+
+    class Bottleneck(nn.Module):
+        action_dim = 2
+
+        def __init__(self):
+            super().__init__()
+            self.down, self.up = nn.Linear(4, 1), nn.Linear(1, 2)
+
+        def forward(self, z, a):
+            return z + self.up(self.down(torch.cat([z, a], -1)))
+
+    def head_error(coeff: float) -> float:
+        from torchrl_jepa.models import MappedDistance, make_distance
+
+        head = nn.Linear(2, 1, bias=False)
+        head.weight.data = torch.tensor([[0.0, 1.0]])  # reads the second coordinate only
+        distance = MappedDistance(head, make_distance("euclidean", 1))
+        torch.manual_seed(0)
+        predictor = Bottleneck()
+        loss = JEPAPredictionLoss(Fixed(), predictor, target="detach", train_encoder=False,
+                                  distance=distance, distance_coeff=coeff)  # fmt: skip
+        opt = torch.optim.Adam(predictor.parameters(), lr=1e-2)
+        g = torch.Generator().manual_seed(0)
+        scale = torch.tensor([1.0, 0.5])
+        for _ in range(300):
+            a = torch.randn(64, 3, 2, generator=g) * scale
+            s0 = torch.randn(64, 1, 2, generator=g)
+            td = TensorDict(pixels=torch.cat([s0, s0 + a[:, :-1].cumsum(1)], 1), action=a,
+                            batch_size=[64, 3])  # fmt: skip
+            opt.zero_grad()
+            loss(td)["loss_pred"].backward()
+            opt.step()
+        with torch.no_grad():
+            a, s = torch.randn(512, 2, generator=g) * scale, torch.randn(512, 2, generator=g)
+            return distance(predictor(s, a), s + a).mean().item()
+
+    plain, weighted = head_error(0.0), head_error(4.0)
+    assert plain > 0.3 and weighted < 0.25 * plain, (weighted, plain)

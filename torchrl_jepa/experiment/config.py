@@ -358,6 +358,7 @@ def _load_config(cfg: Any) -> RunConfig:
             "train.loss.value.random_goals='layout' draws goals from the state's layout, but"
             f" task {task.name!r} names no layout key in its data (Task.layout_key)"
         )
+    _check_distance_coeff(train, approach)
     model = _group("model", ModelConfig, raw["model"])
     _check_model(model, approach)
     evaluation = _group("eval", EvalConfig, raw["eval"])
@@ -411,6 +412,27 @@ def _planner_group(values: dict[str, Any]) -> PlannerConfig:
             raise ValueError(f"planner.{name} must be a block of settings, got {given!r}")
         options[name] = {k: v for k, v in given.items() if v is not None}
     return _group("planner", PlannerConfig, {**values, "options": options})
+
+
+def _check_distance_coeff(train: TrainConfig, approach: Approach) -> None:
+    """``train.loss.prediction.distance_coeff`` > 0 only where it acts: an approach with a value
+    distance (not two_level, whose planning space is learned after its predictor) that has a
+    predictor-only phase (Sep, or joint with P > E)."""
+    coeff = train.loss.prediction.distance_coeff
+    if coeff == 0:
+        return
+    if approach.value_distance is None or approach.two_level:
+        raise ValueError(
+            f"train.loss.prediction.distance_coeff={coeff} weighs the planning distance between"
+            f" predictions and targets, which needs a value distance learned before the"
+            f" predictor; approach {approach.name} has none: set it to 0"
+        )
+    if not approach.sep and predictor_updates(train) == train.steps:
+        raise ValueError(
+            f"train.loss.prediction.distance_coeff={coeff} acts in the predictor-only phase,"
+            f" which the joint approach {approach.name} has only with train.predictor_steps >"
+            f" train.steps ({train.steps})"
+        )
 
 
 def _check_model(model: ModelConfig, approach: Approach) -> None:

@@ -57,6 +57,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "task.door_closed": 0.0,
     "task.split": "test",
     "train.loss.value.random_goals": "dataset",
+    "train.loss.prediction.distance_coeff": 0.0,
 }
 
 # keys that only a streamed dataset reads (data.source=stream): dropped from a disk run's identity

@@ -17,6 +17,7 @@ is frozen and only the predictor learns.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -55,6 +56,24 @@ class _eval_mode:
             m.training = mode
 
 
+class _frozen_parameters:
+    """Context manager turning off ``requires_grad`` of ``module``'s parameters (gradients still
+    flow through it to its inputs), restoring each flag afterwards."""
+
+    def __init__(self, module: nn.Module) -> None:
+        self.module = module
+        self.flags: list[tuple[nn.Parameter, bool]] = []
+
+    def __enter__(self) -> None:
+        self.flags = [(p, p.requires_grad) for p in self.module.parameters()]
+        for p, _ in self.flags:
+            p.requires_grad_(False)
+
+    def __exit__(self, *exc) -> None:
+        for p, flag in self.flags:
+            p.requires_grad_(flag)
+
+
 class JEPAPredictionLoss(WindowLoss):
     r"""Multi-step latent prediction loss L_pred of a JEPA world model.
 
@@ -68,7 +87,10 @@ class JEPAPredictionLoss(WindowLoss):
         \hat z_{t+1} = P(\hat z_t, a_t),\ \hat z_0 = z_0 = E(s_0),
 
     where :math:`\bar z_t` are the targets (see ``target``). With ``teacher_forcing=True`` every
-    prediction starts from an encoded frame instead: :math:`\hat z_{t+1} = P(z_t, a_t)`.
+    prediction starts from an encoded frame instead: :math:`\hat z_{t+1} = P(z_t, a_t)`. With a
+    planning ``distance`` d and ``distance_coeff`` λ > 0, the error as the planner reads it joins:
+    :math:`\mathcal{L}_\text{pred} + \frac{\lambda}{B\,T} \sum_{b,t} d(\hat z_t, \bar z_t)^2`
+    (for the spatial model d is measured on its head over the map, the only space MPPI's cost sees).
 
     Args:
         encoder (nn.Module): state encoder called as ``encoder(pixels)`` (or
@@ -101,6 +123,14 @@ class JEPAPredictionLoss(WindowLoss):
             keeps its running statistics; the previous mode is restored afterwards), a given
             ``latent`` entry is detached, and only the predictor gets a gradient.
             Defaults to ``True``.
+        distance (nn.Module, optional): the planning distance ``d(x [..., D], y [..., D]) ->
+            [...]`` of ``distance_coeff`` (e.g. the value distance, a
+            :class:`~torchrl_jepa.models.MappedDistance` over the spatial head). Kept as a plain
+            submodule; with ``train_encoder=False`` it is frozen with the encoder (eval mode, no
+            gradient to its parameters, only through it to the predictions).
+        distance_coeff (float): λ, the weight of the squared planning distance between each
+            prediction and its target. Defaults to ``0.0`` (the paper's L_pred); > 0 needs a
+            ``distance``.
         reduction (str, optional): ``"mean"`` (default) over batch, time and latent dims,
             ``"sum"`` of the per-step errors (each a mean over latent dims) over batch and time,
             or ``"none"``: ``loss_pred`` of shape ``[B, T]``.
@@ -113,7 +143,9 @@ class JEPAPredictionLoss(WindowLoss):
 
     Returns a TensorDict with ``loss_pred`` and the detached diagnostics ``pred_error_first``
     (mean squared error of the first prediction step), ``pred_error_last`` (of step ``T``) and
-    ``latent_std`` (std of ``z`` over the batch, averaged over time steps and latent dims).
+    ``latent_std`` (std of ``z`` over the batch, averaged over time steps and latent dims), and
+    with ``distance_coeff`` > 0 ``pred_distance_last``, the mean planning distance
+    :math:`d(\hat z_T, \bar z_T)` of the last step.
 
     Examples:
         >>> import torch
@@ -166,6 +198,8 @@ class JEPAPredictionLoss(WindowLoss):
         ema: bool | None = None,
         teacher_forcing: bool = False,
         train_encoder: bool = True,
+        distance: nn.Module | None = None,
+        distance_coeff: float = 0.0,
         reduction: str | None = None,
     ) -> None:
         if target not in TARGETS:
@@ -178,9 +212,21 @@ class JEPAPredictionLoss(WindowLoss):
             raise TypeError(
                 f"predictor must be a module predictor(z, a) -> z, got {type(predictor).__name__}"
             )
+        distance_coeff = float(distance_coeff)
+        if not math.isfinite(distance_coeff) or distance_coeff < 0:
+            raise ValueError(f"distance_coeff must be a finite number >= 0, got {distance_coeff}")
+        if distance_coeff > 0 and not callable(distance):
+            raise ValueError(
+                f"distance_coeff={distance_coeff} needs a planning distance d(x, y), got"
+                f" {type(distance).__name__}"
+            )
         super().__init__()
         self._init_encoder(encoder, target=bool(ema))
         self.predictor = predictor
+        self.distance = distance if distance_coeff > 0 else None
+        self.distance_coeff = distance_coeff
+        if self.distance is not None:
+            self.out_keys = [*self.out_keys, "pred_distance_last"]
         self.target = target
         self.teacher_forcing = bool(teacher_forcing)
         self.train_encoder = bool(train_encoder)
@@ -254,12 +300,22 @@ class JEPAPredictionLoss(WindowLoss):
             preds = self._rollout(z[:, 0], actions)
         err = (preds.float() - targets.float()).pow(2).mean(-1)  # [B, T]
         err_steps = err.detach().mean(0)
+        loss, extra = err, {}
+        if self.distance is not None:
+            if self.train_encoder:
+                d = self.distance(preds, targets).float()  # [B, T]
+            else:  # frozen with the encoder: a gradient to the predictor only
+                with _frozen_parameters(self.distance), _eval_mode(self.distance):
+                    d = self.distance(preds, targets).float()
+            loss = err + self.distance_coeff * d.pow(2)
+            extra["pred_distance_last"] = d.detach()[:, -1].mean()
         out = TensorDict(
             {
-                "loss_pred": reduce(err, self.reduction),
+                "loss_pred": reduce(loss, self.reduction),
                 "pred_error_first": err_steps[0],
                 "pred_error_last": err_steps[-1],
                 "latent_std": batch_std(z),
+                **extra,
             },
             batch_size=[],
         )

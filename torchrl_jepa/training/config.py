@@ -50,14 +50,19 @@ def block(where: str, cls: type, values: Any):
 @dataclass
 class PredictionSettings:
     """``train.loss.prediction``: L_pred. ``target_tau``: the EMA target encoder of pred_EMA;
-    ``teacher_forcing``: L_pred from the true latent at every step (default: rollout)."""
+    ``teacher_forcing``: L_pred from the true latent at every step (default: rollout);
+    ``distance_coeff``: λ of the squared planning distance between each prediction and its
+    target, added to L_pred where the predictor trains alone on the frozen encoder (an approach
+    with L_VF: the value distance, on the spatial model's head; 0: the paper's L_pred)."""
 
     target_tau: float = 0.01
     teacher_forcing: bool = False
+    distance_coeff: float = 0.0
 
     def __post_init__(self):
         check_types(self)
         check_range("target_tau", self.target_tau, 0, 1, low_open=True)
+        check_range("distance_coeff", self.distance_coeff, 0)
 
 
 class LossConfigs(dict):

@@ -42,8 +42,10 @@ def prediction_loss(
     predictor: nn.Module,
     target: str,
     train_encoder: bool = True,
+    distance: nn.Module | None = None,
 ) -> tuple[LossModule, float]:
-    """L_pred (``target``: ``"online"``, ``"ema"`` or ``"detach"``) and its target τ."""
+    """L_pred (``target``: ``"online"``, ``"ema"`` or ``"detach"``) and its target τ; with
+    ``distance``, its ``train.loss.prediction.distance_coeff`` term on it."""
     settings = config.loss.prediction
     loss = JEPAPredictionLoss(
         encoder,
@@ -51,5 +53,7 @@ def prediction_loss(
         target=target,
         train_encoder=train_encoder,
         teacher_forcing=settings.teacher_forcing,
+        distance=distance,
+        distance_coeff=settings.distance_coeff if distance is not None else 0.0,
     )
     return loss, settings.target_tau

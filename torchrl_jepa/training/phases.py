@@ -107,8 +107,15 @@ def build_phases(
     cfg, a, p = config, approach, predictor_updates(config)
 
     def predictor_phase(steps: int) -> Phase:  # L_pred on the frozen encoder's latents
-        pred = prediction_loss(cfg, encoder, predictor, target="detach", train_encoder=False)
-        return _phase("predictor", {"pred": pred}, steps, encoder, frozen=(encoder,),
+        # the planning distance term (train.loss.prediction.distance_coeff), frozen with E
+        d = distance if cfg.loss.prediction.distance_coeff > 0 else None
+        if d is None and cfg.loss.prediction.distance_coeff > 0:
+            raise ValueError(
+                "train.loss.prediction.distance_coeff > 0 needs the value distance: pass distance"
+            )
+        pred = prediction_loss(cfg, encoder, predictor, "detach", train_encoder=False, distance=d)
+        frozen = (encoder,) if d is None else (encoder, d)
+        return _phase("predictor", {"pred": pred}, steps, encoder, frozen=frozen,
                       latent_inputs=True)  # fmt: skip
 
     if a.sep:
