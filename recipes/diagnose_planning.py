@@ -27,10 +27,14 @@ itself and exact geodesics. Maze runs use :mod:`torchrl_jepa.tasks.maze.oracles`
 free-space step with walls as sliding contacts (MuJoCo's contacts to first order, so row (a) is
 the ceiling of a near-true model), the path through the doorways' midpoints (the geodesic up to
 corner cutting), ℓ the mean free-space step, and a row-(c) table of the learned latents over a
-0.1-unit position grid (≈ 1 px) plus the encoder's velocity term. On a stochastic Wall
-(``task.noise``, ``task.door_closed``) the oracles are those of the deterministic, door-open
-world: row (a) is a mean-dynamics planner in the noisy env, with a geodesic that is optimistic
-where a door may be closed (the episodes behind one are unsolvable; see ``success_rate_solvable``).
+0.1-unit position grid (≈ 1 px) plus the encoder's velocity term. On a noisy Wall
+(``task.noise`` σ > 0) rows (a)-(c) plan the expected cost over the step noise: the oracle latent
+carries 8 particles, each stepped by the simulator with its own seeded noise, and every cost is
+their mean (:mod:`torchrl_jepa.tasks.wall.particles`). A door that may be closed
+(``task.door_closed`` p) stays open in the oracles: behind a closed one a cross-wall goal is
+never reached whatever the plan, so a plan's expected reaching cost for it, ``(1 - p) ·
+cost_open + p · const``, has the door-open argmin (those episodes are unsolvable; see
+``success_rate_solvable``).
 
 Writes ``diagnosis/ladder.md``, ``diagnosis/ladder.json`` and ``diagnosis/ladder.png`` into the
 run directory. The drops between rows say whether the planner, γ, the value or the predictor
@@ -56,12 +60,12 @@ from torchrl_jepa.experiment import (
     make_models,
     make_planner,
     make_trainer,
+    value_gamma,
 )
 from torchrl_jepa.experiment.run import CheckpointError
 from torchrl_jepa.experiment.tools import open_run, read_dataset, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
-from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.tasks import Oracles
 
@@ -114,9 +118,9 @@ def oracle_planner(oracles: Oracles, cost: nn.Module, run, seed: int) -> MPCPlan
 
 def ladder_gamma(run) -> float:
     """Row (b)'s γ: the run's value loss's, as its config resolved it; for an approach without
-    a value loss, the paper's VF γ (Euclidean), which a learned value of it would have."""
-    gamma = run.train.loss.value.gamma
-    return PAPER_HYPERPARAMETERS["euclidean"]["gamma"] if gamma is None else gamma
+    a value loss, the paper's VF γ (Euclidean), which a learned value of it would have (the γ
+    of the run's value quality, :func:`~torchrl_jepa.experiment.value_gamma`)."""
+    return value_gamma(run)
 
 
 def row(name: str, result, seconds: float, **extra) -> dict:

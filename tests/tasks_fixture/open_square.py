@@ -242,7 +242,7 @@ class OpenSquareTask(Task):
         return float(done.float().mean())
 
     @torch.no_grad()
-    def value_quality(self, encode, distance, num_pairs, seed):
+    def value_quality(self, encode, distance, num_pairs, seed, *, gamma=None):
         gen = torch.Generator().manual_seed(seed)
         s, g = sample_positions(num_pairs, gen), sample_positions(num_pairs, gen)
         learned = distance(encode(render(s)), encode(render(g))).float().cpu()

@@ -31,6 +31,7 @@ from torchrl_jepa.experiment.report import (
     latent_probe,
     run_mpc,
     summary,
+    value_gamma,
     value_quality,
 )
 from torchrl_jepa.experiment.run import (
@@ -75,5 +76,6 @@ __all__ = [
     "make_trainer",
     "run_mpc",
     "summary",
+    "value_gamma",
     "value_quality",
 ]

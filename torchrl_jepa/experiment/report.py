@@ -16,6 +16,7 @@ from torchrl_jepa.device import machine_record
 from torchrl_jepa.experiment.build import make_encode, make_planner
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.metrics import linear_probe_r2
+from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
 from torchrl_jepa.tasks import get_task
 from torchrl_jepa.training import WorldModelTrainer
@@ -37,9 +38,20 @@ def run_mpc(run: RunConfig, encode, planner, episodes: int, progress: bool = Tru
     )
 
 
+def value_gamma(run: RunConfig) -> float:
+    """The discount of the run's value: its value loss's γ as the config resolved it; for an
+    approach without a value loss, the paper's VF γ (Euclidean), which a learned value of it
+    would have."""
+    gamma = run.train.loss.value.gamma
+    return PAPER_HYPERPARAMETERS["euclidean"]["gamma"] if gamma is None else gamma
+
+
 def value_quality(run: RunConfig, encode, distance) -> dict:
-    """Correlation of -V(s, g) with the true shortest-path distance ({} without ground truth)."""
-    return run.task.value_quality(encode, distance, run.eval.value_pairs, run.eval.seed + 1)
+    """Correlation of -V(s, g) with the true shortest-path distance ({} without ground truth);
+    the task gets the run's γ (:func:`value_gamma`) for references that need it."""
+    return run.task.value_quality(
+        encode, distance, run.eval.value_pairs, run.eval.seed + 1, gamma=value_gamma(run)
+    )
 
 
 @torch.no_grad()

@@ -244,8 +244,18 @@ class Task:
     #: label is the key capitalized), None for a task without ground-truth distances
     value_quality_metric: ClassVar[str | None] = None
 
-    def value_quality(self, encode: Encode, distance: Distance, num_pairs: int, seed: int) -> dict:
-        """Correlation of d(E(s), E(g)) with the true distance; ``{}`` without ground truth."""
+    def value_quality(
+        self,
+        encode: Encode,
+        distance: Distance,
+        num_pairs: int,
+        seed: int,
+        *,
+        gamma: float | None = None,
+    ) -> dict:
+        """Correlation of d(E(s), E(g)) with the true distance; ``{}`` without ground truth.
+        ``gamma``: the discount of the run's value, for a reference that needs it (the Wall's
+        expected value where a door may be closed); a task whose reference does not ignores it."""
         return {}
 
     def value_quality_summary(self, quality: dict) -> str:

@@ -7,6 +7,8 @@
 * :mod:`.collect`: the offline trajectories (heading random walks, a door-anchored crossing half);
 * :mod:`.task`: :class:`WallTask`, its factory and its MPPI presets;
 * :mod:`.oracles`: the planning ladder's truth (state read-back, true dynamics, geodesics);
+* :mod:`.particles`: the same on noise particles, the expected cost of a noisy Wall;
+* :mod:`.quality`: value quality, −V against the geodesic (and the expected value);
 * :mod:`.plots`: episodes over their layouts, the value landscape (matplotlib, imported on use).
 """
 
@@ -14,13 +16,8 @@ import gymnasium
 
 from torchrl_jepa.tasks.wall import sim
 from torchrl_jepa.tasks.wall.env import WallBatchEnv, WallEnv, sample_tasks, wall_info_reader
-from torchrl_jepa.tasks.wall.task import (
-    WALL_WB,
-    WALL_WS,
-    WallTask,
-    wall_task,
-    wall_value_quality,
-)
+from torchrl_jepa.tasks.wall.quality import wall_value_quality
+from torchrl_jepa.tasks.wall.task import WALL_WB, WALL_WS, WallTask, wall_task
 
 WALL_ENV_ID = "torchrl_jepa/Wall-v0"
 

@@ -14,11 +14,13 @@ drops between rungs say what holds success back (``recipes/diagnose_planning.py`
 * :class:`LearnedDistanceTable` — a learned ``d(E(render(s)), E(g))`` on true states, looked up
   in a per-goal table over a position grid (bilinear), so it is affordable inside MPPI.
 
-On a stochastic Wall (``task.noise``, ``task.door_closed``) the oracles stay those of the
-deterministic, door-open world: row (a) is a *mean-dynamics* planner (the noise has mean zero)
-with the open-door geodesic, evaluated in the noisy env, and where a door may be closed that
-geodesic is optimistic (the true expected cost of a cross-wall goal is infinite behind a closed
-door), the bias an expectile τ → 1 value shares.
+These are the deterministic, door-open world's. On a noisy Wall (``task.noise`` σ > 0) the
+ladder runs them on M noise particles (:mod:`~torchrl_jepa.tasks.wall.particles`), so that MPPI
+minimises the expected cost over the step noise, not the cost of the mean path. A door that may
+be closed (``task.door_closed`` p) is left out: it is unseen and drawn per episode, and behind a
+closed one a cross-wall goal is never reached whatever the plan, so a plan's expected reaching
+cost for it is ``(1 - p) · cost_open + p · const``, with the door-open world's argmin (a goal on
+the start's side: the best plan never uses the door).
 """
 
 from __future__ import annotations
@@ -89,9 +91,8 @@ def read_wall_state(pixels: torch.Tensor) -> torch.Tensor:
 class TrueWallDynamics(nn.Module):
     """The real Wall simulator on oracle latents ``[N, 8]`` (layout and c2g passed through).
 
-    Deterministic and door open: on a stochastic Wall it is the mean dynamics (the step noise
-    has mean zero; only a collision makes the mean step differ), so planning with it minimises
-    the cost of the mean path, not the expected cost; a closed door is unseen.
+    Deterministic and door open (the σ = 0 ladder; a noisy Wall's steps each particle with its
+    own noise, :class:`~torchrl_jepa.tasks.wall.particles.NoisyWallDynamics`).
     """
 
     def __init__(self, max_norm: float):
@@ -107,8 +108,8 @@ class TrueWallDynamics(nn.Module):
 class GeodesicCost(nn.Module):
     """True shortest-path length from ``z``'s position to the goal ``g``'s (oracle latents).
 
-    Through the door, always: where the door may be closed (``task.door_closed``) it is the
-    optimistic cost, the best case of the door-open world.
+    Through the door, always: a door that may be closed (``task.door_closed``) changes no
+    plan's ranking (the module's note).
 
     A shortest path is straight, or bends first at a door corner visible from the start and then
     follows the geodesic from that corner, which the goal latent carries (``g[..., 4:8]``).

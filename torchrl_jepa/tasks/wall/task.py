@@ -10,12 +10,12 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDict
 
-from torchrl_jepa.metrics import pearson, spearman
 from torchrl_jepa.planners.config import MPPIConfig, register_preset
 from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
 from torchrl_jepa.tasks.oracles import Oracles
 from torchrl_jepa.tasks.wall import sim as wall
 from torchrl_jepa.tasks.wall.env import WallBatchEnv, sample_tasks
+from torchrl_jepa.tasks.wall.quality import wall_value_quality
 from torchrl_jepa.validation import FieldError, check_range
 
 #: Paper, Wall-WS: 2000 samples, noise 12 (PLDM variance), λ 0.005, horizon 96.
@@ -33,63 +33,6 @@ WALL_WS = register_preset(
 WALL_WB = register_preset(WALL_WS.replace(name="wall_wb", horizon=64, action_scale=1.5))
 
 
-VALUE_REFERENCE = "geodesic, door open, no noise"  # what wall_value_quality compares -V with
-
-
-@torch.no_grad()
-def wall_value_quality(
-    encode: Callable[[torch.Tensor], torch.Tensor],
-    distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-    num_pairs: int = 2000,
-    seed: int = 12345,
-    batch_size: int = 500,
-    layouts: torch.Tensor | None = None,
-) -> dict[str, float]:
-    """Correlation between the planning distance d(E(s), E(g)) = −V(s, g) and the true
-    shortest-path distance, on random held-out (state, goal) pairs.
-
-    The reference is the geodesic of the deterministic, door-open world, whatever the task's
-    ``noise`` and ``door_closed``: on a stochastic Wall it is the optimistic distance (the
-    expected cost is larger where a door may be closed), the one an expectile τ → 1 value
-    estimates; the output's ``reference`` says so.
-
-    Args:
-        encode: ``pixels uint8 [N, 2, 64, 64] -> z [N, D]``.
-        distance: ``(z_s [N, D], z_g [N, D]) -> d [N]``.
-        num_pairs: number of pairs; half of them are forced onto opposite sides of the wall.
-        seed: seed of the pairs (keep it apart from the training data seed).
-        layouts: ``long [P, 2]``, the layouts the pairs are drawn on (the task's evaluation
-            layouts, :func:`~torchrl_jepa.tasks.wall.sim.layout_pool`); None: all layouts.
-
-    Returns:
-        ``spearman``, ``pearson`` over all pairs and ``spearman_cross``, ``pearson_cross`` over
-        the pairs on opposite sides of the wall, plus ``num_pairs`` and ``reference``.
-    """
-    g = torch.Generator().manual_seed(seed)
-    layouts = wall.sample_layouts(num_pairs, g, layouts)
-    s = wall.sample_free_positions(layouts, g)
-    goal = wall.sample_free_positions(layouts, g)
-    half = num_pairs // 2  # the second half: start/goal in opposite rooms
-    s[half:], goal[half:] = wall.sample_start_goal(layouts[half:], g, margin=0.5)
-    true = wall.geodesic_distance(s, goal, layouts)
-    learned = []
-    for i in range(0, num_pairs, batch_size):
-        sl = slice(i, i + batch_size)
-        zs = encode(wall.render(s[sl], layouts[sl]))
-        zg = encode(wall.render(goal[sl], layouts[sl]))
-        learned.append(distance(zs, zg).float().cpu())
-    learned = torch.cat(learned)
-    cross = wall.side_of_wall(s, layouts) != wall.side_of_wall(goal, layouts)
-    return {
-        "spearman": spearman(learned, true),
-        "pearson": pearson(learned, true),
-        "spearman_cross": spearman(learned[cross], true[cross]),
-        "pearson_cross": pearson(learned[cross], true[cross]),
-        "num_pairs": num_pairs,
-        "reference": VALUE_REFERENCE,
-    }
-
-
 @dataclass(frozen=True)
 class WallTask(Task):
     """Wall WS / WB: a 64 x 64 arena split by a wall with a door (see :mod:`~torchrl_jepa.tasks.wall.sim`).
@@ -104,7 +47,9 @@ class WallTask(Task):
     probability that the door is closed for a whole trajectory / episode (unseen: the frame shows
     it open). Both hold in the data (from the data seed) and in evaluation (from the evaluation
     seed); at 0 they draw nothing (today's task bit for bit), otherwise they name the dataset
-    and the run (:attr:`label`, e.g. ``wb-fixed-noise0.5``).
+    and the run (:attr:`label`, e.g. ``wb-fixed-noise0.5``). The ladder's oracles plan the
+    expected cost over the noise (:meth:`planning_oracles`); value quality adds the expected
+    value where a door may be closed (:meth:`value_quality`).
     """
 
     layout: str = "fixed"
@@ -216,27 +161,52 @@ class WallTask(Task):
             done |= td["is_success"].reshape(-1)
         return float(done.float().mean())
 
-    def value_quality(self, encode, distance, num_pairs, seed):
-        return wall_value_quality(encode, distance, num_pairs, seed, layouts=self.layouts("eval"))
+    def value_quality(self, encode, distance, num_pairs, seed, *, gamma=None):
+        """:func:`~torchrl_jepa.tasks.wall.quality.wall_value_quality` on the evaluation layouts;
+        where the door may be closed also against the expected value at discount ``gamma``
+        (needed then), with the preset's mean action norm as the step length ℓ (the mean of
+        the data's action norms: their Gaussian is clipped symmetrically about it)."""
+        return wall_value_quality(
+            encode,
+            distance,
+            num_pairs,
+            seed,
+            layouts=self.layouts("eval"),
+            door_closed=self.door_closed,
+            gamma=gamma,
+            step_length=self.preset.norm_mean,
+        )
 
     def value_quality_summary(self, quality):
         if not quality:
             return super().value_quality_summary(quality)
-        return (
+        line = (
             f"Spearman {quality['spearman']:.3f} (opposite sides"
             f" {quality['spearman_cross']:.3f}), Pearson {quality['pearson']:.3f}"
         )
+        if "spearman_expected" in quality:
+            ratio, expected = quality["cross_ratio"], quality["cross_ratio_expected"]
+            line += f"; expected cost: Spearman {quality['spearman_expected']:.3f}" + (
+                f", cross/same-side {ratio:.2f} (expected {expected:.2f})"
+                if ratio is not None and expected is not None
+                else ""
+            )
+        return line
 
     def planning_oracles(
         self, encode, distance, gamma, *, problems, action_norm, grid_step=None, bf16=False
     ):
-        """The simulator itself and exact geodesics (of the deterministic, door-open world: on a
-        stochastic Wall row (a) is a mean-dynamics planner, optimistic where a door may close)."""
-        from torchrl_jepa.tasks.wall import oracles
+        """The simulator itself and exact geodesics, of the door-open world. With ``noise`` σ > 0
+        on :data:`~torchrl_jepa.tasks.wall.particles.PARTICLES` noise particles, so that rows
+        (a)-(c) minimise the expected cost over the step noise
+        (:func:`~torchrl_jepa.tasks.wall.particles.expected_cost_oracles`); at σ = 0 the
+        deterministic oracles. A closed door (``door_closed``) changes no plan's ranking, so it
+        is left out (:mod:`~torchrl_jepa.tasks.wall.oracles`)."""
+        from torchrl_jepa.tasks.wall import oracles, particles
 
         table = oracles.LearnedDistanceTable(encode, distance, grid_step=grid_step or 1.0)
         layout = tuple(problems.layouts[0].tolist())
-        return Oracles(
+        truth = Oracles(
             oracles.read_wall_state,
             oracles.TrueWallDynamics(self.action_bound),
             oracles.STATE_DIM,
@@ -246,6 +216,9 @@ class WallTask(Task):
             table.interpolation_error(problems.goal[0], layout),
             "px",
         )
+        if self.noise > 0:
+            return particles.expected_cost_oracles(truth, self.action_bound, self.noise)
+        return truth
 
     def probe_targets(self) -> tuple[str, ...]:
         return ("position",) if self.layout == "fixed" else ("position", "layout")
