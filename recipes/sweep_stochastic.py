@@ -135,6 +135,8 @@ def collect(roots: list[Path], scale: str) -> list[dict]:
                 "spearman": quality.get("spearman"),
                 "spearman_cross": quality.get("spearman_cross"),
                 "spearman_expected": quality.get("spearman_expected"),
+                "cross_ratio": quality.get("cross_ratio"),
+                "cross_ratio_expected": quality.get("cross_ratio_expected"),
                 "run_dir": path.parent,
             }
             key = tuple(record[k] for k in ("approach", "noise", "door_closed", "expectile"))
@@ -295,19 +297,42 @@ def door_lines(records: list[dict]) -> list[str]:
         return ["## Optimism variant (door closed, unseen)", "", "Not run yet.", ""]
     lines = ["## Optimism variant (door closed, unseen)", ""]
     lines += [
-        "Spearman against the door-open value (optimistic) and against the expected value"
-        " (where the run measured it); an expectile τ → 1 should rank with the first.",
+        "Spearman against the door-open value (optimistic) and against the expected value; the"
+        " cross ratio is what a distance charges a goal across the wall over one on the start's"
+        " side at the same geodesic: about 1 for the optimistic value, the expected cost's own"
+        " (last column) for a value of the expected cost.",
         "",
     ]
-    lines += ["| approach | τ | p | success | solvable success | Spearman open | Spearman expected |",
-              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += ["| approach | τ | p | success | solvable success | Spearman open | Spearman expected"
+              " | cross ratio | expected cost's |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    verdicts = []
     for (a, tau, p), runs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
         tau_text = "default" if tau is None else f"{tau:g}"
         lines.append(
             f"| {a} | {tau_text} | {p:g} | {_cell(runs)} | {_mean(runs, 'success_solvable')}"
-            f" | {_mean(runs, 'spearman')} | {_mean(runs, 'spearman_expected')} |"
+            f" | {_mean(runs, 'spearman')} | {_mean(runs, 'spearman_expected')}"
+            f" | {_mean(runs, 'cross_ratio')} | {_mean(runs, 'cross_ratio_expected')} |"
         )
-    return [*lines, ""]
+        verdict = optimism(runs)
+        if verdict:
+            verdicts.append(f"- {a}, τ {tau_text}: {verdict}")
+    return [*lines, "", *verdicts, *([""] if verdicts else [])]
+
+
+def optimism(runs: list[dict]) -> str | None:
+    """Whether the runs' mean cross ratio is nearer the optimistic value's 1 or the expected
+    cost's (None without both)."""
+    ratio = [r["cross_ratio"] for r in runs if r.get("cross_ratio") is not None]
+    expected = [
+        r["cross_ratio_expected"] for r in runs if r.get("cross_ratio_expected") is not None
+    ]
+    if not ratio or not expected:
+        return None
+    ratio_mean, expected_mean = sum(ratio) / len(ratio), sum(expected) / len(expected)
+    nearer = "optimistic" if abs(ratio_mean - 1) < abs(ratio_mean - expected_mean) else "expected"
+    return (
+        f"cross ratio {ratio_mean:.2f}, nearer the {nearer} value's (1 against {expected_mean:.2f})"
+    )
 
 
 def ladder_lines(records: list[dict]) -> list[str]:

@@ -107,8 +107,11 @@ def test_the_hypothesis_verdicts_and_the_report(tmp_path):
         fake_run(tmp_path, s.Job(approach, noise=2.0), rate)  # IQL breaks, prediction holds
     for approach in s.APPROACHES:
         fake_run(tmp_path, s.Job(approach, noise=1.0), 0.94)  # nobody breaks
-    fake_run(tmp_path, s.Job("VF_quasi", door_closed=0.5, expectile=0.9), 0.5,
-             success_rate_solvable=0.8)  # fmt: skip
+    door = fake_run(tmp_path, s.Job("VF_quasi", door_closed=0.5, expectile=0.9), 0.5,
+                    success_rate_solvable=0.8)  # fmt: skip
+    meta = json.loads((door / "metrics.json").read_text())
+    meta["value_quality"].update(cross_ratio=1.05, cross_ratio_expected=1.6)
+    (door / "metrics.json").write_text(json.dumps(meta))
     records = s.collect([tmp_path], "table")
     gaps = {(g["noise"], g["iql"], g["prediction"]): g for g in s.robustness_gaps(records)}
     assert len(gaps) == 2 * 2 * 2
@@ -119,6 +122,7 @@ def test_the_hypothesis_verdicts_and_the_report(tmp_path):
     assert "| VF | 0.96 [" in md and "3 seeds" in md and "σ = 2" in md
     assert "VF vs pred_VCReg: gap +0.60" in md and "supports the hypothesis" in md
     assert "| VF_quasi | 0.9 | 0.5 | 0.50 [" in md and "0.800" in md  # the door variant
+    assert "VF_quasi, τ 0.9: cross ratio 1.05, nearer the optimistic value's (1 against 1.60)" in md
     png = s.plot(records, tmp_path / "res" / "stochastic.png")
     assert png.read_bytes()[:8] == PNG
     empty = s.write_markdown([], tmp_path / "res" / "empty.md", "table").read_text()
