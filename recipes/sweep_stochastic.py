@@ -48,6 +48,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_jepa.experiment.table.run_files import LADDER_ROWS, load_ladder, load_metrics
+from torchrl_jepa.io import atomic_write_bytes
 from torchrl_jepa.metrics import two_proportion_z, wilson_interval
 
 ROOT = Path(__file__).resolve().parent
@@ -275,11 +276,7 @@ def write_markdown(records: list[dict], path: Path, scale: str) -> Path:
     lines.append(
         f"Made by `python recipes/sweep_stochastic.py --render-only` ({len(records)} runs)."
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
 def door_runs(records: list[dict]) -> dict[tuple[str, float | None, float], list[dict]]:
@@ -356,10 +353,7 @@ def ladder_lines(records: list[dict]) -> list[str]:
 def plot(records: list[dict], path: Path) -> Path:
     """Success and value quality against σ per approach (95 % Wilson interval of the pooled
     episodes; Spearman's spread over seeds), and the door variant's success and Spearmans."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from torchrl_jepa.tasks.plots import plt, save_figure
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     curves = noise_curves(records)
@@ -411,11 +405,7 @@ def plot(records: list[dict], path: Path) -> Path:
         axes[2].text(0.5, 0.5, "not run", ha="center", va="center", transform=axes[2].transAxes)
     fig.suptitle("Stochastic Wall (WB, fixed layout)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return Path(save_figure(fig, path))
 
 
 # --------------------------------------------------------------------------- launching
