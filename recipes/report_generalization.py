@@ -18,6 +18,7 @@ import argparse
 from pathlib import Path
 
 from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
+from torchrl_jepa.io import atomic_write, atomic_write_bytes
 
 BEGIN, END = "<!-- ablation:begin -->", "<!-- ablation:end -->"
 HEADER = (
@@ -61,6 +62,44 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
     return line, {"label": f"{split}\n{approach} {variant}", "mpc": mpc, "ladder": ladder}
 
 
+POOLED_HEADER = (
+    "| split | approach | variant | seeds | success, pooled [95 % CI] | per seed | ladder (d),"
+    " pooled |\n|---|---|---|---|---|---|---|"
+)
+
+
+def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
+    """One line per (split, approach, variant) with two seeds or more: the success of their
+    episodes pooled (95 % Wilson interval), each seed's, and the ladders' row (d) pooled."""
+    from collections import defaultdict
+
+    from torchrl_jepa.metrics import wilson_interval
+
+    groups: dict[tuple[str, str, str], list[tuple[str, Path]]] = defaultdict(list)
+    for split, approach, name, run in runs:
+        variant, _, seed = name.rpartition("-seed")
+        groups[(split, approach, variant)].append((seed, run))
+    lines = []
+    for (split, approach, variant), seeded in sorted(groups.items()):
+        if len(seeded) < 2:
+            continue
+        mpcs = [load_metrics(run)["mpc"] for _, run in seeded]
+        wins = sum(round(m["success_rate"] * m["episodes"]) for m in mpcs)
+        episodes = sum(m["episodes"] for m in mpcs)
+        low, high = wilson_interval(wins, episodes)
+        each = ", ".join(f"{m['success_rate']:.2f}" for m in mpcs)
+        ladders = [ladder["(d)"] for _, run in seeded if (ladder := load_ladder(run))]
+        rung = "–"
+        if ladders:
+            d_wins = sum(round(r["success"] * r["episodes"]) for r in ladders)
+            rung = f"{d_wins / sum(r['episodes'] for r in ladders):.2f} ({len(ladders)} seeds)"
+        lines.append(
+            f"| {split} | {approach} | {variant} | {len(seeded)} | **{wins / episodes:.2f}**"
+            f" [{low:.2f}, {high:.2f}] | {each} | {rung} |"
+        )
+    return lines
+
+
 def _figure(points: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -90,7 +129,7 @@ def _figure(points: list[dict], path: Path) -> None:
     ax.set_ylabel("success rate")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
 
 
@@ -106,12 +145,16 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"error: no finished run under {args.runs}")
     rows = [_row(*r) for r in runs]
     table = "\n".join([HEADER, *(line for line, _ in rows)])
+    pooled = _pooled(runs)
+    if pooled:
+        table += "\n\nPooled over seeds (the variants run with two seeds or more):\n\n"
+        table += "\n".join([POOLED_HEADER, *pooled])
     report = args.out / "generalization.md"
     text = report.read_text() if report.exists() else f"# Generalisation\n\n{BEGIN}\n{END}\n"
     if BEGIN not in text or END not in text:
         raise SystemExit(f"error: {report} has no {BEGIN} ... {END} block")
     head, rest = text.split(BEGIN, 1)
-    report.write_text(f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}")
+    atomic_write_bytes(report, f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}".encode())
     _figure([p for _, p in rows], args.out / "generalization.png")
     print(f"{report}: {len(rows)} runs; figure {args.out / 'generalization.png'}")
 

@@ -15,7 +15,8 @@ import report_generalization as rg  # noqa: E402
 def _fake(runs: Path, split: str, approach: str, name: str, rate: float, ladder=None) -> None:
     run = runs / split / approach / name
     run.mkdir(parents=True)
-    mpc = {"success_rate": rate, "success_ci95_low": rate - 0.1, "success_ci95_high": rate + 0.1}
+    mpc = {"success_rate": rate, "success_ci95_low": rate - 0.1, "success_ci95_high": rate + 0.1,
+           "episodes": 50}  # fmt: skip
     metrics = {"mpc": mpc, "seconds": {"train": 600, "eval": 120},
                "value_quality": {"spearman": 0.5}, "latent_probe": {"position_r2": 0.8}}  # fmt: skip
     (run / "metrics.json").write_text(json.dumps(metrics))
@@ -43,6 +44,19 @@ def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
     )
     assert "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – |" in text
     assert "broken" not in text and (out / "generalization.png").stat().st_size > 1000
+
+
+def test_variants_of_several_seeds_are_pooled(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    _fake(runs, "wb-val", "VF", "stream-seed0", 0.56, {"(a)": 1, "(b)": 1, "(c)": 0.8, "(d)": 0.56})
+    _fake(runs, "wb-val", "VF", "stream-seed1", 0.34, {"(a)": 1, "(b)": 1, "(c)": 0.7, "(d)": 0.3})
+    _fake(runs, "wb-val", "VF", "base-seed0", 0.42)
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    assert (
+        "| wb-val | VF | stream | 2 | **0.45** [0.36, 0.55] | 0.56, 0.34 | 0.43 (2 seeds) |" in text
+    )
+    assert "| wb-val | VF | base | 1 |" not in text  # one seed: the main table only
 
 
 def test_no_finished_run_is_an_error(tmp_path):
