@@ -32,7 +32,9 @@ seeds: 3  # seeds 0..seeds-1 (or an explicit list, e.g. [3,4])
 extra_columns:
   wb-random: [pred_VCReg, VF, VF_quasi]
 # labelled extra rows, never cells: an approach at the table's settings plus `overrides`, on
-# `columns` x `seeds` (n: 0..n-1), in run dirs <scale>-<name>-seed<k>; null for none
+# `columns` x `seeds` (n: 0..n-1), in run dirs <scale>-<name>-seed<k>; `paper` the paper's
+# number for it (default: its approach's Table-2 cell), `beside` the cells its row shows
+# (default: its approach's); null for none
 variants:
   paper_iqe:
     approach: VF_quasi
@@ -48,10 +50,12 @@ variants:
     overrides: [train.steps=3000]
   two_level:
     approach: two_level
-    label: "two_level: pred_VCReg's space for prediction, VF's for planning (the appendix; paper WS 0.60)"
+    label: "two_level: pred_VCReg's space for prediction, VF's for planning (the appendix)"
     columns: [ws]
     seeds: 3
     overrides: []
+    paper: 0.60  # the appendix's WS number
+    beside: [pred_VCReg, VF]  # its two levels' cells
 # attribution ladders (recipes/diagnose_planning.py), run after the runs on seed `ladder_seed`
 # of {column: [approaches]} (any column; null for none); table2.md shows them
 ladders:

@@ -691,6 +691,30 @@ def test_extra_columns_and_variants_are_shown_apart_from_the_cells(tmp_path):
     assert png.read_bytes()[:8] == PNG
 
 
+def test_a_variant_row_shows_its_own_paper_number_and_the_cells_beside_it(tmp_path):
+    from torchrl_jepa.experiment.table import Variant
+
+    outputs, results = tmp_path / "outputs", tmp_path / "results"
+    for approach, rate in (("pred_VCReg", 0.5), ("VF", 0.9)):
+        fake_run(outputs, "ws", approach, 0, rate, 0.7)
+    fake_run(outputs, "ws", "two_level", 0, 0.88, 0.8, variant="two_level")
+    two_level = Variant("two_level", "two_level", "two levels", ("ws",), (0,), paper=0.6,
+                        beside=("pred_VCReg", "VF"))  # fmt: skip
+    md, _, _ = write_table(outputs, results, ["ws"], ["pred_VCReg", "VF"], [0], "cpu",
+                           variants=[two_level])  # fmt: skip
+    row = next(line for line in md.read_text().splitlines() if line.startswith("| two levels"))
+    assert row == (
+        "| two levels (two_level: the table's settings) | 0.880 ± n/a [0.83, 0.92] (1 seed)"
+        " · paper 0.60 · Spearman 0.80 · table's pred_VCReg 0.500 · table's VF 0.900 |"
+    )
+    with pytest.raises(ValueError, match="beside names"):
+        Variant("x", "VF", "x", ("ws",), (0,), beside=("nope",))
+    with pytest.raises(ValueError, match="paper must be a success rate"):
+        Variant("x", "VF", "x", ("ws",), (0,), paper=60.0)
+    with pytest.raises(ValueError, match="takes 'label', 'columns', 'seeds', 'overrides', 'paper'"):
+        rt.variants_asked({"x": {"approach": "VF", "papers": 0.5}}, ["wb"], ["VF"])
+
+
 def test_the_default_table_asks_for_the_random_layout_column_and_the_variants(tmp_path):
     outputs, results, data = tmp_path / "outputs", tmp_path / "results", tmp_path / "data"
     extra = ["eval.curve_steps=[]", "eval.plots=false"]

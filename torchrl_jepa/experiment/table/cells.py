@@ -53,7 +53,9 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 class Variant:
     """A labelled extra row: ``approach`` at the table's settings plus ``overrides`` (recipe
     overrides, e.g. ``train.loss.value.gamma=0.93``), run on ``columns`` with ``seeds``, in run directories
-    ``<scale>-<name>-seed<k>``. Never a cell of the table."""
+    ``<scale>-<name>-seed<k>``. Never a cell of the table. ``paper``: the paper's number for it
+    (None: its Table-2 cell's, where the approach has one); ``beside``: the table's approaches
+    whose cells its row shows (default: its own approach's)."""
 
     name: str
     approach: str
@@ -61,6 +63,8 @@ class Variant:
     columns: tuple[str, ...]
     seeds: tuple[int, ...]
     overrides: tuple[str, ...] = ()
+    paper: float | None = None
+    beside: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[A-Za-z0-9_]+", self.name):
@@ -72,6 +76,14 @@ class Variant:
             raise ValueError(f"variant {self.name!r} needs at least one column and one seed")
         for column in self.columns:
             parse_column(column)
+        if self.paper is not None and not 0 <= self.paper <= 1:
+            raise ValueError(f"variant {self.name!r}: paper must be a success rate in [0, 1]")
+        unknown = [a for a in self.beside if a not in APPROACH_ORDER]
+        if unknown:
+            raise ValueError(
+                f"variant {self.name!r}: beside names {unknown}, not approaches of the table"
+                f" ({', '.join(APPROACH_ORDER)})"
+            )
 
 
 @dataclass

@@ -24,15 +24,17 @@ def format_measured(cell: Cell) -> str:
     return f"{cell.mean:.3f} ± {std}{pooled} ({seeds})"
 
 
-def format_cell(cell: Cell | None) -> str:
-    """The Markdown cell: measured success, the paper's, and the mean Spearman where the task
-    measures it (:attr:`~torchrl_jepa.tasks.Task.value_quality_metric`: Wall); ``–``
-    for an approach not asked in that column."""
+def format_cell(cell: Cell | None, paper: float | None = None) -> str:
+    """The Markdown cell: measured success, the paper's (``paper``, else the cell's Table-2
+    number), and the mean Spearman where the task measures it
+    (:attr:`~torchrl_jepa.tasks.Task.value_quality_metric`: Wall); ``–`` for an approach not
+    asked in that column."""
     if cell is None:
         return "–"
     parts = [format_measured(cell)]
     if is_paper_protocol(cell.task):  # the paper has no other layout modes
-        parts.append("paper " + ("n/a" if cell.paper is None else f"{cell.paper:.2f}"))
+        paper = cell.paper if paper is None else paper
+        parts.append("paper " + ("n/a" if paper is None else f"{paper:.2f}"))
     if column_task(cell.task).value_quality_metric == "spearman" and cell.runs:
         rho = cell.spearman
         parts.append("Spearman " + ("n/a" if rho is None else f"{rho:.2f}"))

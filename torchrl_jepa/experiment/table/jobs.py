@@ -125,18 +125,20 @@ def extra_columns_asked(
 def variants_asked(
     variants: dict[str, dict[str, Any]], columns: Sequence[str], approaches: Sequence[str]
 ) -> list[Variant]:
-    """The configured variants (``{name: {approach, label, columns, seeds, overrides}}``) of an
+    """The configured variants (``{name: {approach, label, columns, seeds, overrides, paper,
+    beside}}``, :class:`~torchrl_jepa.experiment.table.cells.Variant`) of an
     approach asked, or of an approach outside Table 1 (``two_level``: never a cell), on the
     tasks asked (variants left with no column are dropped)."""
     tasks = {parse_column(c)[0] for c in columns}
     out = []
     for name, spec in variants.items():
         spec = dict(spec)
-        unknown = sorted(set(spec) - {"approach", "label", "columns", "seeds", "overrides"})
+        keys = {"approach", "label", "columns", "seeds", "overrides", "paper", "beside"}
+        unknown = sorted(set(spec) - keys)
         if unknown or "approach" not in spec:
             raise ValueError(
                 f"variant {name!r} needs 'approach' and takes 'label', 'columns', 'seeds',"
-                f" 'overrides'; got {sorted(spec)}"
+                f" 'overrides', 'paper', 'beside'; got {sorted(spec)}"
             )
         check_extra(spec.get("overrides", ()), f"variants.{name}.overrides")
         variant = Variant(
@@ -146,6 +148,8 @@ def variants_asked(
             columns=tuple(ordered_columns(spec.get("columns", ["wb"]))),
             seeds=tuple(seed_list(spec.get("seeds", 1))),
             overrides=tuple(map(str, spec.get("overrides", ()))),
+            paper=None if spec.get("paper") is None else float(spec["paper"]),
+            beside=tuple(map(str, spec.get("beside", ()))),
         )
         kept = tuple(c for c in variant.columns if parse_column(c)[0] in tasks)
         asked = variant.approach in approaches or variant.approach not in APPROACH_ORDER

@@ -92,14 +92,15 @@ def variants_section(table: Table) -> list[str]:
     columns = list(dict.fromkeys(c for v in table.variants for c in v.columns))
     rows = []
     for v in table.variants:
-        overrides = " ".join(f"`{o}`" for o in v.overrides) or "none"
+        overrides = " ".join(f"`{o}`" for o in v.overrides) or "the table's settings"
         row = [f"{v.label} ({v.name}: {overrides})"]
         for column in columns:
             cell = table.variant_cells.get((v.name, column))
-            ref = table.cells.get((v.approach, column))
-            text = format_cell(cell)
-            if cell is not None and ref is not None and ref.runs:
-                text += f" · table's {v.approach} {ref.mean:.3f}"
+            text = format_cell(cell, paper=v.paper)
+            for approach in v.beside or (v.approach,):
+                ref = table.cells.get((approach, column))
+                if cell is not None and ref is not None and ref.runs:
+                    text += f" · table's {approach} {ref.mean:.3f}"
             row.append(text)
         rows.append(row)
     return [
