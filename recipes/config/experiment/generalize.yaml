@@ -13,9 +13,8 @@
 #   (25 / 50 problems); success 0.40 -> 0.42: the predictor is what holds it back now.
 # On the fixed layout the layout is the whole dataset, so the random goals are the dataset's:
 # VF_quasi 0.94, Spearman 0.94 (Table 2: 1.00, 0.95; own-trajectory goals only: 0.54, 0.36).
-# Add data.source=stream (trajectories generated while training, 7500 over a run) for the best
-# validation result so far: 0.56 against 0.42, ladder (d) 0.42 -> 0.56 (one seed: not yet the
-# recipe's default).
+# data.source=stream (trajectories generated while training, 7500 over a run) gave 0.56 at seed 0
+# and 0.34 at seed 1 (pooled 0.45 against 0.42 from disk, within noise): not the default.
 model:
   kind: spatial
   map_size: 8
