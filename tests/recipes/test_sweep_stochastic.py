@@ -156,3 +156,14 @@ def test_a_real_noisy_run_lands_where_the_report_reads_it(tmp_path):
     assert (record["approach"], record["noise"], record["door_closed"]) == ("VF", 1.0, 0.0)
     assert 0 <= record["success"] <= 1 and record["episodes"] > 0
     assert list((tmp_path / "data").iterdir())[0].name.startswith("wb-fixed-noise1")
+
+
+def test_the_ceiling_stage_plans_with_the_true_dynamics_and_lands_in_the_report(tmp_path):
+    rows = s.ceiling([1.0], "table", episodes=2)  # the table's planner: smoke's is too small
+    assert [(r["noise"], r["planner"]) for r in rows] == [
+        (0.0, "mean path"), (1.0, "mean path"), (1.0, "expected cost")
+    ]  # fmt: skip
+    assert all(0 <= r["success"] <= 1 and r["episodes"] == 2 for r in rows)
+    assert rows[0]["success"] == 1.0  # the deterministic oracle reaches its goals
+    md = s.write_markdown([], tmp_path / "stochastic.md", "table", rows).read_text()
+    assert "## The planner's ceiling" in md and "| 1 | expected cost |" in md
