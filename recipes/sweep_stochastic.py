@@ -123,7 +123,9 @@ def collect(roots: list[Path], scale: str) -> list[dict]:
         for path in sorted(root.glob("**/metrics.json")):
             name = RUN_NAME.match(path.parent.name)
             metrics = load_metrics(path.parent)
-            if name is None or metrics is None or metrics.get("scale") != scale:
+            if name is None or name["scale"] != scale or metrics is None:
+                continue  # not <scale>[-tau<τ>]-seed<k>: another experiment's run
+            if metrics.get("scale") != scale:
                 continue
             config = compat.renamed_keys(metrics["config"])
             task = config["task"]

@@ -67,6 +67,8 @@ def test_collect_keeps_the_experiments_runs_only(tmp_path):
     fake_run(tmp_path / "out", s.Job("VF_quasi", noise=1.0), 0.5, scale="smoke")  # other scale
     other = fake_run(tmp_path / "table", s.Job("VF", seed=1), 1.0)
     other.rename(other.with_name("table-paper_iqe-seed0"))  # another variant's run
+    gen = fake_run(tmp_path / "out", s.Job("VF", seed=2), 0.2)
+    gen.rename(gen.with_name("generalize-seed2"))  # another experiment's run at scale=table
     ws = fake_run(tmp_path / "table", s.Job("pred_VCReg"), 0.3)
     meta = json.loads((ws / "metrics.json").read_text())
     meta["config"]["task"]["name"] = "ws"
