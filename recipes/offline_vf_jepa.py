@@ -4,6 +4,8 @@
     python recipes/offline_vf_jepa.py task=ws approach=VF seed=3 train.steps=2000
     python recipes/offline_vf_jepa.py task.layout=random train.loss.value.goals=trajectory
     python recipes/offline_vf_jepa.py scale=cpu logger=csv
+    python recipes/offline_vf_jepa.py approach=VF train.predictor_steps=1200 \
+        train.encoder_from=outputs/wb-fixed/VF/default-seed0 run_dir=outputs/VF-p1200  # predictor only
 
 Pipeline: config -> task -> data (generated and cached if missing) -> models -> training (Sep
 or joint, per the approach) -> closed-loop MPC evaluation -> value quality, latent probes ->
@@ -11,8 +13,10 @@ plots and ``metrics.json``. Re-running the same command resumes from the last ch
 run directory (``resume=true``), also after ``kill -9``; a finished run is reported, not redone
 (``force=true`` redoes it). One process writes a run directory at a time, and a refused run
 (another configuration, a bad setting, a busy directory) prints why, changes nothing there, and
-exits with code 2. SIGTERM or Ctrl-C during training checkpoints the step reached and exits
-with code 143 / 130 (re-running resumes from there); elsewhere it exits at once, in one line.
+exits with code 2. ``train.encoder_from`` (Sep approaches) starts after the encoder phase of a
+finished run whose encoder settings are this run's (:mod:`torchrl_jepa.experiment.encoder_source`).
+SIGTERM or Ctrl-C during training checkpoints the step reached and exits with code 143 / 130
+(re-running resumes from there); elsewhere it exits at once, in one line.
 The building blocks live in :mod:`torchrl_jepa.experiment`.
 """
 
@@ -48,6 +52,11 @@ from torchrl_jepa.experiment import (
     value_quality,
 )
 from torchrl_jepa.experiment.cli import refuse_renamed_keys
+from torchrl_jepa.experiment.encoder_source import (
+    EncoderSource,
+    open_encoder_source,
+    start_from_encoder,
+)
 from torchrl_jepa.experiment.resolvers import register_config_resolvers
 from torchrl_jepa.interrupt import at_step_boundaries
 
@@ -66,11 +75,12 @@ def train_and_evaluate(cfg: DictConfig) -> dict:
     run = load_config(cfg)
     config = stored_config(cfg, run)
     check_cached_dataset(run)  # a damaged meta.json is refused before the run folder is claimed
+    source = open_encoder_source(run, config)  # train.encoder_from: a finished run, checked
     with RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config) as run_dir:
-        return _run(cfg, run, config, run_dir)
+        return _run(cfg, run, config, run_dir, source)
 
 
-def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
+def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir, source: EncoderSource | None) -> dict:
     task, seconds = run.task, Stopwatch()
     torch.set_num_threads(run.train.threads)
     configure_device(run.device)
@@ -88,7 +98,8 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir) -> dict:
     trainer = make_trainer(run, models)
     sampler_rng = torch.Generator().manual_seed(run.seed)
     run_dir.restore(trainer, sampler_rng)
-    sampler = make_sampler(run, trainer, dataset, sampler_rng)
+    skipped = start_from_encoder(source, trainer)  # E if not resumed and encoder_from, else 0
+    sampler = make_sampler(run, trainer, dataset, sampler_rng, skip=skipped)
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}
     loggers = make_loggers(run_dir.path, cfg.logger.backend, config, wandb)
     run_dir.record_outputs()  # the loggers' files: what resume=false may remove later

@@ -244,9 +244,12 @@ def make_sampler(
     trainer: WorldModelTrainer,
     dataset: OfflineDataset | TrajectoryStream,
     generator: torch.Generator,
+    skip: int = 0,
 ) -> WindowSampler:
     """Windows of frames (latents in frozen-encoder phases), trajectory goals if configured.
-    A stream is moved to the trainer's step here; it says how many trajectories the run sees."""
+    A stream is moved to the trainer's step here; it says how many trajectories the run sees.
+    ``skip``: batches drawn and discarded first (:meth:`WindowSampler.skip`: the E batches of
+    the encoder phase that a run of ``train.encoder_from`` did not train itself)."""
     t = run.train
     if isinstance(dataset, TrajectoryStream):
         d = run.data
@@ -256,7 +259,7 @@ def make_sampler(
             f" {d.stream_refresh} replaced every {d.stream_refresh_every or 'never'} steps)",
             flush=True,
         )
-    return WindowSampler(
+    sampler = WindowSampler(
         trainer,
         dataset,
         t.batch_size,
@@ -265,6 +268,15 @@ def make_sampler(
         bf16=t.bf16,
         layout_key=run.task.layout_key,
     )
+    if skip:
+        tic = time.perf_counter()
+        sampler.skip(skip)
+        print(
+            f"drew the {skip} batches of the encoder phase again to position the sampler's"
+            f" generator ({time.perf_counter() - tic:.1f} s)",
+            flush=True,
+        )
+    return sampler
 
 
 def make_encode(encoder: nn.Module, bf16: bool):

@@ -359,6 +359,7 @@ def _load_config(cfg: Any) -> RunConfig:
             f" task {task.name!r} names no layout key in its data (Task.layout_key)"
         )
     _check_distance_coeff(train, approach)
+    _check_encoder_from(train, approach)
     model = _group("model", ModelConfig, raw["model"])
     _check_model(model, approach)
     evaluation = _group("eval", EvalConfig, raw["eval"])
@@ -432,6 +433,31 @@ def _check_distance_coeff(train: TrainConfig, approach: Approach) -> None:
             f"train.loss.prediction.distance_coeff={coeff} acts in the predictor-only phase,"
             f" which the joint approach {approach.name} has only with train.predictor_steps >"
             f" train.steps ({train.steps})"
+        )
+
+
+def _check_encoder_from(train: TrainConfig, approach: Approach) -> None:
+    """``train.encoder_from`` only where an encoder phase stands alone, before the predictor's:
+    Sep approaches with ``train.steps`` >= 1 (the source run itself is checked by the recipe,
+    :func:`~torchrl_jepa.experiment.encoder_source.open_encoder_source`)."""
+    if train.encoder_from is None:
+        return
+    if approach.two_level:
+        raise ValueError(
+            f"train.encoder_from={train.encoder_from!r} starts after another run's encoder phase,"
+            f" which the two-level approach {approach.name} has not: its prediction encoder trains"
+            " jointly with the predictor, its planning encoder after it. Set it to null"
+        )
+    if not approach.sep:
+        raise ValueError(
+            f"train.encoder_from={train.encoder_from!r} starts after another run's encoder phase,"
+            f" which only Sep approaches have: the joint approach {approach.name} trains its"
+            " encoder jointly with the predictor. Set it to null"
+        )
+    if train.steps < 1:
+        raise ValueError(
+            f"train.encoder_from={train.encoder_from!r} reuses an encoder phase of train.steps"
+            " steps: train.steps must be >= 1, got 0"
         )
 
 

@@ -3,7 +3,9 @@
 A run directory belongs to the :func:`result_config` of the run that made it: every setting of
 the resolved recipe config except :data:`IGNORED_KEYS`, which cannot change results. A change of
 :data:`EVALUATION_KEYS` only re-evaluates a trained model; :data:`NOT_BIT_EXACT_KEYS` change the
-numbers in their last digits only.
+numbers in their last digits only. A run that starts from another's encoder phase
+(``train.encoder_from``) may differ from it in :data:`PREDICTOR_PHASE_KEYS` only
+(:func:`encoder_phase_differences`).
 """
 
 from __future__ import annotations
@@ -58,7 +60,25 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "task.split": "test",
     "train.loss.value.random_goals": "dataset",
     "train.loss.prediction.distance_coeff": 0.0,
+    "train.encoder_from": None,
 }
+
+# settings that only the predictor phase of a Sep approach, planning or evaluation read (beside
+# IGNORED_KEYS, which result_config drops): every other key may change what the encoder phase
+# learns, so a run that starts from another's encoder phase (train.encoder_from) must agree with
+# that run on all of them. The model keys are the predictor's (ModelConfig); scale_name is a label
+PREDICTOR_PHASE_KEYS = (
+    "train.predictor_steps",
+    "train.loss.prediction",
+    "train.encoder_from",  # where the encoder came from, not what it learned
+    "model.predictor_hidden",
+    "model.predictor_residual",
+    "model.spatial_predictor_channels",
+    "planner",
+    "eval",
+    "task.episode_length",  # the time limit of an evaluation episode
+    "scale_name",
+)
 
 # keys that only a streamed dataset reads (data.source=stream): dropped from a disk run's identity
 STREAM_DATA_KEYS = (
@@ -148,3 +168,14 @@ def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
             )
         lines.append(line)
     return lines
+
+
+def encoder_phase_differences(source: dict[str, Any], run: dict[str, Any]) -> list[str]:
+    """:func:`config_differences` of two :func:`result_config` dicts (a finished run's and one
+    that would start from its encoder phase) on the keys that a Sep encoder phase may read: all
+    but :data:`PREDICTOR_PHASE_KEYS`. Empty: the two encoder phases are the same."""
+
+    def encoder_keys(config: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in config.items() if not is_under(k, PREDICTOR_PHASE_KEYS)}
+
+    return config_differences(encoder_keys(source), encoder_keys(run))

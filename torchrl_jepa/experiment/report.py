@@ -147,6 +147,8 @@ class RunReport:
                 "encoder": run.model.encoder,
                 "train_steps": trainer.total_steps,
                 "updates": trainer.updates,  # encoder and predictor updates (Table 2: equal)
+                # the run whose encoder phase this one started from (its E encoder updates)
+                "encoder_from": run.train.encoder_from,
                 "batch_size": run.train.batch_size,
                 "planner": f"K={p.num_samples} H={p.horizon} I={p.iterations}"
                 f" replan every {run.eval.replan_every}",
@@ -192,6 +194,14 @@ def _solvable_line(mpc: dict) -> list[str]:
     ]
 
 
+def _encoder_from_line(budget: dict) -> list[str]:
+    """The source's line, for a run started after another's encoder phase."""
+    if budget.get("encoder_from") is None:
+        return []
+    steps = budget.get("updates", {}).get("encoder", "its")
+    return [f"  encoder from   {budget['encoder_from']} ({steps} encoder steps made there)"]
+
+
 def _planner_name(budget: dict) -> str:
     """The planner a run used: ``budget.planner_name``; runs stored before it named a planner
     other than MPPI in the budget's text (``... (CEM)``)."""
@@ -222,6 +232,7 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder;"
         f" {b['train_steps']} steps x {b['batch_size']} windows;"
         f" {_planner_name(b)} {b['planner']}",
+        *_encoder_from_line(b),
         "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
         f"  outputs        {run_dir}/ (metrics.json, checkpoints/)",
         "  plots          " + _plots(Path(run_dir)),

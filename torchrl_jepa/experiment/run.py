@@ -489,6 +489,29 @@ def _reason(err: BaseException) -> str:
     return " ".join(lines[:2])[:400] or type(err).__name__
 
 
+def read_full_config(run_dir: str | Path) -> dict[str, Any]:
+    """The resolved config a run directory stores (``config.full.json``), as written.
+
+    Raises:
+        RunDirConflict: ``run_dir`` is no folder, or has no readable ``config.full.json``.
+    """
+    run_dir = Path(run_dir)
+    full = run_dir / "config.full.json"
+    if not run_dir.is_dir():
+        raise RunDirConflict(f"{run_dir} is not a run directory (no such folder)")
+    if not full.exists():
+        raise RunDirConflict(
+            f"{run_dir} is not a run directory of this library: it has no config.full.json"
+        )
+    try:
+        config = json.loads(full.read_text())
+        if not isinstance(config, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as err:
+        raise RunDirConflict(f"{full} is not readable ({err})") from None
+    return config
+
+
 def load_run_config(run_dir: str | Path, device: str | None = None):
     """The :class:`~torchrl_jepa.experiment.config.RunConfig` of an existing run directory, from
     the run's own ``config.full.json`` (computing on ``device`` if given): the settings the run
@@ -496,20 +519,7 @@ def load_run_config(run_dir: str | Path, device: str | None = None):
     """
     from torchrl_jepa.experiment.config import load_config
 
-    run_dir = Path(run_dir)
-    full = run_dir / "config.full.json"
-    if not run_dir.is_dir():
-        raise RunDirConflict(f"{run_dir} is not a run directory (no such folder)")
-    if full.exists():
-        try:
-            config = json.loads(full.read_text())
-            if not isinstance(config, dict):
-                raise ValueError("not a JSON object")
-        except (OSError, ValueError) as err:
-            raise RunDirConflict(f"{full} is not readable ({err})") from None
-        if device is not None:
-            config["device"] = device
-        return load_config(compat.renamed_keys(config))  # a config of the keys before 2026-12
-    raise RunDirConflict(
-        f"{run_dir} is not a run directory of this library: it has no config.full.json"
-    )
+    config = read_full_config(run_dir)
+    if device is not None:
+        config["device"] = device
+    return load_config(compat.renamed_keys(config))  # a config of the keys before 2026-12

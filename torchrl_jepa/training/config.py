@@ -152,6 +152,10 @@ class TrainConfig:
     prediction level as pred_VCReg (E joint steps, P - E predictor steps), then its planning
     encoder (E steps), then the map h between the two (P steps on both frozen encoders' latents).
 
+    ``encoder_from`` (the recipe's, Sep approaches only): a finished run directory whose encoder
+    phase this run's would repeat; the run loads its encoder and starts at the predictor phase
+    (:mod:`torchrl_jepa.experiment.encoder_source`). The trainer never reads it.
+
     ``optim`` and ``loss`` take dicts too (``TrainConfig(optim={"lr": 1e-3})``).
     """
 
@@ -163,6 +167,7 @@ class TrainConfig:
     checkpoint_every: int = 100  # the recipe's checkpoint period (steps)
     threads: int = 2  # the recipe's torch threads
     compile: bool = False  # torch.compile the encoder's training forward (fixed window shape)
+    encoder_from: str | None = None  # the recipe's: start after this finished run's encoder phase
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfigs = field(default_factory=LossConfigs)
 
@@ -178,6 +183,8 @@ class TrainConfig:
         for name in ("batch_size", "checkpoint_every", "threads"):
             check_range(name, getattr(self, name), 1)
         check_range("slice_len", self.slice_len, 2)
+        if self.encoder_from is not None and not self.encoder_from.strip():
+            raise FieldError("encoder_from", "encoder_from must name a run directory, got ''")
 
     def for_approach(self, approach) -> TrainConfig:
         """This config with the value loss's γ and τ resolved for ``approach`` (its value

@@ -127,7 +127,9 @@ class WorldModelTrainer:
     @property
     def updates(self) -> dict[str, int]:
         """Gradient updates of the encoder and of the predictor over the whole run (the budget
-        that Table 2 holds equal across approaches)."""
+        that Table 2 holds equal across approaches). A Sep run started after another's encoder
+        phase (:meth:`start_after_encoder_phase`) counts its E encoder updates too: they were
+        made in that run."""
         counts = {"encoder": 0, "predictor": 0}
         for phase in self.phases:
             frozen = {id(p) for m in phase.frozen for p in m.parameters()}
@@ -317,6 +319,56 @@ class WorldModelTrainer:
         if not self.done:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
+        self._set_rng(state)
+
+    def start_after_encoder_phase(self, state: dict[str, Any]) -> None:
+        """Continue a fresh Sep trainer from another run's encoder phase: load the encoder, the
+        value distance and the encoder phase's losses (their target networks) from ``state``
+        (that run's :meth:`state_dict`, written after its encoder phase), and the global RNG
+        state; then stand at the start of the predictor phase (:attr:`global_step` E) with this
+        trainer's predictor as built and the phase's new optimizer. The history holds this run's
+        steps only (from E); :attr:`updates` still counts E encoder updates.
+
+        The predictor phase changes none of what is loaded (it freezes the encoder and the
+        distance, and draws nothing from the global RNG), so a state written at the end of that
+        run serves as well as one of step E.
+
+        Raises:
+            ValueError: the approach is not Sep, this trainer has trained, or ``state`` is of
+                another approach, another encoder phase length, or before its encoder phase's end.
+        """
+        if not self.approach.sep:
+            raise ValueError(
+                f"approach {self.approach.name} is not Sep: its encoder trains with the predictor"
+            )
+        if self.global_step or self.history:
+            raise ValueError(
+                f"the trainer is at step {self.global_step}: only a fresh one starts after"
+                " another run's encoder phase"
+            )
+        if state["approach"] != self.approach.name:
+            raise ValueError(
+                f"the state is of approach {state['approach']!r}, not {self.approach.name!r}"
+            )
+        steps = self.phases[0].steps
+        if state["phase_steps"][0] != steps:
+            raise ValueError(
+                f"the state's encoder phase has {state['phase_steps'][0]} steps, this run's"
+                f" train.steps {steps}"
+            )
+        if state["phase_index"] < 1:
+            raise ValueError(
+                f"the state stops in its encoder phase (step {state['step_in_phase']} of {steps})"
+            )
+        self.encoder.load_state_dict(state["encoder"])
+        if self.distance is not None and state["distance"] is not None:
+            self.distance.load_state_dict(state["distance"])
+        self.phase_index, self.step_in_phase, self.history = 1, 0, []
+        self._start_phase()  # before loading targets: SoftUpdate's constructor re-initialises them
+        self.phases[0].losses.load_state_dict(state["losses"][0])  # not [1]: the trained predictor
+        self._set_rng(state)
+
+    def _set_rng(self, state: dict[str, Any]) -> None:
         torch.set_rng_state(state["torch_rng"].cpu())
         if self.device.type == "cuda" and state.get("cuda_rng") is not None:
             torch.cuda.set_rng_state(state["cuda_rng"].cpu(), self.device)

@@ -86,6 +86,18 @@ class WindowSampler:
         self._encoded = None  # the dataset encoded for that phase
         self.encode_seconds = 0.0  # one-off: encoding the dataset for frozen-encoder phases
 
+    def skip(self, steps: int) -> None:
+        """Draw and discard the frame windows of ``steps`` steps, as the first ``steps`` steps of
+        a run (a frame phase: Sep's encoder phase) drew them, so that the generator stands where
+        that run's stood after them: a run that starts after another's encoder phase
+        (``train.encoder_from``) skips its E steps. The draws of a batch (windows and goals)
+        depend on the trajectory boundaries and the batch's shape, not on the frames, so a
+        stream is not moved back to the steps skipped."""
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        for _ in range(steps):
+            self.frames.sample()
+
     def _step(self) -> int:
         return min(self.trainer.global_step, max(self.trainer.total_steps - 1, 0))
 
