@@ -73,7 +73,7 @@ def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
     episodes pooled (95 % Wilson interval), each seed's, and the ladders' row (d) pooled."""
     from collections import defaultdict
 
-    from torchrl_jepa.metrics import wilson_interval
+    from torchrl_jepa.metrics import pooled_successes, wilson_interval
 
     groups: dict[tuple[str, str, str], list[tuple[str, Path]]] = defaultdict(list)
     for split, approach, name, run in runs:
@@ -84,15 +84,14 @@ def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
         if len(seeded) < 2:
             continue
         mpcs = [load_metrics(run)["mpc"] for _, run in seeded]
-        wins = sum(round(m["success_rate"] * m["episodes"]) for m in mpcs)
-        episodes = sum(m["episodes"] for m in mpcs)
+        wins, episodes = pooled_successes(mpcs, rate="success_rate")
         low, high = wilson_interval(wins, episodes)
         each = ", ".join(f"{m['success_rate']:.2f}" for m in mpcs)
         ladders = [ladder["(d)"] for _, run in seeded if (ladder := load_ladder(run))]
         rung = "–"
         if ladders:
-            d_wins = sum(round(r["success"] * r["episodes"]) for r in ladders)
-            rung = f"{d_wins / sum(r['episodes'] for r in ladders):.2f} ({len(ladders)} seeds)"
+            d_wins, d_episodes = pooled_successes(ladders)
+            rung = f"{d_wins / d_episodes:.2f} ({len(ladders)} seeds)"
         lines.append(
             f"| {split} | {approach} | {variant} | {len(seeded)} | **{wins / episodes:.2f}**"
             f" [{low:.2f}, {high:.2f}] | {each} | {rung} |"

@@ -55,7 +55,7 @@ from pathlib import Path
 
 from torchrl_jepa.experiment.table.run_files import LADDER_ROWS, load_ladder, load_metrics
 from torchrl_jepa.io import atomic_write_bytes, atomic_write_json
-from torchrl_jepa.metrics import two_proportion_z, wilson_interval
+from torchrl_jepa.metrics import pooled_successes, two_proportion_z, wilson_interval
 
 ROOT = Path(__file__).resolve().parent
 STAGES = ("ceiling", "noise", "seeds", "door", "ladders")
@@ -156,9 +156,7 @@ def collect(roots: list[Path], scale: str) -> list[dict]:
     return records
 
 
-def pooled(runs: list[dict]) -> tuple[int, int]:
-    """``(successes, episodes)`` of runs, their episodes pooled over seeds."""
-    return sum(round(r["success"] * r["episodes"]) for r in runs), sum(r["episodes"] for r in runs)
+pooled = pooled_successes  # (successes, episodes) of runs, episodes pooled over seeds
 
 
 def noise_curves(records: list[dict]) -> dict[str, dict[float, list[dict]]]:

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from torchrl_jepa import compat
 from torchrl_jepa.approaches import get_approach
-from torchrl_jepa.metrics import two_proportion_z
+from torchrl_jepa.metrics import pooled_successes, two_proportion_z
 from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 
 ROOT = Path(__file__).resolve().parent
@@ -157,9 +157,7 @@ def _best(by_x: dict[float, list]) -> float:
     return max(by_x, key=score)
 
 
-def pooled(runs: list[dict]) -> tuple[int, int]:
-    """``(successes, episodes)`` of a point's runs, their episodes pooled over seeds."""
-    return sum(round(r["success"] * r["episodes"]) for r in runs), sum(r["episodes"] for r in runs)
+pooled = pooled_successes  # (successes, episodes) of runs, episodes pooled over seeds
 
 
 def runner_up_gap(by_x: dict[float, list]) -> tuple[float, float, float] | None:

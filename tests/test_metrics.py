@@ -64,3 +64,12 @@ def test_linear_probe_r2_finds_linear_content_and_only_that():
         linear_probe_r2(noise, targets[:10])
     with pytest.raises(ValueError, match="train_fraction"):
         linear_probe_r2(noise, targets, train_fraction=1.0)
+
+
+def test_pooled_successes_counts_each_run_s_episodes():
+    from torchrl_jepa.metrics import pooled_successes
+
+    runs = [{"success": 0.5, "episodes": 50}, {"success": 0.34, "episodes": 50}]
+    assert pooled_successes(runs) == (42, 100)
+    assert pooled_successes([{"success_rate": 0.2, "episodes": 10}], rate="success_rate") == (2, 10)
+    assert pooled_successes([]) == (0, 0)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 import torch
 
@@ -16,6 +18,15 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     centre = (p + z**2 / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def pooled_successes(
+    runs: Iterable[Mapping[str, Any]], rate: str = "success", episodes: str = "episodes"
+) -> tuple[int, int]:
+    """``(successes, episodes)`` of runs, their episodes pooled: each run a mapping with its
+    success ``rate`` (a fraction of its ``episodes``)."""
+    runs = list(runs)
+    return sum(round(r[rate] * r[episodes]) for r in runs), sum(r[episodes] for r in runs)
 
 
 def two_proportion_z(k1: int, n1: int, k2: int, n2: int) -> float:
