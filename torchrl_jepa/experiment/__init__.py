@@ -24,6 +24,7 @@ from torchrl_jepa.experiment.config import (
     load_config,
     stored_config,
 )
+from torchrl_jepa.experiment.prediction_quality import prediction_quality, rollout_quality
 from torchrl_jepa.experiment.progress import Stopwatch, TrainingHook, make_loggers
 from torchrl_jepa.experiment.report import (
     RunReport,
@@ -63,6 +64,8 @@ __all__ = [
     "dataset_path",
     "expected_errors_exit",
     "latent_probe",
+    "prediction_quality",
+    "rollout_quality",
     "load_config",
     "recipe_defaults",
     "stored_config",

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from torchrl_jepa.tasks.base import Problems, Task
+from torchrl_jepa.tasks.base import Problems, Rollouts, Task
 from torchrl_jepa.tasks.maze import MAZE, MazeTask, maze_task
 from torchrl_jepa.tasks.oracles import Oracles
 from torchrl_jepa.tasks.wall import WALL_WB, WALL_WS, WallTask, wall_task
@@ -60,6 +60,7 @@ __all__ = [
     "MazeTask",
     "Oracles",
     "Problems",
+    "Rollouts",
     "Task",
     "WallTask",
     "get_task",

@@ -50,6 +50,24 @@ class Problems:
 
 
 @dataclass(frozen=True)
+class Rollouts:
+    """Action sequences run on the true dynamics from the starts of goal-reaching problems,
+    to measure a learned predictor where the planner uses it
+    (:func:`~torchrl_jepa.experiment.prediction_quality`).
+
+    Attributes:
+        frames: the encoder's inputs of every visited state, a TensorDict ``[n, K, T + 1]``
+            (the start at ``T = 0``) of ``n`` problems, ``K`` candidate sequences each.
+        actions: float ``[n, K, T, A]``, the executed actions.
+        goals: the problems' goal observations, a TensorDict ``[n]`` of the same keys.
+    """
+
+    frames: TensorDict
+    actions: torch.Tensor
+    goals: TensorDict
+
+
+@dataclass(frozen=True)
 class Task:
     """A goal-reaching task of the paper (base class; see :class:`WallTask`, :class:`MazeTask`).
 
@@ -295,6 +313,26 @@ class Task:
             NotImplementedError: the task has no oracles (the ladder says so).
         """
         raise NotImplementedError(f"the ladder has no oracles for the {self.name} task")
+
+    def prediction_rollouts(
+        self,
+        split: str,
+        problems: int,
+        candidates: int,
+        horizon: int,
+        seed: int,
+        action_std: float | None = None,
+    ) -> Rollouts:
+        """``candidates`` action sequences of ``horizon`` steps from the starts of ``problems``
+        goal-reaching problems on the ``split`` layouts (``"train"``: the data's, ``"eval"``: the
+        evaluation's), run on the true dynamics. ``action_std`` None: actions drawn like the
+        offline data's; a std (env units): independent Gaussian actions clipped to the bound,
+        like a sampling planner's candidates.
+
+        Raises:
+            NotImplementedError: the task cannot simulate them (the measure says so).
+        """
+        raise NotImplementedError(f"the {self.name} task has no prediction rollouts")
 
     def probe_targets(self) -> tuple[str, ...]:
         """Frame keys the latent probes regress on."""

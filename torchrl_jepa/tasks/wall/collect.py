@@ -246,6 +246,51 @@ def generate_wall_trajectories(
     return data, stats
 
 
+def candidate_rollouts(
+    preset: str | wall.WallPreset,
+    layouts: torch.Tensor,
+    start: torch.Tensor,
+    candidates: int,
+    horizon: int,
+    seed: int,
+    noise: float = 0.0,
+    action_std: float | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``candidates`` action sequences of ``horizon`` steps from each start, on the true dynamics
+    (with step noise ``noise`` σ px; the door open).
+
+    Args:
+        layouts: long ``[n, 2]``, each start's layout.
+        start: float ``[n, 2]`` free positions.
+        action_std: None: heading random walks (the data's actions); a std (px): independent
+            Gaussian actions of that std per coordinate, their norms clipped to the bound (an
+            MPPI sampler's candidates around a zero mean).
+
+    Returns:
+        ``(positions float [n, K, T + 1, 2], actions float [n, K, T, 2])``, the same for the
+        same arguments.
+    """
+    preset = wall.get_preset(preset)
+    if candidates < 1 or horizon < 1:
+        raise ValueError(
+            f"candidates and horizon must be >= 1, got candidates={candidates}, horizon={horizon}"
+        )
+    n, k = len(start), candidates
+    rng = np.random.default_rng(seed)
+    if action_std is None:
+        actions = torch.from_numpy(heading_walk_actions(rng, preset, n * k, horizon))
+    elif action_std > 0:
+        gaussian = rng.normal(0.0, action_std, size=(n * k, horizon, 2)).astype(np.float32)
+        actions = wall.clip_action_norm(torch.from_numpy(gaussian), preset.max_norm)
+    else:
+        raise ValueError(f"action_std must be > 0 (or None: the data's walks), got {action_std}")
+    eps = _step_noise(rng, noise, actions.shape)
+    positions = simulate(
+        start.repeat_interleave(k, 0), actions, layouts.repeat_interleave(k, 0), preset.max_norm, eps
+    )
+    return positions.reshape(n, k, horizon + 1, 2), actions.reshape(n, k, horizon, 2)
+
+
 def _step_noise(rng: np.random.Generator, sigma: float, shape: torch.Size) -> torch.Tensor | None:
     """Gaussian step noise ``float32 [*shape]`` of std ``sigma`` (None, and no draw, for 0)."""
     if sigma == 0:

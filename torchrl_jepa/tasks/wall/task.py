@@ -11,7 +11,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_jepa.planners.config import MPPIConfig, register_preset
-from torchrl_jepa.tasks.base import DeviceLike, Problems, Task
+from torchrl_jepa.tasks.base import DeviceLike, Problems, Rollouts, Task
 from torchrl_jepa.tasks.oracles import Oracles
 from torchrl_jepa.tasks.wall import sim as wall
 from torchrl_jepa.tasks.wall.env import WallBatchEnv, sample_tasks
@@ -219,6 +219,26 @@ class WallTask(Task):
         if self.noise > 0:
             return particles.expected_cost_oracles(truth, self.action_bound, self.noise)
         return truth
+
+    def prediction_rollouts(self, split, problems, candidates, horizon, seed, action_std=None):
+        """Heading random walks (the data's actions) or Gaussian actions (``action_std``) from
+        the starts of ``sample_tasks`` problems on the ``split`` layouts, with the task's step
+        noise and the door open; the goals are the problems' goals (in the other room)."""
+        from torchrl_jepa.tasks.wall.collect import candidate_rollouts
+
+        gen = torch.Generator().manual_seed(seed)
+        layouts, start, goal = sample_tasks(problems, gen, self.layouts(split))
+        positions, actions = candidate_rollouts(
+            self.preset, layouts, start, candidates, horizon, seed, self.noise, action_std
+        )
+        frame_layouts = layouts[:, None, None].expand(*positions.shape)
+        pixels = wall.render(positions.reshape(-1, 2), frame_layouts.reshape(-1, 2))
+        frames = TensorDict(
+            {"pixels": pixels.reshape(*positions.shape[:-1], *pixels.shape[1:])},
+            batch_size=positions.shape[:-1],
+        )
+        goals = TensorDict({"pixels": wall.render(goal, layouts)}, batch_size=[problems])
+        return Rollouts(frames, actions, goals)
 
     def probe_targets(self) -> tuple[str, ...]:
         return ("position",) if self.layout == "fixed" else ("position", "layout")

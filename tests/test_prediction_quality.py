@@ -1,0 +1,121 @@
+"""The predictor's quality where the planner reads it: Wall rollouts on the true dynamics and the
+measures of :mod:`torchrl_jepa.experiment.prediction_quality`, checked against the oracle model
+(exact), a model that ignores the walls (wrong only where it meets them) and one that never
+moves (no better than standing still)."""
+
+import pytest
+import torch
+from torch import nn
+
+from torchrl_jepa import get_task
+from torchrl_jepa.experiment import prediction_quality, rollout_quality
+from torchrl_jepa.tasks.wall import sim as wall
+from torchrl_jepa.tasks.wall.oracles import TrueWallDynamics, read_wall_state
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_thread):
+    yield
+
+
+class Flat(nn.Module):
+    """A ``[B, D]`` model applied over any leading dims."""
+
+    def __init__(self, step):
+        super().__init__()
+        self.step = step
+
+    def forward(self, z, a):
+        return self.step(z.reshape(-1, z.shape[-1]), a.reshape(-1, a.shape[-1])).reshape(z.shape)
+
+
+def position_distance(x, y):  # the oracle latent's (x, y), Euclidean
+    return torch.linalg.vector_norm(x[..., :2] - y[..., :2], dim=-1)
+
+
+class FreeSpace(nn.Module):
+    """The Wall's step without its walls: ``p + clip(a)``."""
+
+    def __init__(self, bound):
+        super().__init__()
+        self.bound = bound
+
+    def forward(self, z, a):
+        step = wall.clip_action_norm(a, self.bound)
+        return torch.cat([z[..., :2] + step, z[..., 2:]], -1)
+
+
+def _quality(task, predictor, **kw):
+    return prediction_quality(
+        task, read_wall_state, predictor, position_distance, problems=6, candidates=8,
+        horizon=24, seed=3, **kw,
+    )  # fmt: skip
+
+
+def test_wall_rollouts_follow_the_simulator_on_their_split():
+    task = get_task("wb", layout="random")
+    r = task.prediction_rollouts("eval", 4, 3, 10, seed=1)
+    assert r.frames.batch_size == (4, 3, 11) and r.actions.shape == (4, 3, 10, 2)
+    assert r.goals.batch_size == (4,)
+    state = read_wall_state(r.frames["pixels"].reshape(-1, 2, 64, 64)).reshape(4, 3, 11, -1)
+    layouts = state[..., 2:4].long()
+    pool = {tuple(x) for x in task.layouts("eval").tolist()}
+    assert {tuple(x) for x in layouts.reshape(-1, 2).tolist()} <= pool
+    assert not {tuple(x) for x in task.layouts("train").tolist()} & pool
+    # each step is the simulator's step from the previous position (read back within ~0.2 px)
+    nxt = wall.step_positions(
+        state[:, :, :-1, :2].reshape(-1, 2), r.actions.reshape(-1, 2),
+        layouts[:, :, 1:].reshape(-1, 2), task.preset.max_norm,
+    )  # fmt: skip
+    assert (nxt - state[:, :, 1:, :2].reshape(-1, 2)).abs().max() < 0.5
+    # the K candidates of a problem share its start, not their actions; the same seed, the same
+    assert torch.equal(r.frames["pixels"][:, 0, 0], r.frames["pixels"][:, 2, 0])
+    assert not torch.equal(r.actions[:, 0], r.actions[:, 1])
+    again = task.prediction_rollouts("eval", 4, 3, 10, seed=1)
+    assert torch.equal(again.frames["pixels"], r.frames["pixels"])
+    assert torch.equal(again.actions, r.actions)
+    assert not torch.equal(task.prediction_rollouts("eval", 4, 3, 10, seed=2).actions, r.actions)
+
+
+def test_the_oracle_is_exact_and_ranks_the_candidates_as_the_truth():
+    task = get_task("wb", layout="random")
+    q = _quality(task, Flat(TrueWallDynamics(task.action_bound)))
+    assert q["problems"] == 6 and q["candidates"] == 8 and q["horizon"] == 24
+    for split in ("train", "eval"):
+        r = q[split]
+        assert len(r["error"]) == len(r["displacement"]) == 24
+        assert r["error_last"] < 0.5 and r["relative_error"] < 0.05, r
+        assert r["displacement_last"] > 10  # the walks do move
+        assert r["cost_spearman"] > 0.99 and r["choice_rank"] == 0.0
+
+
+def test_wrong_models_score_as_wrong_as_they_are():
+    task = get_task("wb", layout="random")
+    still = _quality(task, Flat(lambda z, a: z))  # never moves: the error is the displacement
+    for split in ("train", "eval"):
+        r = still[split]
+        assert r["relative_error"] == pytest.approx(1.0)
+        assert r["error"] == pytest.approx(r["displacement"])
+        assert r["cost_spearman"] == 0.0  # every candidate costs the same
+    free = _quality(task, FreeSpace(task.action_bound))["eval"]  # walks through walls
+    exact = _quality(task, Flat(TrueWallDynamics(task.action_bound)))["eval"]
+    assert exact["error_last"] < 0.5 < free["error_last"]
+    assert free["relative_error"] < 1.0  # right in free space, so better than standing still
+
+
+def test_a_task_without_rollouts_has_no_measure_and_bad_sizes_are_named():
+    assert prediction_quality(get_task("maze"), None, nn.Identity(), None) == {}
+    task = get_task("wb")
+    with pytest.raises(ValueError, match="candidates must be >= 1, got 0"):
+        prediction_quality(task, read_wall_state, None, None, candidates=0)
+    with pytest.raises(ValueError, match="splits must be among"):
+        prediction_quality(task, read_wall_state, None, None, splits=("test",))
+    z, g, a = torch.zeros(2, 3, 5, 4), torch.zeros(2, 4), torch.zeros(2, 3, 4, 2)
+    with pytest.raises(ValueError, match="T \\+ 1 = 5 states per candidate, got 4"):
+        rollout_quality(z[:, :, :4], g, a, None, None)
+    with pytest.raises(ValueError, match="K >= 2"):
+        rollout_quality(z[:, :1], g, a[:, :1], None, None)
+    with pytest.raises(ValueError, match="z_goal must have shape \\[2, 4\\], got \\[2, 3\\]"):
+        rollout_quality(z, g[:, :3], a, None, None)
+    with pytest.raises(ValueError, match="the same n, K"):
+        rollout_quality(z, g, a[:1], None, None)
