@@ -57,32 +57,14 @@ from torchrl_jepa.envs.latent import LatentGoalEnv
 from torchrl_jepa.experiment import (
     build_planner,
     make_encode,
-    make_models,
     make_planner,
-    make_trainer,
     value_gamma,
 )
-from torchrl_jepa.experiment.run import CheckpointError
-from torchrl_jepa.experiment.tools import open_run, read_dataset, tool_errors_exit
+from torchrl_jepa.experiment.tools import load_trained, read_dataset, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.planners.mpc import evaluate
 from torchrl_jepa.tasks import Oracles
-
-
-def load_run(run_dir: Path, data_root: Path | None = None):
-    """The run's validated config (on the CPU: the oracle models of the ladder are CPU tensors)
-    and its trained models and trainer, from its checkpoint loaded as data."""
-    run, state = open_run(run_dir, data_root)
-    models = make_models(run)
-    trainer = make_trainer(run, models)
-    trainer.load_state_dict(state["trainer"])
-    if not trainer.done:
-        raise CheckpointError(
-            f"{run_dir / 'checkpoints' / 'last.pt'} is not a finished training"
-            f" ({trainer.global_step} of {trainer.total_steps} steps): finish the run first"
-        )
-    return run, models, trainer
 
 
 def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> Oracles:
@@ -150,7 +132,7 @@ def ladder(
     """The ladder's rows, and the units of its distances. The run's dataset (for its mean step
     length) is read from ``data_root`` (default: the run's ``data.root``, relative to the
     working directory); it must exist (the tool never generates one)."""
-    run, models, trainer = load_run(run_dir, data_root)
+    run, models, trainer = load_trained(run_dir, data_root)
     task = run.task
     torch.set_num_threads(run.train.threads)
     replan = run.eval.replan_every

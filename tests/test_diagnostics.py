@@ -109,18 +109,29 @@ def test_ladder_row_a_solves_wb_at_the_cpu_budget():
     assert rate >= 0.9
 
 
-@pytest.mark.slow
-def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
-    env = {"MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PATH": "/usr/bin:/bin"}
+ENV = {"MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PATH": "/usr/bin:/bin"}
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """A finished ``scale=smoke`` WS run: ``(its directory, the working directory)``."""
+    tmp_path = tmp_path_factory.mktemp("smoke")
     run_dir = tmp_path / "run"
     common = [f"run_dir={run_dir}", f"data.root={tmp_path / 'data'}", "scale=smoke", "logger=none"]
     subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "offline_vf_jepa.py"), *common, "eval.plots=false"],
         check=True,
         cwd=tmp_path,
-        env=env,
+        env=ENV,
         capture_output=True,
     )
+    return run_dir, tmp_path
+
+
+@pytest.mark.slow
+def test_ladder_script_runs_every_row_on_a_smoke_run(smoke_run):
+    run_dir, tmp_path = smoke_run
+    env = ENV
     ladder = [sys.executable, str(ROOT / "recipes" / "diagnose_planning.py"), str(run_dir)]
     elsewhere = tmp_path / "elsewhere"  # not the run's: refused, never generated there
     refused = subprocess.run([*ladder, "--data-root", str(elsewhere)], cwd=tmp_path, env=env,
@@ -159,3 +170,34 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(tmp_path):
         refused = subprocess.run([*ladder, *bad], cwd=tmp_path, env=env, capture_output=True,
                                  text=True)  # fmt: skip
         assert refused.returncode == 2 and says in refused.stderr
+
+
+@pytest.mark.slow
+def test_measure_prediction_script_on_a_smoke_run(smoke_run):
+    run_dir, tmp_path = smoke_run
+    tool = [sys.executable, str(ROOT / "recipes" / "measure_prediction.py"), str(run_dir)]
+    out = subprocess.run(
+        [*tool, "--problems", "3", "--candidates", "4", "--data-root", str(tmp_path / "data")],
+        check=True, cwd=tmp_path, env=ENV, capture_output=True, text=True,
+    )  # fmt: skip
+    q = json.loads((run_dir / "diagnosis" / "prediction.json").read_text())
+    horizon = json.loads((run_dir / "config.json").read_text())["planner.horizon"]
+    assert (q["problems"], q["candidates"], q["horizon"], q["actions"]) == (3, 4, horizon, "data")
+    for split in ("train", "eval"):
+        assert len(q[split]["error"]) == horizon and 0 <= q[split]["choice_rank"] <= 1
+    assert f"| {run_dir} |" in out.stdout and "cost Spearman" in out.stdout
+    subprocess.run(
+        [*tool, "--problems", "2", "--candidates", "2", "--actions", "planner"],
+        check=True, cwd=tmp_path, env=ENV, capture_output=True,
+    )  # fmt: skip
+    planner = json.loads((run_dir / "diagnosis" / "prediction_planner.json").read_text())
+    assert planner["actions"].startswith("gaussian std")
+    for bad, says in ((["--candidates", "1"], "--candidates must be >= 2"),
+                      (["--name", "a/b"], "plain file stem"),
+                      (["--actions", "mppi"], "invalid choice")):  # fmt: skip
+        refused = subprocess.run([*tool, *bad], cwd=tmp_path, env=ENV, capture_output=True,
+                                 text=True)  # fmt: skip
+        assert refused.returncode == 2 and says in refused.stderr
+    missing = subprocess.run([*tool[:2], str(tmp_path / "nowhere")], cwd=tmp_path, env=ENV,
+                             capture_output=True, text=True)  # fmt: skip
+    assert missing.returncode == 2 and "error:" in missing.stderr

@@ -77,6 +77,25 @@ def test_wall_rollouts_follow_the_simulator_on_their_split():
     assert not torch.equal(task.prediction_rollouts("eval", 4, 3, 10, seed=2).actions, r.actions)
 
 
+def test_planner_like_candidates_are_gaussian_clipped_to_the_bound():
+    task = get_task("wb", layout="random")
+    a = task.prediction_rollouts("train", 8, 16, 20, seed=0, action_std=1.0).actions
+    norms = torch.linalg.vector_norm(a, dim=-1)
+    assert norms.max() <= task.preset.max_norm + 1e-5 and norms.min() < 0.5
+    assert a.std().item() == pytest.approx(1.0, abs=0.05)  # std 1 < bound 3.6: rarely clipped
+    step = torch.nn.functional.cosine_similarity(a[:, :, 1:], a[:, :, :-1], dim=-1).mean()
+    assert abs(step.item()) < 0.1  # independent steps, where the data's walks keep their heading
+    walks = task.prediction_rollouts("train", 8, 16, 20, seed=0).actions
+    keep = torch.nn.functional.cosine_similarity(walks[:, :, 1:], walks[:, :, :-1], dim=-1)
+    assert keep.mean() > 0.8
+    clipped = task.prediction_rollouts("train", 2, 4, 5, seed=0, action_std=50.0).actions
+    assert torch.allclose(
+        torch.linalg.vector_norm(clipped, dim=-1), torch.full((2, 4, 5), task.preset.max_norm)
+    )
+    with pytest.raises(ValueError, match="action_std must be > 0"):
+        task.prediction_rollouts("train", 2, 4, 5, seed=0, action_std=0.0)
+
+
 def test_the_oracle_is_exact_and_ranks_the_candidates_as_the_truth():
     task = get_task("wb", layout="random")
     q = _quality(task, Flat(TrueWallDynamics(task.action_bound)))
