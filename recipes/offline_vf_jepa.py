@@ -46,6 +46,7 @@ from torchrl_jepa.experiment import (
     make_planner,
     make_sampler,
     make_trainer,
+    prediction,
     run_mpc,
     stored_config,
     summary,
@@ -131,11 +132,13 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir, source: EncoderSou
     with seconds("value_quality"):
         quality = value_quality(run, encode, models.planning_distance)
         probe = latent_probe(run, encode, dataset)
+    with seconds("prediction_quality"):
+        predicted = prediction(run, encode, models.predictor, models.planning_distance)
 
     # ---- plots, metrics.json, summary
     report = RunReport(
         run, cfg.scale_name, result, random_rate, quality, probe, trainer, planner,
-        run_dir.curve, seconds, config,
+        run_dir.curve, seconds, config, predicted,
     )  # fmt: skip
     with seconds("plots"):
         (run_dir.path / "plots").mkdir(exist_ok=True)

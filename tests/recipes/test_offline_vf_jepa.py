@@ -63,8 +63,17 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
         {"layout_r2"} if metrics["layout"] in ("random", "validation") else set()
     )
     assert all(v <= 1.0 for k, v in probe.items() if k.endswith("_r2"))
+    predicted = metrics["prediction_quality"]  # the predictor without planning, Wall only
+    if task == "maze":
+        assert predicted == {}
+    else:
+        assert (predicted["problems"], predicted["candidates"]) == (2, 16)
+        assert predicted["actions"].startswith("gaussian std")  # the planner's candidates
+        for split in ("train", "eval"):
+            assert len(predicted[split]["error"]) == predicted["horizon"]
+            assert 0 <= predicted[split]["choice_rank"] <= 1
     seconds = metrics["seconds"]
-    assert set(seconds) >= {"data", "train", "eval", "value_quality", "plots"}
+    assert set(seconds) >= {"data", "train", "eval", "value_quality", "prediction_quality", "plots"}
     machine = metrics["machine"]  # where the times were measured
     assert set(machine) == {"device", "cpu", "isa", "cores", "torch"} and machine["cores"] >= 1
     assert machine["device"].startswith("cpu (") and machine["isa"] in {
@@ -213,6 +222,11 @@ def test_a_run_directory_of_another_configuration_is_refused(data_root, tmp_path
     assert wider["budget"]["planner"].startswith("K=32") and wider["budget"]["train_steps"] == 8
     assert wider["seconds"]["train"] == pytest.approx(first["seconds"]["train"], abs=1.0)
     assert (tmp_path / "run" / "metrics.previous.json").exists()
+    unmeasured = _run_in_process([*base, "logger=none", "planner.num_samples=32",
+                                  "eval.prediction_problems=0"])  # fmt: skip
+    assert "eval.prediction_problems: 2 -> 0" in capsys.readouterr().out
+    assert unmeasured["prediction_quality"] == {} and wider["prediction_quality"]["eval"]
+    assert unmeasured["mpc"]["success_rate"] == wider["mpc"]["success_rate"]
     redone = _run_in_process([*base, "logger=none", "train.steps=6", "resume=false"])
     assert redone["budget"]["train_steps"] == 12 and first["budget"]["train_steps"] == 8
     assert "discarded the earlier run" in capsys.readouterr().out
@@ -340,6 +354,7 @@ def test_training_length_curve(approach, data_root, tmp_path):
         ("eval.curve_steps=[2,99]", r"eval.curve_steps \[99\] lie beyond training .* 4 steps"),
         ("model.kind=round", "model.kind must be one of"),
         ("task.layout=validations", "task.layout must be one of"),
+        ("eval.prediction_problems=-1", "eval.prediction_problems must be >= 0, got -1"),
     ],
 )
 def test_bad_config_values_fail_before_any_work(override, message, tmp_path):

@@ -219,6 +219,9 @@ class EvalConfig:
     plots: bool = True
     curve_steps: tuple[int, ...] = ()
     curve_episodes: int = 50
+    # problems per layout split of the predictor's measure without planning (0: not measured;
+    # torchrl_jepa.experiment.prediction_quality, 16 planner-like candidates each)
+    prediction_problems: int = 16
 
     def __post_init__(self):
         object.__setattr__(self, "curve_steps", tuple(self.curve_steps))
@@ -228,6 +231,7 @@ class EvalConfig:
             check_range(name, getattr(self, name), 1)
         check_range("value_pairs", self.value_pairs, 2)
         check_range("probe_frames", self.probe_frames, 0)
+        check_range("prediction_problems", self.prediction_problems, 0)
         bad = [s for s in self.curve_steps if s < 1]
         if bad:
             raise ValueError(f"curve_steps must be positive integers, got {bad}")

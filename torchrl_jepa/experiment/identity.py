@@ -46,6 +46,7 @@ EVALUATION_KEYS = (
     "eval.chunk",
     "eval.value_pairs",
     "eval.probe_frames",
+    "eval.prediction_problems",
 )
 
 

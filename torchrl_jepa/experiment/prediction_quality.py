@@ -115,7 +115,8 @@ def prediction_quality(
         predictor: the trained predictor (put in eval mode here).
         distance: the planning distance.
         candidates: K action sequences per problem; horizon: T steps each (the planner's H).
-        seed: the rollouts' seed (the same problems and actions for every run).
+        seed: the rollouts' seed (the same problems and actions for every run; the i-th split
+            draws with ``seed + i``).
         action_std: None: the candidates act like the offline data; a std: independent
             Gaussian actions clipped to the bound, like MPPI's samples (its ``init_std``).
         chunk: frames encoded at once.
@@ -132,10 +133,10 @@ def prediction_quality(
         "horizon": horizon,
         "actions": "data" if action_std is None else f"gaussian std {action_std:g}",
     }
-    for split in splits:
+    for i, split in enumerate(splits):  # each split its own draw (one pool: two samples)
         try:
             rollouts = task.prediction_rollouts(
-                split, problems, candidates, horizon, seed, action_std
+                split, problems, candidates, horizon, seed + i, action_std
             )
         except NotImplementedError:
             return {}

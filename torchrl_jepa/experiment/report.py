@@ -15,6 +15,7 @@ from torchrl_jepa.data.storage import gather
 from torchrl_jepa.device import machine_record
 from torchrl_jepa.experiment.build import make_encode, make_planner
 from torchrl_jepa.experiment.config import RunConfig
+from torchrl_jepa.experiment.prediction_quality import prediction_quality
 from torchrl_jepa.metrics import linear_probe_r2
 from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
@@ -77,6 +78,31 @@ def latent_probe(run: RunConfig, encode, dataset) -> dict:
     return probe
 
 
+#: candidate action sequences per problem of the run's predictor measure
+PREDICTION_CANDIDATES = 16
+
+
+def prediction(run: RunConfig, encode, predictor, distance) -> dict:
+    """The predictor measured where the planner reads it (``{}`` with
+    ``eval.prediction_problems=0`` or a task without rollouts): ``eval.prediction_problems``
+    problems per layout split, :data:`PREDICTION_CANDIDATES` Gaussian candidates of the
+    planner's initial std over its horizon (:func:`~torchrl_jepa.experiment.prediction_quality`)."""
+    if run.eval.prediction_problems == 0:
+        return {}
+    settings = run.planner.settings(run.task)
+    return prediction_quality(
+        run.task,
+        encode,
+        predictor,
+        distance,
+        problems=run.eval.prediction_problems,
+        candidates=PREDICTION_CANDIDATES,
+        horizon=settings.horizon,
+        seed=run.eval.seed + 3,
+        action_std=settings.init_std,
+    )
+
+
 def curve_point(run: RunConfig, trainer: WorldModelTrainer, distance, step_metrics: dict) -> dict:
     """One point of the training-length curve (``eval.curve_steps``), taken during training.
 
@@ -118,6 +144,7 @@ class RunReport:
     curve: list[dict]  # the training-length curve's points
     seconds: dict[str, float]
     config: dict  # the resolved config
+    prediction: dict = dataclasses.field(default_factory=dict)  # the predictor without planning
 
     def metrics(self) -> dict[str, Any]:
         """The ``metrics.json`` of the run."""
@@ -138,6 +165,7 @@ class RunReport:
             "mpc": {**self.result.metrics(), "random_policy_success_rate": self.random_rate},
             "value_quality": self.quality,
             "latent_probe": self.probe,
+            "prediction_quality": self.prediction,
             "curve": [*self.curve, final],
             "final_train": dict(trainer.history[-1]) if trainer.history else {},
             "budget": {
@@ -194,6 +222,18 @@ def _solvable_line(mpc: dict) -> list[str]:
     ]
 
 
+def _prediction_line(quality: dict) -> list[str]:
+    """The predictor's line (:func:`prediction`), where it was measured."""
+    if not quality:
+        return []
+    e, t = quality["eval"], quality["train"]
+    return [
+        f"  predictor      relative error {e['relative_error']:.3f} after {quality['horizon']}"
+        f" steps (data layouts {t['relative_error']:.3f}), cost Spearman"
+        f" {e['cost_spearman']:.3f} over {quality['candidates']} candidates"
+    ]
+
+
 def _encoder_from_line(budget: dict) -> list[str]:
     """The source's line, for a run started after another's encoder phase."""
     if budget.get("encoder_from") is None:
@@ -232,6 +272,7 @@ def summary(metrics: dict, run_dir: Path) -> str:
         f"  budget         data {b['num_trajectories']} traj; {b['encoder']} encoder;"
         f" {b['train_steps']} steps x {b['batch_size']} windows;"
         f" {_planner_name(b)} {b['planner']}",
+        *_prediction_line(metrics.get("prediction_quality", {})),
         *_encoder_from_line(b),
         "  wall-clock     " + ", ".join(f"{k} {v:.0f}s" for k, v in metrics["seconds"].items()),
         f"  outputs        {run_dir}/ (metrics.json, checkpoints/)",

@@ -20,6 +20,7 @@ eval:
   episodes: 2
   replan_every: 8
   value_pairs: 64
+  prediction_problems: 2
 planner:
   num_samples: 16
   horizon: 8

@@ -286,7 +286,11 @@ def candidate_rollouts(
         raise ValueError(f"action_std must be > 0 (or None: the data's walks), got {action_std}")
     eps = _step_noise(rng, noise, actions.shape)
     positions = simulate(
-        start.repeat_interleave(k, 0), actions, layouts.repeat_interleave(k, 0), preset.max_norm, eps
+        start.repeat_interleave(k, 0),
+        actions,
+        layouts.repeat_interleave(k, 0),
+        preset.max_norm,
+        eps,
     )
     return positions.reshape(n, k, horizon + 1, 2), actions.reshape(n, k, horizon, 2)
 
