@@ -20,6 +20,10 @@ Each row replaces learned parts of the loop by the truth, on the same problems (
 ``--rows`` keeps some of the rows (``--rows d``: the learned model's only, no oracle; ``none``:
 only the ``--budgets`` rows, which always run);
 ``--name`` names the report's files (``diagnosis/<name>.{json,md,png}``, default ``ladder``).
+``--layouts data`` draws the problems from the layouts of the run's data instead of the held-out
+ones (:meth:`Task.on_data_layouts <torchrl_jepa.tasks.Task.on_data_layouts>`; default name
+``ladder_data``): beside the ladder on the held-out layouts it tells a generalisation gap from a
+model that fails where it was trained.
 
 Each task brings its oracles (:meth:`Task.planning_oracles <torchrl_jepa.tasks.Task.planning_oracles>`).
 Wall runs (WS, WB, either layout mode) use :mod:`torchrl_jepa.tasks.wall.oracles`: the simulator
@@ -128,11 +132,18 @@ def ladder(
     fp32: bool,
     data_root: Path | None = None,
     rows_asked: str = "abcd",
+    layouts: str = "eval",
 ) -> tuple[list[dict], str]:
     """The ladder's rows, and the units of its distances. The run's dataset (for its mean step
     length) is read from ``data_root`` (default: the run's ``data.root``, relative to the
-    working directory); it must exist (the tool never generates one)."""
+    working directory); it must exist (the tool never generates one). ``layouts="data"``: the
+    problems come from the data's layouts."""
     run, models, trainer = load_trained(run_dir, data_root)
+    if layouts == "data":
+        try:
+            run = dataclasses.replace(run, task=run.task.on_data_layouts())
+        except NotImplementedError as err:
+            raise SystemExit(str(err)) from None
     task = run.task
     torch.set_num_threads(run.train.threads)
     replan = run.eval.replan_every
@@ -200,7 +211,9 @@ def ladder(
     return rows, oracles.units
 
 
-def write_report(run_dir: Path, rows: list[dict], units: str = "px", name: str = "ladder") -> Path:
+def write_report(
+    run_dir: Path, rows: list[dict], units: str = "px", name: str = "ladder", layouts: str = "eval"
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -208,9 +221,10 @@ def write_report(run_dir: Path, rows: list[dict], units: str = "px", name: str =
 
     out = run_dir / "diagnosis"
     out.mkdir(exist_ok=True)
-    atomic_write_json(out / f"{name}.json", {"rows": rows})
+    atomic_write_json(out / f"{name}.json", {"rows": rows, "layouts": layouts})
+    where = "" if layouts == "eval" else " on the layouts of its data"
     lines = [
-        f"# Planning ladder of `{run_dir}`",
+        f"# Planning ladder of `{run_dir}`{where}",
         "",
         f"| row | success (95 % CI) | final distance ({units}) | seconds |",
         "|---|---|---|---|",
@@ -292,7 +306,15 @@ def main(argv: list[str] | None = None) -> None:
         "--rows", type=parse_rows, default="abcd", help="the rows to run, or none (default: abcd)"
     )
     parser.add_argument(
-        "--name", default="ladder", help="the report's file stem under diagnosis/ (default: ladder)"
+        "--name",
+        default=None,
+        help="the report's file stem under diagnosis/ (default: ladder, ladder_data)",
+    )
+    parser.add_argument(
+        "--layouts",
+        choices=("eval", "data"),
+        default="eval",
+        help="the problems' layouts: the evaluation's (held out) or the data's (default: eval)",
     )
     parser.add_argument(
         "--grid-step",
@@ -308,6 +330,7 @@ def main(argv: list[str] | None = None) -> None:
         help="where the run's dataset is cached (default: its data.root, from the working dir)",
     )
     args = parser.parse_args(argv)
+    args.name = args.name or ("ladder" if args.layouts == "eval" else "ladder_data")
     if not args.name.isidentifier():
         parser.error(f"--name must be a plain file stem (letters, digits, _), got {args.name!r}")
     rows, units = ladder(
@@ -318,8 +341,9 @@ def main(argv: list[str] | None = None) -> None:
         not args.no_fp32,
         args.data_root,
         args.rows,
+        args.layouts,
     )
-    out = write_report(args.run_dir, rows, units, args.name)
+    out = write_report(args.run_dir, rows, units, args.name, args.layouts)
     print(json.dumps({"written": str(out)}))
 
 

@@ -7,7 +7,10 @@ A run directory is ``RUNS/<split>/<approach>/<variant>-seed<k>`` (``split``: ``w
 selection split of ``task.layout=validation``; ``wb-random``, the held-out layouts), holding the
 recipe's ``metrics.json`` (and ``config.json``) and, when the ladder was run, ``diagnosis/
 ladder.json``. The table (split, approach, variant, seed → success with its 95 % interval,
-ladder (c) / (d), Spearman, probe R² of the position, CPU minutes) goes between the markers
+ladder (c) / (d), the predictor's relative error on the evaluation / the data's layouts (the
+recipe's ``prediction_quality``, or ``diagnosis/prediction_planner.json`` of
+``recipes/measure_prediction.py --actions planner``), Spearman, probe R² of the position, CPU
+minutes) goes between the markers
 ``<!-- ablation:begin -->`` / ``<!-- ablation:end -->`` of ``OUT/generalization.md``; the figure
 (success per variant and split, with the ladder's (c) beside it) is ``OUT/generalization.png``.
 """
@@ -15,6 +18,7 @@ ladder (c) / (d), Spearman, probe R² of the position, CPU minutes) goes between
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
@@ -22,9 +26,13 @@ from torchrl_jepa.io import atomic_write, atomic_write_bytes
 
 BEGIN, END = "<!-- ablation:begin -->", "<!-- ablation:end -->"
 HEADER = (
-    "| split | approach | variant | seed | success [95 % CI] | ladder (c) / (d) (problems) | Spearman"
-    " | probe R² position | train + eval min |\n|---|---|---|---|---|---|---|---|---|"
+    "| split | approach | variant | seed | success [95 % CI] | ladder (c) / (d) (problems)"
+    " | predictor error, relative: evaluation / data layouts | Spearman | probe R² position"
+    " | train + eval min |\n|---|---|---|---|---|---|---|---|---|---|"
 )
+#: the predictor measured without planning, planner-like candidates: the recipe's own
+#: (``metrics.json``) or, for runs older than it, ``recipes/measure_prediction.py --actions planner``'s
+PREDICTION_REPORT = "prediction_planner.json"
 
 
 def _runs(root: Path) -> list[tuple[str, str, str, Path]]:
@@ -35,6 +43,14 @@ def _runs(root: Path) -> list[tuple[str, str, str, Path]]:
         if load_metrics(run) is not None:
             found.append((run.parent.parent.name, run.parent.name, run.name, run))
     return found
+
+
+def _read_json(path: Path) -> dict | None:
+    """A JSON report, None where it is missing or unreadable."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
@@ -48,12 +64,19 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
         if ladder
         else "–"
     )
+    predicted = m.get("prediction_quality") or _read_json(run / "diagnosis" / PREDICTION_REPORT)
+    predictor = (
+        f"{predicted['eval']['relative_error']:.2f} / {predicted['train']['relative_error']:.2f}"
+        if predicted
+        else "–"
+    )
     quality = (m.get("value_quality") or {}).get("spearman")
     probe = (m.get("latent_probe") or {}).get("position_r2")
     minutes = (sec.get("train", 0) + sec.get("eval", 0)) / 60
     line = (
         f"| {split} | {approach} | {variant} | {seed} | **{mpc['success_rate']:.2f}**"
-        f" [{mpc['success_ci95_low']:.2f}, {mpc['success_ci95_high']:.2f}] | {rungs} | "
+        f" [{mpc['success_ci95_low']:.2f}, {mpc['success_ci95_high']:.2f}] | {rungs}"
+        f" | {predictor} | "
         + (f"{quality:.2f}" if quality is not None else "–")
         + " | "
         + (f"{probe:.2f}" if probe is not None else "–")

@@ -165,6 +165,14 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(smoke_run):
         ("(d) learned model, K=16 H=5 replan 4", 16, 5)
     ]
     assert (run_dir / "diagnosis" / "ladder.md").read_text() == report, "left as it was"
+    # the learned model's row on problems from the data's layouts, into ladder_data
+    subprocess.run(
+        [*ladder, "--rows", "d", "--layouts", "data", "--data-root", str(tmp_path / "data")],
+        check=True, cwd=tmp_path, env=env, capture_output=True,
+    )  # fmt: skip
+    data = json.loads((run_dir / "diagnosis" / "ladder_data.json").read_text())
+    assert data["layouts"] == "data" and [r["row"][:3] for r in data["rows"]] == ["(d)"]
+    assert "layouts of its data" in (run_dir / "diagnosis" / "ladder_data.md").read_text()
     for bad, says in ((["--budgets", "16:0"], "positive integers"), (["--rows", "e"], "abcd"),
                       (["--name", "../x"], "plain file stem")):  # fmt: skip
         refused = subprocess.run([*ladder, *bad], cwd=tmp_path, env=env, capture_output=True,

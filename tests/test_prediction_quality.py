@@ -138,3 +138,24 @@ def test_a_task_without_rollouts_has_no_measure_and_bad_sizes_are_named():
         rollout_quality(z, g[:, :3], a, None, None)
     with pytest.raises(ValueError, match="the same n, K"):
         rollout_quality(z, g, a[:1], None, None)
+
+
+def test_on_data_layouts_evaluates_where_the_data_was_drawn():
+    task = get_task("wb", layout="random")
+    data = task.on_data_layouts()
+    train, held_out = task.layouts("train"), task.layouts("eval")
+    assert torch.equal(data.layouts("eval"), train) and torch.equal(data.layouts("train"), train)
+    pool = {tuple(x) for x in train.tolist()}
+    problems = data.evaluation_problems(40, seed=5)
+    assert {tuple(x) for x in problems.layouts.tolist()} <= pool
+    assert not {tuple(x) for x in task.evaluation_problems(40, seed=5).layouts.tolist()} & pool
+    assert (data.name, data.layout, data.noise) == (task.name, task.layout, task.noise)
+    assert data.on_data_layouts().layouts("eval").shape == train.shape  # idempotent
+    assert type(data.on_data_layouts()) is type(data)
+    assert held_out.shape != train.shape
+    maze = get_task("maze")
+    maze_data = maze.on_data_layouts()
+    assert all(
+        any((c == t).all() for t in maze.layouts("train"))
+        for c in maze_data.evaluation_problems(6, seed=0).layouts
+    )

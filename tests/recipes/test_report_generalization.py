@@ -33,16 +33,22 @@ def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
     _fake(runs, "wb-val", "VF", "base-seed0", 0.42,
           {"(a)": 1.0, "(b)": 1.0, "(c)": 0.78, "(d)": 0.44})  # fmt: skip
     _fake(runs, "wb-val", "VF", "spatial8-seed0", 0.6)
+    measured = runs / "wb-val" / "VF" / "spatial8-seed0" / "diagnosis"  # measure_prediction.py's
+    measured.mkdir()
+    split = lambda r: {"relative_error": r}  # noqa: E731
+    (measured / rg.PREDICTION_REPORT).write_text(
+        json.dumps({"eval": split(0.48), "train": split(0.5)})
+    )
     (runs / "wb-val" / "VF" / "broken-seed0").mkdir()
     (runs / "wb-val" / "VF" / "broken-seed0" / "metrics.json").write_text("{")
     rg.main(["--runs", str(runs), "--out", str(out)])
     text = (out / "generalization.md").read_text()
     assert text.startswith("intro\n") and text.endswith("after\n") and "old" not in text
     assert (
-        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 (50) | 0.50 | 0.80 | 12 |"
+        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 (50) | – | 0.50 | 0.80 | 12 |"
         in text
     )
-    assert "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – |" in text
+    assert "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – | 0.48 / 0.50 | 0.50 |" in text
     assert "broken" not in text and (out / "generalization.png").stat().st_size > 1000
 
 

@@ -11,6 +11,7 @@ Code above the tasks (recipes, the MPC loop, the table, the ladder) never branch
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -367,6 +368,16 @@ class Task:
         tuple[str, ...]
     ] = ()  # the task's layout modes (``task.layout``), if any
 
+    def on_data_layouts(self) -> Task:
+        """This task evaluated on the data's layouts: its evaluation problems, value quality and
+        plots drawn from ``layouts("train")`` instead of the held-out ``layouts("eval")``. The
+        ladder on both tells a generalisation gap from a model that fails where it was trained
+        (``recipes/diagnose_planning.py --layouts data``)."""
+        if not hasattr(self, "layouts"):
+            raise NotImplementedError(f"the {self.name} task has no layout splits")
+        cls = _on_data_layouts(type(self))
+        return cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init})
+
     def with_layout(self, layout: str | None) -> Task:
         """This task in layout mode ``layout`` (None, or a task without layout modes: itself)."""
         return self if layout is None or not self.layout_modes else self.with_options(layout=layout)
@@ -383,3 +394,19 @@ class Task:
     def plot_value(self, encode: Encode, distance: Distance, path: str | os.PathLike) -> str | None:
         """A value-landscape figure, where the task has one (None otherwise)."""
         return None
+
+
+@functools.cache
+def _on_data_layouts(cls: type[Task]) -> type[Task]:
+    """``cls`` whose ``layouts(split)`` is always the data's (:meth:`Task.on_data_layouts`)."""
+    if getattr(cls, "on_data_layouts_of", None) is not None:
+        return cls  # already evaluated on the data's layouts
+
+    def layouts(self, split: str):
+        return cls.layouts(self, "train")
+
+    return type(
+        f"{cls.__name__}OnDataLayouts",
+        (cls,),
+        {"layouts": layouts, "on_data_layouts_of": cls, "__doc__": cls.__doc__},
+    )
