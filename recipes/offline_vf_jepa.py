@@ -55,6 +55,7 @@ from torchrl_jepa.experiment import (
 from torchrl_jepa.experiment.cli import refuse_renamed_keys
 from torchrl_jepa.experiment.encoder_source import (
     EncoderSource,
+    needs_source,
     open_encoder_source,
     start_from_encoder,
 )
@@ -76,7 +77,9 @@ def train_and_evaluate(cfg: DictConfig) -> dict:
     run = load_config(cfg)
     config = stored_config(cfg, run)
     check_cached_dataset(run)  # a damaged meta.json is refused before the run folder is claimed
-    source = open_encoder_source(run, config)  # train.encoder_from: a finished run, checked
+    # train.encoder_from: a finished run, checked; only when this run starts afresh
+    fresh = needs_source(run, cfg.run_dir, cfg.resume, cfg.force)
+    source = open_encoder_source(run, config) if fresh else None
     with RunDir(cfg.run_dir, resume=cfg.resume, force=cfg.force, config=config) as run_dir:
         return _run(cfg, run, config, run_dir, source)
 
@@ -99,6 +102,8 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir, source: EncoderSou
     trainer = make_trainer(run, models)
     sampler_rng = torch.Generator().manual_seed(run.seed)
     run_dir.restore(trainer, sampler_rng)
+    if source is None and run.train.encoder_from is not None and trainer.global_step == 0:
+        source = open_encoder_source(run, config)  # its checkpoints held no training after all
     skipped = start_from_encoder(source, trainer)  # E if not resumed and encoder_from, else 0
     sampler = make_sampler(run, trainer, dataset, sampler_rng, skip=skipped)
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}

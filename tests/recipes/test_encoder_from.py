@@ -1,7 +1,7 @@
 """``train.encoder_from``: a Sep run that starts from a finished run's encoder phase. Refused
 where the encoder phase would differ (naming the keys); with the same settings the predictor
 ends bit for bit as the source's, on a dataset and on a stream; it resumes from its own
-checkpoint."""
+checkpoint, and once checkpointed needs its source no more."""
 
 import shutil
 import sys
@@ -143,6 +143,27 @@ def test_the_predictor_phase_repeats_the_source_s_bit_for_bit_and_resumes(source
     assert "starting at step" not in out and "drew the" not in out
     assert again["final_train"] == b["final_train"]
     assert _equal(_trainer_state(resumed)["predictor"], sb["predictor"])
+
+    # once checkpointed, the run needs no source: with it moved away, an interrupted run resumes,
+    # a finished one is reported and re-evaluated; a fresh start without it is refused
+    moved = root / "A-moved"
+    source_dir.rename(moved)
+    try:
+        (resumed / "metrics.json").unlink()
+        shutil.copy(resumed / "checkpoints" / "prev.pt", resumed / "checkpoints" / "last.pt")
+        alone = _run(resumed, root / "data", f"train.encoder_from={source_dir}")
+        assert alone["final_train"] == b["final_train"]
+        reported = _run(resumed, root / "data", f"train.encoder_from={source_dir}")
+        assert "finished run found" in capfd.readouterr().out and reported["mpc"] == alone["mpc"]
+        wider = _run(resumed, root / "data", f"train.encoder_from={source_dir}",
+                     "planner.num_samples=32")  # fmt: skip
+        assert "re-evaluating" in capfd.readouterr().out
+        assert wider["budget"]["planner"].startswith("K=32")
+        with pytest.raises(ConfigError, match="train.encoder_from"):
+            _run(root / "C", root / "data", f"train.encoder_from={source_dir}")
+        assert not (root / "C").exists(), "refused before the run directory is claimed"
+    finally:
+        moved.rename(source_dir)
 
 
 def test_a_streamed_run_starts_from_a_streamed_source(root):

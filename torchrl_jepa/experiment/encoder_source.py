@@ -24,8 +24,11 @@ samples what a full run samples at steps E..: with the same settings, its predic
 bit as the source's (tested).
 
 **Resume.** The run checkpoints as any other; re-running it resumes from its own checkpoint, not
-from the source again. The source is still checked at every start (before the run directory is
-claimed), so a run made with ``encoder_from`` needs its source to be resumed or reported.
+from the source again. The source is read and checked only when the run starts afresh (before the
+run directory is claimed, :func:`needs_source`): a run that has its own checkpoint resumes, is
+re-evaluated or reported without it, so the source may be moved or deleted once the run has
+checkpointed. If the run's checkpoints turn out not to hold a training past step 0, the source is
+opened then (:func:`start_from_encoder` is never given None for such a run).
 """
 
 from __future__ import annotations
@@ -65,6 +68,16 @@ class EncoderSource:
 
 def _error(path: Path, message: str) -> ConfigError:
     return ConfigError(f"train.encoder_from={str(path)!r}: {message}")
+
+
+def needs_source(run: RunConfig, run_dir: str | Path, resume: bool, force: bool) -> bool:
+    """Whether a run of ``train.encoder_from`` starts afresh in ``run_dir``, and so needs its
+    source: no checkpoint of its own to resume (none, ``resume=false`` or ``force=true``)."""
+    if run.train.encoder_from is None:
+        return False
+    checkpoints = Path(run_dir) / "checkpoints"
+    own = any((checkpoints / name).exists() for name in ("last.pt", "prev.pt"))
+    return not (resume and not force and own)
 
 
 def open_encoder_source(run: RunConfig, config: dict[str, Any]) -> EncoderSource | None:
