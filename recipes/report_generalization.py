@@ -53,6 +53,16 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
+def source_ladder(run: Path, m: dict) -> dict | None:
+    """For a run started from another's encoder phase (``budget.encoder_from``, a path ending in
+    ``<split>/<approach>/<name>``), the ladder of that source among the table's runs: its row (c)
+    is this run's too (the same encoder and distance, bit for bit)."""
+    source = (m.get("budget") or {}).get("encoder_from")
+    if not source:
+        return None
+    return load_ladder(run.parents[2].joinpath(*Path(source).parts[-3:]))
+
+
 def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
     m = load_metrics(run)
     mpc, sec = m["mpc"], m["seconds"]
@@ -64,6 +74,8 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
         if ladder
         else "–"
     )
+    if not ladder and (source := source_ladder(run, m)):
+        rungs = f"{source['(c)']['success']:.2f} (the source's) / –"
     predicted = m.get("prediction_quality") or _read_json(run / "diagnosis" / PREDICTION_REPORT)
     predictor = (
         f"{predicted['eval']['relative_error']:.2f} / {predicted['train']['relative_error']:.2f}"

@@ -52,6 +52,25 @@ def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
     assert "broken" not in text and (out / "generalization.png").stat().st_size > 1000
 
 
+def test_a_run_from_another_s_encoder_shows_the_source_s_row_c(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    _fake(runs, "wb-val", "VF", "src-seed0", 0.5, {"(a)": 1, "(b)": 1, "(c)": 0.82, "(d)": 0.5})
+    _fake(runs, "wb-val", "VF", "wide-seed0", 0.68)
+    metrics = runs / "wb-val" / "VF" / "wide-seed0" / "metrics.json"
+    m = json.loads(metrics.read_text())
+    m["budget"] = {"encoder_from": "outputs/gen/wb-val/VF/src-seed0"}  # where it ran
+    metrics.write_text(json.dumps(m))
+    _fake(runs, "wb-val", "VF", "orphan-seed0", 0.3)  # a source that is not in the table
+    orphan = runs / "wb-val" / "VF" / "orphan-seed0" / "metrics.json"
+    m = json.loads(orphan.read_text())
+    m["budget"] = {"encoder_from": "elsewhere/wb-val/VF/gone-seed0"}
+    orphan.write_text(json.dumps(m))
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    assert "| wb-val | VF | wide | 0 | **0.68** [0.58, 0.78] | 0.82 (the source's) / – |" in text
+    assert "| wb-val | VF | orphan | 0 | **0.30** [0.20, 0.40] | – |" in text
+
+
 def test_variants_of_several_seeds_are_pooled(tmp_path):
     runs, out = tmp_path / "runs", tmp_path / "out"
     _fake(runs, "wb-val", "VF", "stream-seed0", 0.56, {"(a)": 1, "(b)": 1, "(c)": 0.8, "(d)": 0.56})
