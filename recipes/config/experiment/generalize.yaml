@@ -15,9 +15,14 @@
 # VF_quasi 0.94, Spearman 0.94 (Table 2: 1.00, 0.95; own-trajectory goals only: 0.54, 0.36).
 # data.source=stream (trajectories generated while training, 7500 over a run) gave 0.56 at seed 0
 # and 0.34 at seed 1 (pooled 0.45 against 0.42 from disk, within noise): not the default.
+# - a wider conv predictor (64 hidden channels instead of 32): on the same encoders and problems
+#   0.56 -> 0.68 (seed 0) and 0.34 -> 0.42 (seed 1), pooled 0.45 -> 0.55; ~3x the planning cost
+#   (evaluation 12-14 min against 4-6 on one AVX2 core); the predictor's error relative to the
+#   true step 0.62 -> 0.48 (seed 0). The fixed layout is not rerun with it yet.
 model:
   kind: spatial
   map_size: 8
+  spatial_predictor_channels: 64
 train:
   loss:
     value:
