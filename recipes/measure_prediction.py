@@ -66,6 +66,7 @@ def measure(
 
 
 def _read(path: Path, *keys: str):
+    """``json[keys[0]][keys[1]]...`` of a JSON file, None where it or a key is missing."""
     try:
         value = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -122,9 +123,10 @@ def main(argv: list[str] | None = None) -> None:
     name = args.name or ("prediction" if args.actions == "data" else "prediction_planner")
     if not name.isidentifier():
         parser.error(f"--name must be a plain file stem (letters, digits, _), got {name!r}")
-    for flag, value in (("--problems", args.problems), ("--candidates", args.candidates)):
-        if value < 1 or (flag == "--candidates" and value < 2):
-            parser.error(f"{flag} must be >= {1 if flag == '--problems' else 2}, got {value}")
+    for flag, value, least in (("--problems", args.problems, 1), ("--seed", args.seed, 0),
+                               ("--candidates", args.candidates, 2)):  # fmt: skip
+        if value < least:
+            parser.error(f"{flag} must be >= {least}, got {value}")
     results = {}
     for run_dir in args.run_dirs:
         q = measure(

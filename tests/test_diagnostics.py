@@ -201,7 +201,7 @@ def test_measure_prediction_script_on_a_smoke_run(smoke_run):
     planner = json.loads((run_dir / "diagnosis" / "prediction_planner.json").read_text())
     assert planner["actions"].startswith("gaussian std")
     for bad, says in ((["--candidates", "1"], "--candidates must be >= 2"),
-                      (["--name", "a/b"], "plain file stem"),
+                      (["--name", "a/b"], "plain file stem"), (["--seed", "-1"], "--seed must be >= 0"),
                       (["--actions", "mppi"], "invalid choice")):  # fmt: skip
         refused = subprocess.run([*tool, *bad], cwd=tmp_path, env=ENV, capture_output=True,
                                  text=True)  # fmt: skip
