@@ -181,7 +181,7 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(smoke_run):
 
 
 @pytest.mark.slow
-def test_measure_prediction_script_on_a_smoke_run(smoke_run):
+def test_measure_prediction_script_on_a_smoke_run(smoke_run, capsys):
     run_dir, tmp_path = smoke_run
     tool = [sys.executable, str(ROOT / "recipes" / "measure_prediction.py"), str(run_dir)]
     out = subprocess.run(
@@ -194,18 +194,20 @@ def test_measure_prediction_script_on_a_smoke_run(smoke_run):
     for split in ("train", "eval"):
         assert len(q[split]["error"]) == horizon and 0 <= q[split]["choice_rank"] <= 1
     assert f"| {run_dir} |" in out.stdout and "cost Spearman" in out.stdout
-    subprocess.run(
-        [*tool, "--problems", "2", "--candidates", "2", "--actions", "planner"],
-        check=True, cwd=tmp_path, env=ENV, capture_output=True,
-    )  # fmt: skip
+    sys.path.insert(0, str(ROOT / "recipes"))  # the rest in this process: no interpreter starts
+    import measure_prediction
+
+    measure_prediction.main([str(run_dir), "--problems", "2", "--candidates", "2",
+                             "--actions", "planner", "--data-root", str(tmp_path / "data")])  # fmt: skip
     planner = json.loads((run_dir / "diagnosis" / "prediction_planner.json").read_text())
     assert planner["actions"].startswith("gaussian std")
     for bad, says in ((["--candidates", "1"], "--candidates must be >= 2"),
                       (["--name", "a/b"], "plain file stem"), (["--seed", "-1"], "--seed must be >= 0"),
                       (["--actions", "mppi"], "invalid choice")):  # fmt: skip
-        refused = subprocess.run([*tool, *bad], cwd=tmp_path, env=ENV, capture_output=True,
-                                 text=True)  # fmt: skip
-        assert refused.returncode == 2 and says in refused.stderr
-    missing = subprocess.run([*tool[:2], str(tmp_path / "nowhere")], cwd=tmp_path, env=ENV,
-                             capture_output=True, text=True)  # fmt: skip
-    assert missing.returncode == 2 and "error:" in missing.stderr
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as refused:
+            measure_prediction.main([str(run_dir), *bad])
+        assert refused.value.code == 2 and says in capsys.readouterr().err
+    with pytest.raises(SystemExit) as missing:
+        measure_prediction.main([str(tmp_path / "nowhere")])
+    assert missing.value.code == 2 and "error:" in capsys.readouterr().err
