@@ -102,9 +102,7 @@ def _run(cfg: DictConfig, run, config: dict, run_dir: RunDir, source: EncoderSou
     trainer = make_trainer(run, models)
     sampler_rng = torch.Generator().manual_seed(run.seed)
     run_dir.restore(trainer, sampler_rng)
-    if source is None and run.train.encoder_from is not None and trainer.global_step == 0:
-        source = open_encoder_source(run, config)  # its checkpoints held no training after all
-    skipped = start_from_encoder(source, trainer)  # E if not resumed and encoder_from, else 0
+    skipped = start_from_encoder(run, config, source, trainer)  # E if fresh and encoder_from
     sampler = make_sampler(run, trainer, dataset, sampler_rng, skip=skipped)
     wandb = {"mode": cfg.logger.mode, "project": cfg.logger.project}
     loggers = make_loggers(run_dir.path, cfg.logger.backend, config, wandb)

@@ -28,7 +28,7 @@ from the source again. The source is read and checked only when the run starts a
 run directory is claimed, :func:`needs_source`): a run that has its own checkpoint resumes, is
 re-evaluated or reported without it, so the source may be moved or deleted once the run has
 checkpointed. If the run's checkpoints turn out not to hold a training past step 0, the source is
-opened then (:func:`start_from_encoder` is never given None for such a run).
+opened then, by :func:`start_from_encoder`.
 """
 
 from __future__ import annotations
@@ -132,12 +132,17 @@ def _finished_trainer_state(path: Path) -> dict[str, Any]:
     return state
 
 
-def start_from_encoder(source: EncoderSource | None, trainer: WorldModelTrainer) -> int:
-    """Put a fresh ``trainer`` after ``source``'s encoder phase and return the sampler's batches
-    to skip (E); 0 without a source, or for a trainer resumed from its own run's checkpoint
-    (past step 0: that run started from the source already)."""
-    if source is None or trainer.global_step > 0:
+def start_from_encoder(
+    run: RunConfig, config: dict[str, Any], source: EncoderSource | None, trainer: WorldModelTrainer
+) -> int:
+    """Put a fresh ``trainer`` of a ``train.encoder_from`` run after its source's encoder phase
+    and return the sampler's batches to skip (E); 0 without ``train.encoder_from``, or for a
+    trainer resumed from its own run's checkpoint (past step 0: that run started from the
+    source already). ``source`` None for a fresh trainer (its checkpoints held no training
+    after all): the source is opened here (:func:`open_encoder_source`)."""
+    if run.train.encoder_from is None or trainer.global_step > 0:
         return 0
+    source = source or open_encoder_source(run, config)
     trainer.start_after_encoder_phase(source.trainer_state)
     print(
         f"starting at step {trainer.global_step}/{trainer.total_steps} after the encoder phase of"
