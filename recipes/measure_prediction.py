@@ -22,13 +22,13 @@ with the run's success and its ladder's row (d) where they exist.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import torch
 
 from torchrl_jepa.experiment import make_encode, prediction_quality
+from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
 from torchrl_jepa.experiment.tools import load_trained, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 
@@ -65,23 +65,11 @@ def measure(
     return {**quality, "seconds": time.perf_counter() - tic}
 
 
-def _read(path: Path, *keys: str):
-    """``json[keys[0]][keys[1]]...`` of a JSON file, None where it or a key is missing."""
-    try:
-        value = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    for key in keys:
-        value = value.get(key) if isinstance(value, dict) else None
-    return value
-
-
 def planning_results(run_dir: Path) -> tuple[float | None, float | None]:
     """The run's success and its ladder's row (d) (None where not measured)."""
-    success = _read(run_dir / "metrics.json", "mpc", "success_rate")
-    rows = _read(run_dir / "diagnosis" / "ladder.json", "rows") or []
-    row_d = next((r["success"] for r in rows if r["row"].startswith("(d) learned predictor")), None)
-    return success, row_d
+    metrics, ladder = load_metrics(run_dir), load_ladder(run_dir)
+    success = metrics["mpc"]["success_rate"] if metrics else None
+    return success, ladder["(d)"]["success"] if ladder else None
 
 
 def table(results: dict[Path, dict]) -> str:
