@@ -76,8 +76,9 @@ def table(results: dict[Path, dict]) -> str:
     """One markdown row per run: the eval split's measures, the train split's relative error."""
     lines = [
         "| run | success | ladder (d) | eval: error step 1 / last | relative | cost Spearman"
-        " | choice rank | train: relative | s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        " | choice rank | train: relative | eval: one step from the truth, per kind (relative)"
+        " | s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     fmt = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
     for run_dir, q in results.items():
@@ -86,9 +87,18 @@ def table(results: dict[Path, dict]) -> str:
         lines.append(
             f"| {run_dir} | {fmt(success)} | {fmt(row_d)} | {e['error_first']:.2f} /"
             f" {e['error_last']:.2f} | {e['relative_error']:.3f} | {e['cost_spearman']:.3f}"
-            f" | {e['choice_rank']:.3f} | {t['relative_error']:.3f} | {q['seconds']:.0f} |"
+            f" | {e['choice_rank']:.3f} | {t['relative_error']:.3f} | {_per_kind(e)}"
+            f" | {q['seconds']:.0f} |"
         )
     return "\n".join(lines)
+
+
+def _per_kind(split: dict) -> str:
+    """``free 0.12 (n 683), wall 0.95 (n 105), ...``: the one-step error per kind of step over
+    the mean free step, with the steps counted (``–`` where the task does not label steps)."""
+    kinds = {k: v for k, v in split.get("one_step", {}).items() if isinstance(v, dict)}
+    fmt = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
+    return ", ".join(f"{k} {fmt(v['relative'])} (n {v['count']})" for k, v in kinds.items()) or "–"
 
 
 @tool_errors_exit

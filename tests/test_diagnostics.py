@@ -194,6 +194,7 @@ def test_measure_prediction_script_on_a_smoke_run(smoke_run, capsys):
     for split in ("train", "eval"):
         assert len(q[split]["error"]) == horizon and 0 <= q[split]["choice_rank"] <= 1
     assert f"| {run_dir} |" in out.stdout and "cost Spearman" in out.stdout
+    assert q["eval"]["one_step"]["free"]["count"] > 0 and "free " in out.stdout  # per kind
     sys.path.insert(0, str(ROOT / "recipes"))  # the rest in this process: no interpreter starts
     import measure_prediction
 

@@ -159,3 +159,47 @@ def test_on_data_layouts_evaluates_where_the_data_was_drawn():
         any((c == t).all() for t in maze.layouts("train"))
         for c in maze_data.evaluation_problems(6, seed=0).layouts
     )
+
+
+def test_step_kinds_say_what_the_wall_did_to_each_step():
+    layouts = torch.tensor([[30, 32]]).expand(5, 2)  # wall at x = 30, door at y in [27.5, 36.5]
+    before = torch.tensor([[10.0, 10.0], [2.0, 10.0], [26.0, 10.0], [27.0, 32.0], [26.0, 32.0]])
+    actions = torch.tensor([[2.0, 1.0], [-3.0, 0.0], [3.0, 0.0], [3.5, 0.0], [3.0, 0.0]])
+    after = wall.step_positions(before, actions, layouts, 3.6)
+    kinds = wall.step_kinds(before, after, actions, layouts)
+    names = [wall.STEP_KINDS[k] for k in kinds.tolist()]
+    # free; into the left border; into the wall's face; through the door; into the door (no side change)
+    assert names == ["free", "border", "wall", "door", "free"]
+    shut = wall.step_positions(
+        before[3:4], actions[3:4], layouts[:1], 3.6, None, torch.tensor([False])
+    )
+    assert (
+        wall.STEP_KINDS[int(wall.step_kinds(before[3:4], shut, actions[3:4], layouts[:1]))]
+        == "wall"
+    )
+
+
+def test_one_step_errors_tell_the_walls_from_free_space():
+    task = get_task("wb", layout="random")
+    r = task.prediction_rollouts("eval", 6, 8, 24, seed=3)
+    assert r.kind_names == wall.STEP_KINDS and r.step_kind.shape == (6, 8, 24)
+    counts = torch.bincount(r.step_kind.reshape(-1), minlength=4)
+    assert counts[0] > counts[1:].sum() and (counts[1:] > 0).all(), counts  # walls are met
+    exact = _quality(task, Flat(TrueWallDynamics(task.action_bound)))["eval"]["one_step"]
+    free = _quality(task, FreeSpace(task.action_bound))["eval"]["one_step"]
+    for name in wall.STEP_KINDS:
+        assert exact[name]["count"] == free[name]["count"] > 0
+    for name in ("free", "wall", "door"):  # the oracle: right on these kinds of step (at the
+        assert exact[name]["error"] < 0.5  # border its read-back of the clipped blob is off)
+    assert exact["border"]["error"] < free["border"]["error"] / 2
+    assert free["free"]["error"] < 0.5 and free["door"]["error"] < 0.5  # no wall met: right
+    # stopped by a wall it does not know: it moves on, about a free step off (the stop's share)
+    for name in ("border", "wall"):
+        assert free[name]["error"] > 1.0 and free[name]["relative"] > 0.4, free[name]
+        assert free[name]["displacement"] < free["free"]["displacement"]  # a stopped step is short
+    assert exact["free"]["relative"] == pytest.approx(
+        exact["free"]["error"] / exact["free"]["displacement"]
+    )
+    with pytest.raises(ValueError, match="step_kind must have shape \\[6, 8, 24\\]"):
+        z = torch.zeros(6, 8, 25, 4)
+        rollout_quality(z, z[:, 0, 0], r.actions, None, None, r.step_kind[:, :, 1:], ("free",))

@@ -129,6 +129,38 @@ def test_config_kind_and_spatial_fields_are_validated():
         ModelConfig(spatial_head_dim=0)
 
 
+def test_predictor_depth_is_an_option_that_keeps_the_three_layer_checkpoints():
+    three = SpatialPredictor((4, 8, 8), action_dim=2, hidden_channels=6)
+    assert [k for k in three.state_dict() if k.endswith("weight")] == [
+        "net.0.weight",
+        "net.2.weight",
+        "net.4.weight",
+    ]  # the layout of the checkpoints stored before the option: they load unchanged
+    five = SpatialPredictor((4, 8, 8), action_dim=2, hidden_channels=6, layers=5)
+    convs = [m for m in five.net if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels) for c in convs] == [
+        (6, 6),
+        (6, 6),
+        (6, 6),
+        (6, 6),
+        (6, 4),
+    ]
+    assert sum(isinstance(m, torch.nn.ReLU) for m in five.net) == 4
+    assert five(torch.zeros(3, 256), torch.zeros(3, 2)).shape == (3, 256)
+    with pytest.raises(ValueError, match="layers must be >= 2, got 1"):
+        SpatialPredictor((4, 8, 8), layers=1)
+    with pytest.raises(ValueError, match="spatial_predictor_layers must be >= 2"):
+        ModelConfig(spatial_predictor_layers=1)
+    stored = result_config(
+        {"approach": {"name": "VF"}, "model": ModelConfig(kind="spatial").__dict__}
+    )
+    stored.pop("model.spatial_predictor_layers")  # a run stored before the option
+    now = {"approach": {"name": "VF"}, "model": ModelConfig(kind="spatial").__dict__}
+    assert differing_keys(stored, result_config(now)) == []
+    deeper = {**now, "model": ModelConfig(kind="spatial", spatial_predictor_layers=5).__dict__}
+    assert differing_keys(stored, result_config(deeper)) == ["model.spatial_predictor_layers"]
+
+
 def test_identity_of_runs_stored_before_model_kind():
     """A stored config without ``model.kind`` is the flat model's: it matches a flat run (whose
     identity drops the unused spatial keys) and is refused for a spatial one."""

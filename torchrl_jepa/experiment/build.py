@@ -187,7 +187,11 @@ def _make_spatial_models(run: RunConfig) -> Models:
     else:
         planning_distance = value_distance or make_distance("euclidean", encoder.latent_dim)
     predictor = SpatialPredictor(
-        shape, task.action_dim, m.spatial_predictor_channels, residual=m.predictor_residual
+        shape,
+        task.action_dim,
+        m.spatial_predictor_channels,
+        residual=m.predictor_residual,
+        layers=m.spatial_predictor_layers,
     )
     return Models(encoder, predictor, value_distance, planning_distance).to(run.device)
 

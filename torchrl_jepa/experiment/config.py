@@ -94,7 +94,8 @@ class ModelConfig:
     ``latent_dim`` vector, an MLP predictor) or ``"spatial"`` (PLDM's shape,
     :mod:`torchrl_jepa.models.spatial`: a fully convolutional encoder into a ``map_channels x
     map_size x map_size`` map, flattened, so ``latent_dim`` is unused and :attr:`latent_size`
-    is the map's size; a conv predictor of ``spatial_predictor_channels`` hidden channels; the
+    is the map's size; a conv predictor of ``spatial_predictor_layers`` 3x3 convolutions with
+    ``spatial_predictor_channels`` hidden channels; the
     value distance on a ``spatial_head_dim`` head over the map). The ``encoder`` size gives the
     spatial encoder's conv widths too; ``predictor_hidden`` is the flat model's only.
     """
@@ -109,6 +110,7 @@ class ModelConfig:
     map_channels: int = 16
     map_size: int = 16
     spatial_predictor_channels: int = 32
+    spatial_predictor_layers: int = 3
     spatial_head_dim: int = 512
 
     def __post_init__(self):
@@ -126,6 +128,7 @@ class ModelConfig:
             raise ValueError(f"kind must be one of {list(MODEL_KINDS)}, got {self.kind!r}")
         for name in ("map_channels", "spatial_predictor_channels", "spatial_head_dim"):
             check_range(name, getattr(self, name), 1)
+        check_range("spatial_predictor_layers", self.spatial_predictor_layers, 2)
         if self.map_size not in SPATIAL_MAP_SIZES:
             raise ValueError(
                 f"map_size must be one of {list(SPATIAL_MAP_SIZES)} (64x64 frames), got"

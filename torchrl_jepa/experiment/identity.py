@@ -62,6 +62,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "train.loss.value.random_goals": "dataset",
     "train.loss.prediction.distance_coeff": 0.0,
     "train.encoder_from": None,
+    "model.spatial_predictor_layers": 3,
 }
 
 # settings that only the predictor phase of a Sep approach, planning or evaluation read (beside
@@ -75,6 +76,7 @@ PREDICTOR_PHASE_KEYS = (
     "model.predictor_hidden",
     "model.predictor_residual",
     "model.spatial_predictor_channels",
+    "model.spatial_predictor_layers",
     "planner",
     "eval",
     "task.episode_length",  # the time limit of an evaluation episode
@@ -93,6 +95,7 @@ SPATIAL_MODEL_KEYS = (
     "model.map_channels",
     "model.map_size",
     "model.spatial_predictor_channels",
+    "model.spatial_predictor_layers",
     "model.spatial_head_dim",
 )
 

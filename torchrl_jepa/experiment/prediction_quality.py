@@ -13,7 +13,12 @@ the two in the planning distance's space:
   cost against the cost of the true states (row (c) of the ladder's cost), then the mean: whether
   the predictor orders the candidates as the truth would;
 * ``choice_rank``: per problem, the rank among the true costs (0 the best, 1 the worst) of the
-  candidate the predicted cost picks, then the mean.
+  candidate the predicted cost picks, then the mean;
+* ``one_step``: the predictor's error from the *true* state, ``d(P(z_t, a_t), z_{t+1})``, beside
+  the true step ``d(z_t, z_{t+1})``, over all steps and, where the task labels its steps (the
+  Wall: ``free``, stopped by the ``border``, stopped by the ``wall``, through the ``door``), per
+  kind of step: whether the predictor knows what the layout does to a step, not only how a free
+  step moves (``relative``: the kind's error over the mean free step).
 
 Measured on the data's layouts (``train``) and on the evaluation's (``eval``): on a held-out
 split their difference is the predictor's generalisation gap. No episode noise enters: one
@@ -41,6 +46,8 @@ def rollout_quality(
     actions: torch.Tensor,
     predictor: nn.Module,
     distance: Distance,
+    step_kind: torch.Tensor | None = None,
+    kind_names: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """The measures of the module docstring for true latents and their actions.
 
@@ -50,6 +57,9 @@ def rollout_quality(
         actions: float ``[n, K, T, A]``, the candidates' actions.
         predictor: ``P(z [..., D], a [..., A]) -> z_next [..., D]``.
         distance: the planning distance, ``d(x [..., D], y [..., D]) -> [...]``.
+        step_kind: long ``[n, K, T]``, what each true step did (indices into ``kind_names``);
+            None: ``one_step`` over all steps only.
+        kind_names: the step kinds' names; the first is the free step.
     """
     if z.ndim != 4 or actions.ndim != 4 or z.shape[:2] != actions.shape[:2]:
         raise ValueError(
@@ -65,6 +75,13 @@ def rollout_quality(
         raise ValueError(f"ranking the candidates needs K >= 2 of them, got {k}")
     if z_goal.shape != (n, dim):
         raise ValueError(f"z_goal must have shape [{n}, {dim}], got {list(z_goal.shape)}")
+    if step_kind is not None and step_kind.shape != actions.shape[:3]:
+        raise ValueError(
+            f"step_kind must have shape {list(actions.shape[:3])} (one per step), got"
+            f" {list(step_kind.shape)}"
+        )
+    if step_kind is not None and not kind_names:
+        raise ValueError("step_kind needs kind_names (the first one the free step)")
     predicted, state = [], z[:, :, 0]
     for t in range(actions.shape[2]):
         state = predictor(state, actions[:, :, t])
@@ -79,6 +96,7 @@ def rollout_quality(
     picked = cost_true.gather(1, cost_pred.argmin(1, keepdim=True))
     choice_rank = (cost_true < picked).float().sum(1) / (k - 1)
     err, disp = error.mean((0, 1)), displacement.mean((0, 1))
+    one_step = _one_step(z, actions, predictor, distance, step_kind, kind_names)
     return {
         "error": err.tolist(),
         "displacement": disp.tolist(),
@@ -88,7 +106,39 @@ def rollout_quality(
         "relative_error": float(err[-1] / disp[-1].clamp_min(1e-12)),
         "cost_spearman": sum(rho) / n,
         "choice_rank": float(choice_rank.mean()),
+        "one_step": one_step,
     }
+
+
+def _one_step(
+    z: torch.Tensor,
+    actions: torch.Tensor,
+    predictor: nn.Module,
+    distance: Distance,
+    step_kind: torch.Tensor | None,
+    kind_names: tuple[str, ...],
+) -> dict[str, Any]:
+    """``one_step`` of the module docstring: the error of one step from each true state."""
+    before, after = z[:, :, :-1], z[:, :, 1:]
+    error = distance(predictor(before, actions), after).float()  # [n, K, T]
+    step = distance(before, after).float()
+    out: dict[str, Any] = {"error": float(error.mean()), "displacement": float(step.mean())}
+    if step_kind is None:
+        return out
+    step_kind = step_kind.to(error.device)
+    free = step[step_kind == 0]
+    free_step = float(free.mean()) if free.numel() else None
+    for code, name in enumerate(kind_names):
+        mask = step_kind == code
+        count = int(mask.sum())
+        kind_error = float(error[mask].mean()) if count else None
+        out[name] = {
+            "count": count,
+            "error": kind_error,
+            "displacement": float(step[mask].mean()) if count else None,
+            "relative": (None if kind_error is None or not free_step else kind_error / free_step),
+        }
+    return out
 
 
 @torch.no_grad()
@@ -150,5 +200,7 @@ def prediction_quality(
         z = z.reshape(*rollouts.frames.batch_size, -1)
         z_goal = encode(*task.encoder_args(rollouts.goals)).float()
         actions = rollouts.actions.to(z.device)
-        out[split] = rollout_quality(z, z_goal, actions, predictor, distance)
+        out[split] = rollout_quality(
+            z, z_goal, actions, predictor, distance, rollouts.step_kind, rollouts.kind_names
+        )
     return out

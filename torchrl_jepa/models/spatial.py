@@ -167,14 +167,16 @@ class SpatialPredictor(nn.Module):
     """Convolutional latent dynamics ``P(z [..., D], a [..., A]) -> z_next [..., D]`` (float32).
 
     ``z`` is reshaped to its map ``[C, h, w]``, the action is appended as ``A`` constant
-    channels, and three 3x3 convolutions (``C + A -> hidden -> hidden -> C``, ReLU between)
-    predict the increment: ``z_next = z + conv(z, a)`` (``residual=True``) or ``conv(z, a)``.
+    channels, and ``layers`` 3x3 convolutions (``C + A -> hidden -> ... -> hidden -> C``, ReLU
+    between; three by default) predict the increment: ``z_next = z + conv(z, a)``
+    (``residual=True``) or ``conv(z, a)``.
 
     Args:
         latent_shape: the map ``(C, h, w)`` (``SpatialEncoder.latent_shape``).
         action_dim: size A of the raw action.
-        hidden_channels: width of the two hidden conv layers.
+        hidden_channels: width of the hidden conv layers.
         residual: predict the increment (default) instead of the next map.
+        layers: the number of convolutions (>= 2).
 
     Same interface as :class:`~torchrl_jepa.models.Predictor`: ``latent_dim``, ``action_dim``,
     ``residual``, ``forward(z, a)`` over any leading dims and ``rollout(z0, actions)``.
@@ -192,6 +194,7 @@ class SpatialPredictor(nn.Module):
         action_dim: int = 2,
         hidden_channels: int = 32,
         residual: bool = True,
+        layers: int = 3,
     ) -> None:
         super().__init__()
         self.latent_shape = _check_latent_shape(latent_shape)
@@ -199,18 +202,18 @@ class SpatialPredictor(nn.Module):
             raise ValueError(f"action_dim must be >= 1, got {action_dim}")
         if hidden_channels < 1:
             raise ValueError(f"hidden_channels must be >= 1, got {hidden_channels}")
+        if layers < 2:
+            raise ValueError(f"layers must be >= 2, got {layers}")
         c = self.latent_shape[0]
         self.latent_dim = math.prod(self.latent_shape)
         self.action_dim = action_dim
         self.hidden_channels = hidden_channels
         self.residual = residual
-        self.net = nn.Sequential(
-            nn.Conv2d(c + action_dim, hidden_channels, 3, 1, 1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(hidden_channels, hidden_channels, 3, 1, 1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(hidden_channels, c, 3, 1, 1),
-        )
+        widths = [c + action_dim] + [hidden_channels] * (layers - 1) + [c]
+        modules: list[nn.Module] = []
+        for cin, cout in zip(widths[:-1], widths[1:], strict=True):
+            modules += [nn.Conv2d(cin, cout, 3, 1, 1), nn.ReLU(inplace=True)]
+        self.net = nn.Sequential(*modules[:-1])  # no ReLU after the last convolution
 
     def _check(self, z: torch.Tensor, action: torch.Tensor) -> None:
         _check_flat("z", z, self.latent_shape)

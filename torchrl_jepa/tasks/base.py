@@ -61,11 +61,17 @@ class Rollouts:
             (the start at ``T = 0``) of ``n`` problems, ``K`` candidate sequences each.
         actions: float ``[n, K, T, A]``, the executed actions.
         goals: the problems' goal observations, a TensorDict ``[n]`` of the same keys.
+        step_kind: long ``[n, K, T]``, what each true step did, as indices into
+            ``kind_names`` (e.g. the Wall's ``free`` / ``border`` / ``wall`` / ``door``); None
+            where the task does not say.
+        kind_names: the names of the step kinds.
     """
 
     frames: TensorDict
     actions: torch.Tensor
     goals: TensorDict
+    step_kind: torch.Tensor | None = None
+    kind_names: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -267,8 +267,9 @@ def candidate_rollouts(
             MPPI sampler's candidates around a zero mean).
 
     Returns:
-        ``(positions float [n, K, T + 1, 2], actions float [n, K, T, 2])``, the same for the
-        same arguments.
+        ``(positions float [n, K, T + 1, 2], actions float [n, K, T, 2], kinds long [n, K, T])``,
+        the same for the same arguments; ``kinds`` says what each step did
+        (:func:`~torchrl_jepa.tasks.wall.sim.step_kinds`).
     """
     preset = wall.get_preset(preset)
     if candidates < 1 or horizon < 1:
@@ -285,14 +286,19 @@ def candidate_rollouts(
     else:
         raise ValueError(f"action_std must be > 0 (or None: the data's walks), got {action_std}")
     eps = _step_noise(rng, noise, actions.shape)
-    positions = simulate(
-        start.repeat_interleave(k, 0),
-        actions,
-        layouts.repeat_interleave(k, 0),
-        preset.max_norm,
-        eps,
+    layouts = layouts.repeat_interleave(k, 0)
+    positions = simulate(start.repeat_interleave(k, 0), actions, layouts, preset.max_norm, eps)
+    intended = wall.clip_action_norm(actions, preset.max_norm)
+    if eps is not None:
+        intended = intended + eps
+    kinds = wall.step_kinds(
+        positions[:, :-1], positions[:, 1:], intended, layouts[:, None].expand(-1, horizon, 2)
     )
-    return positions.reshape(n, k, horizon + 1, 2), actions.reshape(n, k, horizon, 2)
+    return (
+        positions.reshape(n, k, horizon + 1, 2),
+        actions.reshape(n, k, horizon, 2),
+        kinds.reshape(n, k, horizon),
+    )
 
 
 def _step_noise(rng: np.random.Generator, sigma: float, shape: torch.Size) -> torch.Tensor | None:

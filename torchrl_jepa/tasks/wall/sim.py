@@ -261,6 +261,30 @@ def step_positions(
     return positions + t[..., None] * d
 
 
+#: what one step of the true dynamics did; :func:`step_kinds` returns indices into it
+STEP_KINDS = ("free", "border", "wall", "door")
+
+
+def step_kinds(
+    before: torch.Tensor, after: torch.Tensor, intended: torch.Tensor, layouts: torch.Tensor
+) -> torch.Tensor:
+    """What each step ``before -> after`` of the displacement ``intended`` did, as ``long [...]``
+    indices into :data:`STEP_KINDS`: ``free`` (moved the whole way), ``border`` (stopped by the
+    border), ``wall`` (stopped by the middle wall: its faces, the door's edges or a closed door's
+    barrier), ``door`` (changed side, through the door).
+
+    Args:
+        before, after: float ``[..., 2]`` positions before and after the step.
+        intended: float ``[..., 2]``, the displacement it tried (``clip(a) + eps``).
+        layouts: long ``[..., 2]``, each step's layout.
+    """
+    stopped = torch.linalg.vector_norm(after - (before + intended), dim=-1) > COLLISION_MARGIN / 2
+    at_wall = (after[..., 0] - layouts[..., 0].to(after.dtype)).abs() <= _HALF_WALL + 0.01
+    kind = torch.where(stopped, torch.where(at_wall, 2, 1), 0)
+    crossed = side_of_wall(before, layouts) != side_of_wall(after, layouts)
+    return torch.where(crossed, 3, kind)
+
+
 def _first_contact(
     p: torch.Tensor, d: torch.Tensor, boxes: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -228,7 +228,7 @@ class WallTask(Task):
 
         gen = torch.Generator().manual_seed(seed)
         layouts, start, goal = sample_tasks(problems, gen, self.layouts(split))
-        positions, actions = candidate_rollouts(
+        positions, actions, kinds = candidate_rollouts(
             self.preset, layouts, start, candidates, horizon, seed, self.noise, action_std
         )
         frame_layouts = layouts[:, None, None].expand(*positions.shape)
@@ -238,7 +238,7 @@ class WallTask(Task):
             batch_size=positions.shape[:-1],
         )
         goals = TensorDict({"pixels": wall.render(goal, layouts)}, batch_size=[problems])
-        return Rollouts(frames, actions, goals)
+        return Rollouts(frames, actions, goals, kinds, wall.STEP_KINDS)
 
     def probe_targets(self) -> tuple[str, ...]:
         return ("position",) if self.layout == "fixed" else ("position", "layout")
