@@ -39,8 +39,9 @@ $(STAMP): pyproject.toml $(LOCK)
 demo: $(STAMP)
 	$(PY) recipes/offline_vf_jepa.py
 
+# the suite on every core: one pytest shard of whole files per core (tests/parallel.py)
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) tests/parallel.py
 
 # ruff, then the package's layers (import-linter's contracts in pyproject.toml)
 lint: $(STAMP)
