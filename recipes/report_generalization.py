@@ -9,8 +9,10 @@ recipe's ``metrics.json`` (and ``config.json``) and, when the ladder was run, ``
 ladder.json``. The table (split, approach, variant, seed → success with its 95 % interval,
 ladder (c) / (d), the predictor's relative error on the evaluation / the data's layouts (the
 recipe's ``prediction_quality``, or ``diagnosis/prediction_planner.json`` of
-``recipes/measure_prediction.py --actions planner``), Spearman, probe R² of the position, CPU
-minutes) goes between the markers
+``recipes/measure_prediction.py --actions planner``), its one-step error on steps the middle
+wall stopped / on free steps, over a free step (``diagnosis/prediction_kinds.json`` of
+``measure_prediction.py --name prediction_kinds``: the data's walks), Spearman, probe R² of the
+position, CPU minutes) goes between the markers
 ``<!-- ablation:begin -->`` / ``<!-- ablation:end -->`` of ``OUT/generalization.md``; the figure
 (success per variant and split, with the ladder's (c) beside it) is ``OUT/generalization.png``.
 """
@@ -27,12 +29,15 @@ from torchrl_jepa.io import atomic_write, atomic_write_bytes
 BEGIN, END = "<!-- ablation:begin -->", "<!-- ablation:end -->"
 HEADER = (
     "| split | approach | variant | seed | success [95 % CI] | ladder (c) / (d) (problems)"
-    " | predictor error, relative: evaluation / data layouts | Spearman | probe R² position"
-    " | train + eval min |\n|---|---|---|---|---|---|---|---|---|---|"
+    " | predictor error, relative: evaluation / data layouts | one step at the wall / free"
+    " | Spearman | probe R² position | train + eval min |\n|---|---|---|---|---|---|---|---|---|---|---|"
 )
 #: the predictor measured without planning, planner-like candidates: the recipe's own
 #: (``metrics.json``) or, for runs older than it, ``recipes/measure_prediction.py --actions planner``'s
 PREDICTION_REPORT = "prediction_planner.json"
+#: the one-step error per kind of step on the data's walks, the evaluation layouts
+#: (``recipes/measure_prediction.py --name prediction_kinds``)
+KINDS_REPORT = "prediction_kinds.json"
 
 
 def _runs(root: Path) -> list[tuple[str, str, str, Path]]:
@@ -82,13 +87,19 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
         if predicted
         else "–"
     )
+    kinds = (_read_json(run / "diagnosis" / KINDS_REPORT) or {}).get("eval", {}).get("one_step")
+    at_wall = (
+        f"{kinds['wall']['relative']:.2f} / {kinds['free']['relative']:.2f}"
+        if kinds and kinds.get("wall") and kinds["wall"]["relative"] is not None
+        else "–"
+    )
     quality = (m.get("value_quality") or {}).get("spearman")
     probe = (m.get("latent_probe") or {}).get("position_r2")
     minutes = (sec.get("train", 0) + sec.get("eval", 0)) / 60
     line = (
         f"| {split} | {approach} | {variant} | {seed} | **{mpc['success_rate']:.2f}**"
         f" [{mpc['success_ci95_low']:.2f}, {mpc['success_ci95_high']:.2f}] | {rungs}"
-        f" | {predictor} | "
+        f" | {predictor} | {at_wall} | "
         + (f"{quality:.2f}" if quality is not None else "–")
         + " | "
         + (f"{probe:.2f}" if probe is not None else "–")

@@ -39,16 +39,22 @@ def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
     (measured / rg.PREDICTION_REPORT).write_text(
         json.dumps({"eval": split(0.48), "train": split(0.5)})
     )
+    kind = lambda r: {"count": 9, "error": 1.0, "displacement": 1.0, "relative": r}  # noqa: E731
+    one_step = {"error": 1.0, "free": kind(0.47), "wall": kind(0.63), "door": kind(None)}
+    (measured / rg.KINDS_REPORT).write_text(json.dumps({"eval": {"one_step": one_step}}))
     (runs / "wb-val" / "VF" / "broken-seed0").mkdir()
     (runs / "wb-val" / "VF" / "broken-seed0" / "metrics.json").write_text("{")
     rg.main(["--runs", str(runs), "--out", str(out)])
     text = (out / "generalization.md").read_text()
     assert text.startswith("intro\n") and text.endswith("after\n") and "old" not in text
     assert (
-        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 (50) | – | 0.50 | 0.80 | 12 |"
-        in text
+        "| wb-val | VF | base | 0 | **0.42** [0.32, 0.52] | 0.78 / 0.44 (50) | – | – | 0.50 | 0.80"
+        " | 12 |" in text
     )
-    assert "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – | 0.48 / 0.50 | 0.50 |" in text
+    assert (
+        "| wb-val | VF | spatial8 | 0 | **0.60** [0.50, 0.70] | – | 0.48 / 0.50 | 0.63 / 0.47"
+        " | 0.50 |" in text
+    )
     assert "broken" not in text and (out / "generalization.png").stat().st_size > 1000
 
 
