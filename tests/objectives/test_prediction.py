@@ -712,3 +712,94 @@ def test_learning_the_distance_term_spends_the_predictor_where_the_planner_reads
 
     plain, weighted = head_error(0.0), head_error(4.0)
     assert plain > 0.3 and weighted < 0.25 * plain, (weighted, plain)
+
+
+# --------------------------------------------------------------------------- per-step weights
+
+
+def test_step_weights_match_a_hand_computation_and_ones_change_nothing():
+    td = toy_window()
+    plain, weighted = make_loss("detach", reduction="none"), make_loss("detach", weighted=True)
+    assert "step_weight" in weighted.in_keys and "step_weight" not in plain.in_keys
+    err = plain(td)["loss_pred"]  # [B, T]
+    w = torch.rand(4, 6, generator=torch.Generator().manual_seed(1)) * 3
+    out = weighted(td.clone().set("step_weight", w))
+    expected = (err * w[:, :-1]).mean() / w[:, :-1].mean()  # the last frame's weight is unused
+    torch.testing.assert_close(out["loss_pred"], expected)
+    ones = weighted(td.clone().set("step_weight", torch.ones(4, 6)))["loss_pred"]
+    torch.testing.assert_close(ones, err.mean())
+    custom = make_loss("detach", weighted=True)
+    custom.set_keys(step_weight="w")
+    torch.testing.assert_close(custom(td.clone().set("w", w))["loss_pred"], expected)
+
+
+@pytest.mark.parametrize(
+    "weight, error, match",
+    [
+        (None, KeyError, "needs the window's 'step_weight' entry"),
+        (torch.ones(4, 6, 1), ValueError, r"shape \[B, T\+1\] = \[4, 6\], got \[4, 6, 1\]"),
+        (-torch.ones(4, 6), ValueError, "'step_weight' must be finite and >= 0"),
+        (torch.full((4, 6), float("nan")), ValueError, "must be finite and >= 0"),
+    ],
+)
+def test_bad_step_weights_are_named(weight, error, match):
+    td = toy_window()
+    if weight is not None:
+        td.set("step_weight", weight)
+    with pytest.raises(error, match=match):
+        make_loss("detach", weighted=True)(td)
+
+
+def test_learning_weights_spend_a_small_predictor_on_the_weighted_steps(one_thread):
+    """``z' = z + a`` on free steps, ``z' = z`` on blocked ones (10 %, flagged in the state): a
+    linear predictor cannot gate the action by the flag, so least squares moves it by ``alpha
+    a`` with ``alpha`` the weighted share of free steps: 0.9 unweighted, 0.5 with the blocked
+    steps weighted 9. Its error on the blocked steps falls by ~half, on the free ones it rises."""
+
+    class Fixed(nn.Module):  # z = the observation (position, blocked flag), frozen
+        latent_dim = 2
+
+        def forward(self, pixels):
+            return pixels
+
+    class Linear(nn.Module):
+        action_dim = 1
+
+        def __init__(self):
+            super().__init__()
+            self.net = nn.Linear(3, 2)
+
+        def forward(self, z, a):
+            return z + self.net(torch.cat([z, a], -1))
+
+    g = torch.Generator().manual_seed(0)
+    n = 4096
+    blocked = torch.rand(n, generator=g) < 0.1
+    pos, a = torch.randn(n, generator=g), torch.randn(n, 1, generator=g)
+    z0 = torch.stack([pos, blocked.float()], -1)
+    z1 = torch.stack([pos + torch.where(blocked, 0.0, a[:, 0]), blocked.float()], -1)
+    window = TensorDict(
+        pixels=torch.stack([z0, z1], 1), action=torch.stack([a, a], 1), batch_size=[n, 2]
+    )
+
+    def errors(blocked_weight: float) -> tuple[float, float]:
+        torch.manual_seed(0)
+        predictor = Linear()
+        loss = JEPAPredictionLoss(Fixed(), predictor, target="detach", train_encoder=False,
+                                  weighted=True)  # fmt: skip
+        w = torch.where(blocked, blocked_weight, 1.0)[:, None].expand(n, 2)
+        td = window.clone().set("step_weight", w.clone())
+        opt = torch.optim.Adam(predictor.parameters(), lr=3e-2)
+        for _ in range(300):
+            opt.zero_grad()
+            loss(td)["loss_pred"].backward()
+            opt.step()
+        with torch.no_grad():
+            err = (predictor(z0, a) - z1).pow(2).sum(-1)
+        return float(err[blocked].mean()), float(err[~blocked].mean())
+
+    blocked_plain, free_plain = errors(1.0)
+    blocked_weighted, free_weighted = errors(9.0)
+    assert blocked_plain == pytest.approx(0.81, rel=0.15)  # alpha 0.9: (0.9 a)^2
+    assert blocked_weighted == pytest.approx(0.25, rel=0.2)  # alpha 0.5
+    assert free_weighted > free_plain

@@ -243,6 +243,14 @@ def make_trainer(run: RunConfig, models: Models) -> WorldModelTrainer:
     )
 
 
+def step_weights(run: RunConfig):
+    """L_pred's per-step weights of ``train.loss.prediction.wall_weight`` (None at 1: none)."""
+    weight = run.train.loss.prediction.wall_weight
+    if weight == 1.0:
+        return None
+    return functools.partial(run.task.wall_step_weights, weight=weight)
+
+
 def make_sampler(
     run: RunConfig,
     trainer: WorldModelTrainer,
@@ -271,6 +279,7 @@ def make_sampler(
         generator=generator,
         bf16=t.bf16,
         layout_key=run.task.layout_key,
+        step_weights=step_weights(run),
     )
     if skip:
         tic = time.perf_counter()

@@ -366,6 +366,7 @@ def _load_config(cfg: Any) -> RunConfig:
             f" task {task.name!r} names no layout key in its data (Task.layout_key)"
         )
     _check_distance_coeff(train, approach)
+    _check_wall_weight(train, task)
     _check_encoder_from(train, approach)
     model = _group("model", ModelConfig, raw["model"])
     _check_model(model, approach)
@@ -420,6 +421,25 @@ def _planner_group(values: dict[str, Any]) -> PlannerConfig:
             raise ValueError(f"planner.{name} must be a block of settings, got {given!r}")
         options[name] = {k: v for k, v in given.items() if v is not None}
     return _group("planner", PlannerConfig, {**values, "options": options})
+
+
+def _check_wall_weight(train: TrainConfig, task: Task) -> None:
+    """``train.loss.prediction.wall_weight`` != 1 only for a task that labels its steps (the
+    Wall) and whose data says what each step tried (no step noise)."""
+    weight = train.loss.prediction.wall_weight
+    if weight == 1.0:
+        return
+    if type(task).wall_step_weights is Task.wall_step_weights:
+        raise ValueError(
+            f"train.loss.prediction.wall_weight={weight} weighs the steps the layout decides, but"
+            f" the {task.name} task does not label them (the Wall does): set it to 1"
+        )
+    if getattr(task, "noise", 0.0) > 0:
+        raise ValueError(
+            f"train.loss.prediction.wall_weight={weight} needs noise-free steps (the data does"
+            f" not hold a step's noise, so a stopped step cannot be told), got task.noise="
+            f"{task.noise}: set it to 1"
+        )
 
 
 def _check_distance_coeff(train: TrainConfig, approach: Approach) -> None:

@@ -63,6 +63,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "train.loss.prediction.distance_coeff": 0.0,
     "train.encoder_from": None,
     "model.spatial_predictor_layers": 3,
+    "train.loss.prediction.wall_weight": 1.0,
 }
 
 # settings that only the predictor phase of a Sep approach, planning or evaluation read (beside

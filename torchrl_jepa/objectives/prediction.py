@@ -131,6 +131,11 @@ class JEPAPredictionLoss(WindowLoss):
         distance_coeff (float): λ, the weight of the squared planning distance between each
             prediction and its target. Defaults to ``0.0`` (the paper's L_pred); > 0 needs a
             ``distance``.
+        weighted (bool): weigh each step's error by the window's ``step_weight`` entry
+            ``[B, T+1]`` (``w[:, t]`` for the prediction of frame ``t + 1``), normalised by the
+            mean weight of the batch's steps, so that weights of 1 give the unweighted loss
+            (e.g. :meth:`Task.wall_step_weights <torchrl_jepa.tasks.Task.wall_step_weights>`).
+            Defaults to ``False``.
         reduction (str, optional): ``"mean"`` (default) over batch, time and latent dims,
             ``"sum"`` of the per-step errors (each a mean over latent dims) over batch and time,
             or ``"none"``: ``loss_pred`` of shape ``[B, T]``.
@@ -176,9 +181,12 @@ class JEPAPredictionLoss(WindowLoss):
 
         Attributes:
             action (NestedKey): the actions ``[B, T+1, A]``. Defaults to ``"action"``.
+            step_weight (NestedKey): the steps' weights ``[B, T+1]`` of ``weighted=True``.
+                Defaults to ``"step_weight"``.
         """
 
         action: NestedKey = "action"
+        step_weight: NestedKey = "step_weight"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -200,6 +208,7 @@ class JEPAPredictionLoss(WindowLoss):
         train_encoder: bool = True,
         distance: nn.Module | None = None,
         distance_coeff: float = 0.0,
+        weighted: bool = False,
         reduction: str | None = None,
     ) -> None:
         if target not in TARGETS:
@@ -230,11 +239,28 @@ class JEPAPredictionLoss(WindowLoss):
         self.target = target
         self.teacher_forcing = bool(teacher_forcing)
         self.train_encoder = bool(train_encoder)
+        self.weighted = bool(weighted)
         self.reduction = check_reduction(reduction)
 
     @property
     def in_keys(self) -> list[NestedKey]:
-        return [*super().in_keys, self.tensor_keys.action]
+        weight = [self.tensor_keys.step_weight] if self.weighted else []
+        return [*super().in_keys, self.tensor_keys.action, *weight]
+
+    def _step_weights(self, td: TensorDictBase) -> torch.Tensor:
+        """The weights ``[B, T]`` of the window's predictions, normalised to mean 1."""
+        key = self.tensor_keys.step_weight
+        weight = td.get(key, None)
+        if weight is None:
+            raise KeyError(f"weighted=True needs the window's {key!r} entry [B, T+1]")
+        if weight.shape != td.shape:
+            raise ValueError(
+                f"{key!r} must have shape [B, T+1] = {list(td.shape)}, got {list(weight.shape)}"
+            )
+        weight = weight[:, :-1].float()
+        if self._checking() and not (torch.isfinite(weight).all() and (weight >= 0).all()):
+            raise ValueError(f"{key!r} must be finite and >= 0")
+        return weight / weight.mean().clamp_min(1e-12)
 
     def _check_action(self, td: TensorDictBase) -> torch.Tensor:
         key = self.tensor_keys.action
@@ -300,6 +326,7 @@ class JEPAPredictionLoss(WindowLoss):
             preds = self._rollout(z[:, 0], actions)
         err = (preds.float() - targets.float()).pow(2).mean(-1)  # [B, T]
         err_steps = err.detach().mean(0)
+        weight = self._step_weights(tensordict) if self.weighted else None
         loss, extra = err, {}
         if self.distance is not None:
             if self.train_encoder:
@@ -309,6 +336,8 @@ class JEPAPredictionLoss(WindowLoss):
                     d = self.distance(preds, targets).float()
             loss = err + self.distance_coeff * d.pow(2)
             extra["pred_distance_last"] = d.detach()[:, -1].mean()
+        if weight is not None:
+            loss = loss * weight
         out = TensorDict(
             {
                 "loss_pred": reduce(loss, self.reduction),

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from torchrl_jepa.data.format import DatasetError, DatasetSettingsError
@@ -340,6 +340,19 @@ class Task:
             NotImplementedError: the task cannot simulate them (the measure says so).
         """
         raise NotImplementedError(f"the {self.name} task has no prediction rollouts")
+
+    def wall_step_weights(self, window: TensorDictBase, weight: float) -> torch.Tensor:
+        """Per-step weights ``float [B, T+1]`` of a data window ``[B, T+1]`` for L_pred
+        (``train.loss.prediction.wall_weight``): ``weight`` for a step whose outcome the layout
+        decides (the Wall: stopped by the middle wall, or through its door), 1 for the others
+        and for the last frame (its action leads outside the window).
+
+        Raises:
+            NotImplementedError: the task does not label its steps.
+        """
+        raise NotImplementedError(
+            f"the {self.name} task does not say which steps its layout decides"
+        )
 
     def probe_targets(self) -> tuple[str, ...]:
         """Frame keys the latent probes regress on."""

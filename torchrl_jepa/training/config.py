@@ -53,16 +53,21 @@ class PredictionSettings:
     ``teacher_forcing``: L_pred from the true latent at every step (default: rollout);
     ``distance_coeff``: λ of the squared planning distance between each prediction and its
     target, added to L_pred where the predictor trains alone on the frozen encoder (an approach
-    with L_VF: the value distance, on the spatial model's head; 0: the paper's L_pred)."""
+    with L_VF: the value distance, on the spatial model's head; 0: the paper's L_pred);
+    ``wall_weight``: the weight in L_pred of a step whose outcome the layout decides (the Wall's
+    steps stopped by the middle wall or through its door: ``Task.wall_step_weights``) against 1
+    for the others (1: the paper's L_pred)."""
 
     target_tau: float = 0.01
     teacher_forcing: bool = False
     distance_coeff: float = 0.0
+    wall_weight: float = 1.0
 
     def __post_init__(self):
         check_types(self)
         check_range("target_tau", self.target_tau, 0, 1, low_open=True)
         check_range("distance_coeff", self.distance_coeff, 0)
+        check_range("wall_weight", self.wall_weight, 0)
 
 
 class LossConfigs(dict):

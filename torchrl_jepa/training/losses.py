@@ -55,5 +55,6 @@ def prediction_loss(
         teacher_forcing=settings.teacher_forcing,
         distance=distance,
         distance_coeff=settings.distance_coeff if distance is not None else 0.0,
+        weighted=settings.wall_weight != 1.0,
     )
     return loss, settings.target_tau

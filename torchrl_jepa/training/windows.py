@@ -4,6 +4,7 @@ frozen encoders' latents, from an offline dataset's replay buffers."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import torch
@@ -39,6 +40,8 @@ class WindowSampler:
         progress: show the encoding progress.
         layout_key: the data's layout key (the task's), for
             ``train.loss.value.random_goals=layout``.
+        step_weights: ``f(window [B, T+1]) -> float [B, T+1]``, set as every window's
+            ``step_weight`` (L_pred's weights, ``train.loss.prediction.wall_weight``); None: none.
     """
 
     def __init__(
@@ -51,10 +54,12 @@ class WindowSampler:
         bf16: bool = False,
         progress: bool = True,
         layout_key: str | None = None,
+        step_weights: Callable[[TensorDictBase], torch.Tensor] | None = None,
     ) -> None:
         self.trainer, self.dataset = trainer, dataset
         self.batch_size, self.slice_len, self.generator = batch_size, slice_len, generator
         self.bf16, self.progress = bf16, progress
+        self.step_weights = step_weights
         config = trainer.config.loss.value
         if config.goals == "trajectory" and trainer.value_gamma is None:
             raise ValueError(
@@ -102,6 +107,12 @@ class WindowSampler:
         return min(self.trainer.global_step, max(self.trainer.total_steps - 1, 0))
 
     def __call__(self) -> TensorDictBase:
+        window = self._sample()
+        if self.step_weights is not None:
+            window.set("step_weight", self.step_weights(window))
+        return window
+
+    def _sample(self) -> TensorDictBase:
         phase = self.trainer.phase
         if self.streaming:  # new chunks, where a refresh is due
             self.dataset.advance(self._step())

@@ -240,6 +240,26 @@ class WallTask(Task):
         goals = TensorDict({"pixels": wall.render(goal, layouts)}, batch_size=[problems])
         return Rollouts(frames, actions, goals, kinds, wall.STEP_KINDS)
 
+    def wall_step_weights(self, window, weight):
+        """``weight`` for the steps the middle wall stopped or that went through the door
+        (:func:`~torchrl_jepa.tasks.wall.sim.step_kinds`, read from the window's ``position``,
+        ``action`` and ``layout``), 1 elsewhere. Noise-free steps only: with step noise the
+        data does not say what a step tried (the config refuses the pair)."""
+        if self.noise > 0:
+            raise ValueError(
+                f"wall step weights need noise-free steps (a step's noise is not in the data),"
+                f" got task.noise={self.noise}"
+            )
+        position, action, layout = (window.get(k) for k in ("position", "action", "layout"))
+        intended = wall.clip_action_norm(action[:, :-1].to(position.dtype), self.preset.max_norm)
+        kinds = wall.step_kinds(position[:, :-1], position[:, 1:], intended, layout[:, :-1])
+        layout_decides = (kinds == wall.STEP_KINDS.index("wall")) | (
+            kinds == wall.STEP_KINDS.index("door")
+        )
+        weights = torch.ones(window.shape, dtype=torch.float32, device=position.device)
+        weights[:, :-1] = torch.where(layout_decides, float(weight), 1.0)
+        return weights
+
     def probe_targets(self) -> tuple[str, ...]:
         return ("position",) if self.layout == "fixed" else ("position", "layout")
 
