@@ -3,7 +3,9 @@
 Every model is built by the recipe's own builders (``make_models``, ``make_planner``) from the
 ``scale=table`` config of ``task`` / ``approach`` with ``model.kind=flat`` (the paper's: small
 conv encoder into 512-d, MLP predictor 1.3M parameters) or ``model.kind=spatial`` with
-``model.map_size`` 16 (16 x 16 x 16 = 4096-d map) and 8 (16 x 8 x 8 = 1024-d). Two costs:
+``model.map_size`` 16 (16 x 16 x 16 = 4096-d map) and 8 (16 x 8 x 8 = 1024-d), and on the 8 x 8
+map the wider or deeper conv predictors of issue #38 (``--models spatial8 spatial8-c64
+spatial8-l5 spatial8-c64-l4``: hidden channels 64, five or four convolutions). Two costs:
 
 * ``replan``: one ``MPPIPlanner.plan`` call of the table's planner (K = 200 samples, H = 32,
   1 iteration; ``planner.bf16=false`` as at ``scale=table``) for E problems at once, with the
@@ -43,7 +45,20 @@ MODELS = {
     "flat": ["model.kind=flat"],
     "spatial16": ["model.kind=spatial", "model.map_size=16"],
     "spatial8": ["model.kind=spatial", "model.map_size=8"],
+    "spatial8-c64": [
+        "model.kind=spatial",
+        "model.map_size=8",
+        "model.spatial_predictor_channels=64",
+    ],
+    "spatial8-l5": ["model.kind=spatial", "model.map_size=8", "model.spatial_predictor_layers=5"],
+    "spatial8-c64-l4": [
+        "model.kind=spatial",
+        "model.map_size=8",
+        "model.spatial_predictor_channels=64",
+        "model.spatial_predictor_layers=4",
+    ],
 }
+DEFAULT_MODELS = ("flat", "spatial16", "spatial8")
 
 
 def build(task: str, approach: str, overrides: list[str]):
@@ -86,7 +101,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="wb")
     parser.add_argument("--approach", default="VF", help="VF: Euclidean on the map's head")
-    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    parser.add_argument("--models", nargs="+", default=list(DEFAULT_MODELS), choices=list(MODELS))
     parser.add_argument("--problems", type=int, nargs="+", default=[1], help="E per replan")
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=1)
@@ -118,7 +133,8 @@ def main(argv: list[str] | None = None) -> None:
 
     # ------------------------------------------------------------------ one MPPI replan
     gen = torch.Generator().manual_seed(0)
-    print("\nms per MPPI replan (one plan() call for E problems; median), ratio to flat")
+    first = "flat" if "flat" in built else next(iter(built))
+    print(f"\nms per MPPI replan (one plan() call for E problems; median), ratio to {first}")
     for e in args.problems:
         jobs = {}
         for name, (run, models) in built.items():
@@ -133,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
             jobs[name] = replan
         k, h, i = planner.config.num_samples, planner.config.horizon, planner.config.iterations
         secs = median_seconds(jobs, args.reps, args.warmup)
-        base = secs.get("flat")
+        base = secs.get("flat") or next(iter(secs.values()))
         cells = [
             f"{n} {1e3 * s:8.1f} ms" + (f" ({s / base:5.2f}x)" if base else "")
             for n, s in secs.items()
@@ -146,7 +162,7 @@ def main(argv: list[str] | None = None) -> None:
     b, t = args.batch, args.frames
     print(
         f"\ns per training step (encoder fwd over [{b}, {t}] frames, {t - 1}-step rollout,"
-        " MSE, backward; fp32; median), ratio to flat"
+        f" MSE, backward; fp32; median), ratio to {first}"
     )
     jobs = {}
     for name, (run, models) in built.items():
@@ -165,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
 
         jobs[name] = step
     secs = median_seconds(jobs, args.train_reps, 1)
-    base = secs.get("flat")
+    base = secs.get("flat") or next(iter(secs.values()))
     cells = [f"{n} {s:6.2f} s" + (f" ({s / base:5.2f}x)" if base else "") for n, s in secs.items()]
     print("  " + "   ".join(cells))
 
