@@ -54,7 +54,8 @@ def main(argv: list[str]) -> int:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     with tempfile.TemporaryDirectory() as tmp:
         reports = [Path(tmp) / f"shard-{i}.xml" for i in range(count)]
-        logs = [open(Path(tmp) / f"shard-{i}.log", "w+") for i in range(count)]  # noqa: SIM115
+        # shard 0 prints as it runs, the others into a log each
+        logs = [None] + [open(Path(tmp) / f"shard-{i}.log", "w+") for i in range(1, count)]
         procs = [
             subprocess.Popen(
                 [
@@ -67,9 +68,9 @@ def main(argv: list[str]) -> int:
                 ],
                 cwd=ROOT,
                 env=env,
-                stdout=None if i == 0 else logs[i],
+                stdout=logs[i],
                 stderr=subprocess.STDOUT,
-            )  # fmt: skip
+            )
             for i in range(count)
         ]
         try:
