@@ -5,11 +5,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import select_shard, shard_files
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 import parallel  # noqa: E402
+from shards import select_shard, shard_files  # noqa: E402
 
 
 def test_shards_split_whole_files_by_their_seconds():
