@@ -38,6 +38,15 @@ class ToyEncoder(nn.Module):
         return self.net(pixels)
 
 
+class Observed(nn.Module):
+    """A fixed encoder of 2-d observations: ``z`` is the observation itself."""
+
+    latent_dim = 2
+
+    def forward(self, pixels):
+        return pixels
+
+
 def toy_predictor(latent_dim=LATENT, hidden=(16,), residual=False):
     return Predictor(latent_dim=latent_dim, action_dim=ACT, hidden_dims=hidden, residual=residual)
 
@@ -669,12 +678,6 @@ def test_learning_the_distance_term_spends_the_predictor_where_the_planner_reads
     head reading only the other one (std 0.5) sees the whole error; with λ d^2 on that head the
     bottleneck carries what the head reads, and its error there falls to a fraction."""
 
-    class Fixed(nn.Module):  # z = the observation itself, frozen
-        latent_dim = 2
-
-        def forward(self, pixels):
-            return pixels
-
     class Bottleneck(nn.Module):
         action_dim = 2
 
@@ -693,7 +696,7 @@ def test_learning_the_distance_term_spends_the_predictor_where_the_planner_reads
         distance = MappedDistance(head, make_distance("euclidean", 1))
         torch.manual_seed(0)
         predictor = Bottleneck()
-        loss = JEPAPredictionLoss(Fixed(), predictor, target="detach", train_encoder=False,
+        loss = JEPAPredictionLoss(Observed(), predictor, target="detach", train_encoder=False,
                                   distance=distance, distance_coeff=coeff)  # fmt: skip
         opt = torch.optim.Adam(predictor.parameters(), lr=1e-2)
         g = torch.Generator().manual_seed(0)
@@ -756,12 +759,6 @@ def test_learning_weights_spend_a_small_predictor_on_the_weighted_steps(one_thre
     a`` with ``alpha`` the weighted share of free steps: 0.9 unweighted, 0.5 with the blocked
     steps weighted 9. Its error on the blocked steps falls by ~half, on the free ones it rises."""
 
-    class Fixed(nn.Module):  # z = the observation (position, blocked flag), frozen
-        latent_dim = 2
-
-        def forward(self, pixels):
-            return pixels
-
     class Linear(nn.Module):
         action_dim = 1
 
@@ -785,7 +782,7 @@ def test_learning_weights_spend_a_small_predictor_on_the_weighted_steps(one_thre
     def errors(blocked_weight: float) -> tuple[float, float]:
         torch.manual_seed(0)
         predictor = Linear()
-        loss = JEPAPredictionLoss(Fixed(), predictor, target="detach", train_encoder=False,
+        loss = JEPAPredictionLoss(Observed(), predictor, target="detach", train_encoder=False,
                                   weighted=True)  # fmt: skip
         w = torch.where(blocked, blocked_weight, 1.0)[:, None].expand(n, 2)
         td = window.clone().set("step_weight", w.clone())
