@@ -15,15 +15,21 @@ spatial8-l5 spatial8-c64-l4``: hidden channels 64, five or four convolutions). T
   the backward pass (fp32): the cost of one joint JEPA step without the encoder losses.
 
 Timings are medians over ``--reps``, the models interleaved in every repetition.
+``--memory-format`` adds, for every spatial model, a copy whose conv predictor runs on
+contiguous (NCHW) maps instead of channels-last ones (``SpatialPredictor(channels_last=False)``,
+the layout before it was the default) and prints each pair's ratio.
 
 Usage:
     OMP_NUM_THREADS=1 python benchmarks/bench_spatial_planning.py
     python benchmarks/bench_spatial_planning.py --threads 2 --problems 1 10 --approach VF_quasi
+    OMP_NUM_THREADS=1 python benchmarks/bench_spatial_planning.py --models spatial8 \
+        spatial8-c64 --memory-format
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import platform
 import statistics
 import sys
@@ -97,6 +103,26 @@ def median_seconds(jobs: dict, reps: int, warmup: int) -> dict[str, float]:
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+def with_nchw_copies(built: dict) -> dict:
+    """Every spatial model followed by a copy whose predictor runs on NCHW maps (``/nchw``)."""
+    out = {}
+    for name, (run, models) in built.items():
+        out[name] = (run, models)
+        if hasattr(models.predictor, "channels_last"):
+            nchw = copy.deepcopy(models)
+            nchw.predictor.channels_last = False
+            out[f"{name}/nchw"] = (run, nchw)
+    return out
+
+
+def print_layout_ratios(secs: dict[str, float]) -> None:
+    """``name/nchw`` over ``name``: how much faster the channels-last predictor is."""
+    pairs = [(n, f"{n}/nchw") for n in secs if f"{n}/nchw" in secs]
+    if pairs:
+        cells = [f"{n} {secs[m] / secs[n]:.2f}x" for n, m in pairs]
+        print("    channels-last speed-up (NCHW time / channels-last time): " + "   ".join(cells))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="wb")
@@ -110,12 +136,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=17, help="frames per window")
     parser.add_argument("--train-reps", type=int, default=3)
     parser.add_argument("--no-train", action="store_true", help="time the replans only")
+    parser.add_argument(
+        "--memory-format", action="store_true", help="time each spatial predictor on NCHW too"
+    )
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
     built = {name: build(args.task, args.approach, MODELS[name]) for name in args.models}
+    if args.memory_format:
+        built = with_nchw_copies(built)
     run0 = next(iter(built.values()))[0]
     print(
         f"CPU {cpu_name()}; threads {torch.get_num_threads()}; torch {torch.__version__};"
@@ -155,6 +186,7 @@ def main(argv: list[str] | None = None) -> None:
             for n, s in secs.items()
         ]
         print(f"  E={e:<4} K={k} H={h} I={i}:  " + "   ".join(cells), flush=True)
+        print_layout_ratios(secs)
 
     if args.no_train:
         return
@@ -184,6 +216,7 @@ def main(argv: list[str] | None = None) -> None:
     base = secs.get("flat") or next(iter(secs.values()))
     cells = [f"{n} {s:6.2f} s" + (f" ({s / base:5.2f}x)" if base else "") for n, s in secs.items()]
     print("  " + "   ".join(cells))
+    print_layout_ratios(secs)
 
 
 if __name__ == "__main__":

@@ -53,3 +53,19 @@ def test_the_cost_counter_counts_flops_and_launches_but_not_views():
     assert counter.ops == 3 and counter.syncs == 1
     assert floor_module.floor(1e15, 1e6, peak_tflops=1000.0, launch_us=5.0) == pytest.approx(5.0)
     assert floor_module.floor(1e15, 1e3, peak_tflops=1000.0, launch_us=5.0) == pytest.approx(1.0)
+
+
+def test_the_layout_comparison_copies_only_spatial_predictors_and_divides_the_pair(capsys):
+    from types import SimpleNamespace
+
+    from torchrl_jepa.models import Predictor
+    from torchrl_jepa.models.spatial import SpatialPredictor
+
+    bench = _load("bench_spatial_planning")
+    spatial = SimpleNamespace(predictor=SpatialPredictor((4, 8, 8), hidden_channels=4))
+    flat = SimpleNamespace(predictor=Predictor(latent_dim=8, action_dim=2, hidden_dims=(4,)))
+    built = bench.with_nchw_copies({"s": ("run", spatial), "f": ("run", flat)})
+    assert list(built) == ["s", "s/nchw", "f"]
+    assert spatial.predictor.channels_last and not built["s/nchw"][1].predictor.channels_last
+    bench.print_layout_ratios({"s": 2.0, "s/nchw": 3.0, "f": 1.0})
+    assert "s 1.50x" in capsys.readouterr().out

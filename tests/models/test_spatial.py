@@ -161,6 +161,27 @@ def test_predictor_depth_is_an_option_that_keeps_the_three_layer_checkpoints():
     assert differing_keys(stored, result_config(deeper)) == ["model.spatial_predictor_layers"]
 
 
+def test_channels_last_predictor_computes_the_nchw_step_and_gradients(one_thread):
+    """The channels-last layout is a speed choice only: the same step, rollout and gradients as
+    NCHW maps, from the same state dict (checkpoints do not depend on it)."""
+    torch.manual_seed(0)
+    fast = SpatialPredictor((4, 8, 8), action_dim=2, hidden_channels=8, layers=4)
+    slow = SpatialPredictor(
+        (4, 8, 8), action_dim=2, hidden_channels=8, layers=4, channels_last=False
+    )
+    slow.load_state_dict(fast.state_dict())
+    assert fast.channels_last and not slow.channels_last
+    z, actions = torch.randn(3, 5, 256), torch.randn(3, 5, 6, 2)
+    out_fast, out_slow = fast.rollout(z, actions), slow.rollout(z, actions)
+    assert out_fast.shape == (3, 5, 6, 256) and out_fast.is_contiguous()
+    torch.testing.assert_close(out_fast, out_slow)
+    out_fast.square().mean().backward()
+    out_slow.square().mean().backward()
+    for (name, p_fast), p_slow in zip(fast.named_parameters(), slow.parameters(), strict=True):
+        assert p_fast.is_contiguous(), name  # the stored weights keep their layout
+        torch.testing.assert_close(p_fast.grad, p_slow.grad, msg=name)
+
+
 def test_identity_of_runs_stored_before_model_kind():
     """A stored config without ``model.kind`` is the flat model's: it matches a flat run (whose
     identity drops the unused spatial keys) and is refused for a spatial one."""

@@ -177,6 +177,10 @@ class SpatialPredictor(nn.Module):
         hidden_channels: width of the hidden conv layers.
         residual: predict the increment (default) instead of the next map.
         layers: the number of convolutions (>= 2).
+        channels_last: run the convolutions on channels-last maps, oneDNN's faster layout on
+            CPU (1.15-1.3x per MPPI replan on one AVX2 core, ``benchmarks/
+            bench_spatial_planning.py --memory-format``); the weights and the flat ``z`` keep
+            their layout, so checkpoints do not depend on it.
 
     Same interface as :class:`~torchrl_jepa.models.Predictor`: ``latent_dim``, ``action_dim``,
     ``residual``, ``forward(z, a)`` over any leading dims and ``rollout(z0, actions)``.
@@ -195,6 +199,7 @@ class SpatialPredictor(nn.Module):
         hidden_channels: int = 32,
         residual: bool = True,
         layers: int = 3,
+        channels_last: bool = True,
     ) -> None:
         super().__init__()
         self.latent_shape = _check_latent_shape(latent_shape)
@@ -209,6 +214,7 @@ class SpatialPredictor(nn.Module):
         self.action_dim = action_dim
         self.hidden_channels = hidden_channels
         self.residual = residual
+        self.channels_last = channels_last
         widths = [c + action_dim] + [hidden_channels] * (layers - 1) + [c]
         modules: list[nn.Module] = []
         for cin, cout in zip(widths[:-1], widths[1:], strict=True):
@@ -226,7 +232,10 @@ class SpatialPredictor(nn.Module):
         c, h, w = self.latent_shape
         x = z.reshape(-1, c, h, w).to(dtype)
         a = action.reshape(-1, self.action_dim, 1, 1).to(dtype).expand(-1, -1, h, w)
-        out = self.net(torch.cat([x, a], dim=1)).float().reshape(z.shape)
+        x = torch.cat([x, a], dim=1)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        out = self.net(x).float().reshape(z.shape)
         if self.residual:
             out = z.float() + out
         return out
