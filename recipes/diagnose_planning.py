@@ -64,6 +64,7 @@ from torchrl_jepa.experiment import (
     make_planner,
     value_gamma,
 )
+from torchrl_jepa.experiment.provenance import code_version
 from torchrl_jepa.experiment.tools import load_trained, read_dataset, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
@@ -221,7 +222,9 @@ def write_report(
 
     out = run_dir / "diagnosis"
     out.mkdir(exist_ok=True)
-    atomic_write_json(out / f"{name}.json", {"rows": rows, "layouts": layouts})
+    atomic_write_json(
+        out / f"{name}.json", {"rows": rows, "layouts": layouts, "code": code_version()}
+    )
     where = "" if layouts == "eval" else " on the layouts of its data"
     lines = [
         f"# Planning ladder of `{run_dir}`{where}",

@@ -28,6 +28,7 @@ from pathlib import Path
 import torch
 
 from torchrl_jepa.experiment import make_encode, prediction_quality
+from torchrl_jepa.experiment.provenance import code_version
 from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
 from torchrl_jepa.experiment.tools import load_trained, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
             run_dir, args.actions, args.problems, args.candidates, args.seed, args.data_root
         )
         (run_dir / "diagnosis").mkdir(exist_ok=True)
-        atomic_write_json(run_dir / "diagnosis" / f"{name}.json", q)
+        atomic_write_json(run_dir / "diagnosis" / f"{name}.json", {**q, "code": code_version()})
         results[run_dir] = q
         print(f"{run_dir}: eval relative error {q['eval']['relative_error']:.3f}", flush=True)
     print(table(results))

@@ -16,6 +16,7 @@ from torchrl_jepa.device import machine_record
 from torchrl_jepa.experiment.build import make_encode, make_planner
 from torchrl_jepa.experiment.config import RunConfig
 from torchrl_jepa.experiment.prediction_quality import prediction_quality
+from torchrl_jepa.experiment.provenance import code_version
 from torchrl_jepa.metrics import linear_probe_r2
 from torchrl_jepa.objectives.value_distance import PAPER_HYPERPARAMETERS
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
@@ -185,6 +186,7 @@ class RunReport:
             },
             "seconds": dict(self.seconds),
             "machine": machine_record(run.device),  # of the session that wrote this file
+            "code": code_version(),  # the package version and git commit that computed it
             "config": self.config,
         }
 
