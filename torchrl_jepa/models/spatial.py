@@ -180,8 +180,8 @@ class SpatialPredictor(nn.Module):
         channels_last: run the convolutions on channels-last maps, oneDNN's faster layout on
             CPU (one AVX2 core, ``benchmarks/bench_spatial_planning.py --memory-format``: an MPPI
             replan of 10 problems 1.30x / 1.65x faster with 32 / 64 hidden channels, of one
-            problem 1.15-1.3x); the weights and the flat ``z`` keep
-            their layout, so checkpoints do not depend on it.
+            problem 1.15-1.3x); the weights and the flat ``z`` keep their layout, so
+            checkpoints do not depend on it.
 
     Same interface as :class:`~torchrl_jepa.models.Predictor`: ``latent_dim``, ``action_dim``,
     ``residual``, ``forward(z, a)`` over any leading dims and ``rollout(z0, actions)``.
