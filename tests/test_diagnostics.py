@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 import torch
+from code_record import same_checkout
 
 from torchrl_jepa import MPPIPlanner, evaluate, get_task
 from torchrl_jepa.envs.latent import LatentGoalEnv
-from torchrl_jepa.experiment.provenance import code_version
 from torchrl_jepa.tasks.wall import sim as wall
 from torchrl_jepa.tasks.wall.oracles import (
     STATE_DIM,
@@ -173,7 +173,7 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(smoke_run):
     )  # fmt: skip
     data = json.loads((run_dir / "diagnosis" / "ladder_data.json").read_text())
     assert data["layouts"] == "data" and [r["row"][:3] for r in data["rows"]] == ["(d)"]
-    assert data["code"] == code_version()  # the code that computed it, not the run's
+    assert same_checkout(data["code"])  # the code that computed it, not the run's
     assert "layouts of its data" in (run_dir / "diagnosis" / "ladder_data.md").read_text()
     for bad, says in ((["--budgets", "16:0"], "positive integers"), (["--rows", "e"], "abcd"),
                       (["--name", "../x"], "plain file stem")):  # fmt: skip
@@ -204,7 +204,7 @@ def test_measure_prediction_script_on_a_smoke_run(smoke_run, capsys):
                              "--actions", "planner", "--data-root", str(tmp_path / "data")])  # fmt: skip
     planner = json.loads((run_dir / "diagnosis" / "prediction_planner.json").read_text())
     assert planner["actions"].startswith("gaussian std")
-    assert q["code"] == planner["code"] == code_version()
+    assert same_checkout(q["code"]) and same_checkout(planner["code"])
     for bad, says in ((["--candidates", "1"], "--candidates must be >= 2"),
                       (["--name", "a/b"], "plain file stem"), (["--seed", "-1"], "--seed must be >= 0"),
                       (["--actions", "mppi"], "invalid choice")):  # fmt: skip

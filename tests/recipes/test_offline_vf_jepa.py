@@ -16,8 +16,9 @@ RECIPE = ROOT / "recipes" / "offline_vf_jepa.py"
 CONFIG_DIR = str(ROOT / "recipes" / "config")
 sys.path.insert(0, str(ROOT / "recipes"))
 
+from code_record import same_checkout  # noqa: E402
+
 from torchrl_jepa.approaches import APPROACHES, get_approach  # noqa: E402
-from torchrl_jepa.experiment.provenance import code_version  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -84,7 +85,7 @@ def _check_outputs(run_dir: Path, approach: str, task: str):
         "AVX2",
         "other",
     }
-    assert metrics["code"] == code_version()  # which code computed it
+    assert same_checkout(metrics["code"])  # which code computed it
     a = get_approach(approach)  # the one-off encoding of a frozen-encoder phase, in train (at
     if a.sep or a.two_level:  # P = E: Sep's predictor phase, two_level's map phase)
         assert 0 < seconds["train_encode_latents"] <= seconds["train"]
