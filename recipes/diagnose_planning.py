@@ -3,6 +3,7 @@
     python recipes/diagnose_planning.py outputs/wb-fixed/VF_quasi/default-seed0
     python recipes/diagnose_planning.py RUN_DIR --episodes 100 --budgets 200:1 500:2 2000:4
     python recipes/diagnose_planning.py RUN_DIR --rows none --budgets 200:4:16 --name horizon
+    python recipes/diagnose_planning.py RUN_DIR --rows ad --planner noise_std=1.5 --name std1_5
     python recipes/diagnose_planning.py outputs/maze/VF/table-seed0
 
 Each row replaces learned parts of the loop by the truth, on the same problems (the run's task,
@@ -19,6 +20,10 @@ Each row replaces learned parts of the loop by the truth, on the same problems (
 
 ``--rows`` keeps some of the rows (``--rows d``: the learned model's only, no oracle; ``none``:
 only the ``--budgets`` rows, which always run);
+``--planner KEY=VALUE ...`` changes the run's planner settings for every row (the oracles' and
+the learned model's): a budget key (``num_samples``, ``horizon``, ``iterations``) or a key of the
+planner's block (``noise_std``, ``temperature``, ``top_k``, ...: ``planner.<name>.*``), validated
+as the recipe validates them; the report records them (``planner`` in its JSON).
 ``--name`` names the report's files (``diagnosis/<name>.{json,md,png}``, default ``ladder``).
 ``--layouts data`` draws the problems from the layouts of the run's data instead of the held-out
 ones (:meth:`Task.on_data_layouts <torchrl_jepa.tasks.Task.on_data_layouts>`; default name
@@ -52,6 +57,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -64,11 +70,13 @@ from torchrl_jepa.experiment import (
     make_planner,
     value_gamma,
 )
+from torchrl_jepa.experiment.config import ConfigError
 from torchrl_jepa.experiment.provenance import code_version
 from torchrl_jepa.experiment.tools import load_trained, read_dataset, tool_errors_exit
 from torchrl_jepa.io import atomic_write_json
 from torchrl_jepa.metrics import wilson_interval
 from torchrl_jepa.planners.mpc import evaluate
+from torchrl_jepa.planners.registry import BUDGET_FIELDS, get_planner
 from torchrl_jepa.tasks import Oracles
 
 
@@ -110,6 +118,30 @@ def ladder_gamma(run) -> float:
     return value_gamma(run)
 
 
+def with_planner(run, changes: dict[str, Any]):
+    """``run`` with ``changes`` over its planner settings: budget keys (:data:`BUDGET_FIELDS`)
+    and keys of its planner's block (``planner.<name>.*``). Raises :class:`ConfigError` naming
+    an unknown key or a bad value (the recipe's validation)."""
+    if not changes:
+        return run
+    planner = run.planner
+    valid = [*BUDGET_FIELDS, *get_planner(planner.name).option_fields]
+    unknown = sorted(set(changes) - set(valid))
+    if unknown:
+        raise ConfigError(
+            f"--planner: the {planner.name} planner has no setting {unknown[0]!r}; valid: {valid}"
+        )
+    budget = {k: v for k, v in changes.items() if k in BUDGET_FIELDS}
+    block = {k: v for k, v in changes.items() if k not in BUDGET_FIELDS}
+    options = {**planner.options, planner.name: {**planner.options.get(planner.name, {}), **block}}
+    try:
+        planner = dataclasses.replace(planner, **budget, options=options)
+        planner.settings(run.task)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"--planner: {err}") from None
+    return dataclasses.replace(run, planner=planner)
+
+
 def row(name: str, result, seconds: float, **extra) -> dict:
     m = result.metrics()
     k, n = int(result.success.sum()), len(result.success)
@@ -134,12 +166,15 @@ def ladder(
     data_root: Path | None = None,
     rows_asked: str = "abcd",
     layouts: str = "eval",
+    planner: dict[str, Any] | None = None,
 ) -> tuple[list[dict], str]:
     """The ladder's rows, and the units of its distances. The run's dataset (for its mean step
     length) is read from ``data_root`` (default: the run's ``data.root``, relative to the
     working directory); it must exist (the tool never generates one). ``layouts="data"``: the
-    problems come from the data's layouts."""
+    problems come from the data's layouts; ``planner``: settings over the run's planner's
+    (:func:`with_planner`), for every row."""
     run, models, trainer = load_trained(run_dir, data_root)
+    run = with_planner(run, planner or {})
     if layouts == "data":
         try:
             run = dataclasses.replace(run, task=run.task.on_data_layouts())
@@ -163,7 +198,9 @@ def ladder(
 
     p = run.planner.settings(run.task)
     name = "" if run.planner.name == "mppi" else f"{run.planner.name.upper()} "
-    budget = f"{name}K={p.num_samples} H={p.horizon} replan {replan}"
+    shown = {k: v for k, v in (planner or {}).items() if k not in ("num_samples", "horizon")}
+    changed = "".join(f", {k}={v}" for k, v in shown.items())  # K and H are in the label
+    budget = f"{name}K={p.num_samples} H={p.horizon} replan {replan}{changed}"
     if "a" in rows_asked:
         measure(
             f"(a) true dynamics + true geodesic [{budget}]",
@@ -195,7 +232,7 @@ def ladder(
         planner_k = dataclasses.replace(run.planner, num_samples=k, horizon=horizon)
         run_k = dataclasses.replace(run, planner=planner_k)
         measure(
-            f"(d) learned model, K={k} H={horizon} replan {every}",
+            f"(d) learned model, K={k} H={horizon} replan {every}{changed}",
             make_planner(run_k, models.predictor, distance, seed=run.seed),
             encode,
             replan_every=every,
@@ -213,7 +250,12 @@ def ladder(
 
 
 def write_report(
-    run_dir: Path, rows: list[dict], units: str = "px", name: str = "ladder", layouts: str = "eval"
+    run_dir: Path,
+    rows: list[dict],
+    units: str = "px",
+    name: str = "ladder",
+    layouts: str = "eval",
+    planner: dict[str, Any] | None = None,
 ) -> Path:
     import matplotlib
 
@@ -222,9 +264,8 @@ def write_report(
 
     out = run_dir / "diagnosis"
     out.mkdir(exist_ok=True)
-    atomic_write_json(
-        out / f"{name}.json", {"rows": rows, "layouts": layouts, "code": code_version()}
-    )
+    report = {"rows": rows, "layouts": layouts, "planner": planner or {}, "code": code_version()}
+    atomic_write_json(out / f"{name}.json", report)
     where = "" if layouts == "eval" else " on the layouts of its data"
     lines = [
         f"# Planning ladder of `{run_dir}`{where}",
@@ -278,6 +319,25 @@ def parse_budget(text: str) -> tuple[int, int, int | None]:
         ) from err
 
 
+def parse_setting(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` as ``(key, value)``: the value an int, a float, true / false, null or a
+    string (``cost=terminal``)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier() or not value:
+        raise argparse.ArgumentTypeError(
+            f"a planner setting is KEY=VALUE, e.g. noise_std=1.5 or iterations=3, got {text!r}"
+        )
+    words = {"true": True, "false": False, "null": None, "none": None}
+    if value.lower() in words:
+        return key, words[value.lower()]
+    for kind in (int, float):
+        try:
+            return key, kind(value)
+        except ValueError:
+            pass
+    return key, value
+
+
 def parse_rows(text: str) -> str:
     """Letters among ``abcd``, or ``none`` (only the ``--budgets`` rows)."""
     if text == "none":
@@ -325,6 +385,13 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="row (c) table spacing (default: Wall 1 px, Maze 0.1 units)",
     )
+    parser.add_argument(
+        "--planner",
+        type=parse_setting,
+        nargs="*",
+        default=[],
+        help="planner settings for every row, KEY=VALUE (noise_std=1.5 iterations=3 ...)",
+    )
     parser.add_argument("--no-fp32", action="store_true", help="skip the fp32 row")
     parser.add_argument(
         "--data-root",
@@ -336,6 +403,9 @@ def main(argv: list[str] | None = None) -> None:
     args.name = args.name or ("ladder" if args.layouts == "eval" else "ladder_data")
     if not args.name.isidentifier():
         parser.error(f"--name must be a plain file stem (letters, digits, _), got {args.name!r}")
+    planner = dict(args.planner)
+    if len(planner) < len(args.planner):
+        parser.error("--planner: a setting is given twice")
     rows, units = ladder(
         args.run_dir,
         args.episodes,
@@ -345,8 +415,9 @@ def main(argv: list[str] | None = None) -> None:
         args.data_root,
         args.rows,
         args.layouts,
+        planner,
     )
-    out = write_report(args.run_dir, rows, units, args.name, args.layouts)
+    out = write_report(args.run_dir, rows, units, args.name, args.layouts, planner)
     print(json.dumps({"written": str(out)}))
 
 

@@ -6,7 +6,8 @@
 A run directory is ``RUNS/<split>/<approach>/<variant>-seed<k>`` (``split``: ``wb-val``, the
 selection split of ``task.layout=validation``; ``wb-random``, the held-out layouts), holding the
 recipe's ``metrics.json`` (and ``config.json``) and, when the ladder was run, ``diagnosis/
-ladder.json``. The table (split, approach, variant, seed → success with its 95 % interval,
+ladder.json`` (or only its row (c), ``diagnose_planning.py --rows c --name ladder_c``: row (d)
+is then the run's own evaluation). The table (split, approach, variant, seed → success with its 95 % interval,
 ladder (c) / (d), the predictor's relative error on the evaluation / the data's layouts (the
 recipe's ``prediction_quality``, or ``diagnosis/prediction_planner.json`` of
 ``recipes/measure_prediction.py --actions planner``), its one-step error on steps the middle
@@ -23,7 +24,7 @@ import argparse
 import json
 from pathlib import Path
 
-from torchrl_jepa.experiment.table.run_files import load_ladder, load_metrics
+from torchrl_jepa.experiment.table.run_files import ladder_rows, load_ladder, load_metrics
 from torchrl_jepa.io import atomic_write, atomic_write_bytes
 
 BEGIN, END = "<!-- ablation:begin -->", "<!-- ablation:end -->"
@@ -38,6 +39,8 @@ PREDICTION_REPORT = "prediction_planner.json"
 #: the one-step error per kind of step on the data's walks, the evaluation layouts
 #: (``recipes/measure_prediction.py --name prediction_kinds``)
 KINDS_REPORT = "prediction_kinds.json"
+#: a row-(c)-only ladder (``diagnose_planning.py RUN --rows c --name ladder_c``)
+ROW_C_REPORT = "ladder_c"
 
 
 def _runs(root: Path) -> list[tuple[str, str, str, Path]]:
@@ -79,6 +82,12 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
         if ladder
         else "–"
     )
+    if not ladder and (row_c := (ladder_rows(run, ROW_C_REPORT) or {}).get("(c)")):
+        # a row-(c)-only ladder: row (d) at the run's own budget is its evaluation
+        own = row_c["episodes"] == mpc.get("episodes")
+        d = f"{mpc['success_rate']:.2f}" if own else "–"
+        rungs = f"{row_c['success']:.2f} / {d} ({row_c['episodes']})"
+        ladder = {"(c)": row_c}
     if not ladder and (source := source_ladder(run, m)):
         rungs = f"{source['(c)']['success']:.2f} (the source's) / –"
     predicted = m.get("prediction_quality") or _read_json(run / "diagnosis" / PREDICTION_REPORT)

@@ -175,8 +175,20 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(smoke_run):
     assert data["layouts"] == "data" and [r["row"][:3] for r in data["rows"]] == ["(d)"]
     assert same_checkout(data["code"])  # the code that computed it, not the run's
     assert "layouts of its data" in (run_dir / "diagnosis" / "ladder_data.md").read_text()
+    # other planner settings for every row, recorded in the report
+    subprocess.run(
+        [*ladder, "--rows", "a", "--episodes", "3", "--planner", "noise_std=1.5", "iterations=2",
+         "--name", "std", "--data-root", str(tmp_path / "data")],
+        check=True, cwd=tmp_path, env=env, capture_output=True,
+    )  # fmt: skip
+    std = json.loads((run_dir / "diagnosis" / "std.json").read_text())
+    assert std["planner"] == {"noise_std": 1.5, "iterations": 2}
+    (only,) = std["rows"]
+    assert only["row"].startswith("(a)") and only["row"].endswith(", noise_std=1.5, iterations=2]")
     for bad, says in ((["--budgets", "16:0"], "positive integers"), (["--rows", "e"], "abcd"),
-                      (["--name", "../x"], "plain file stem")):  # fmt: skip
+                      (["--name", "../x"], "plain file stem"), (["--planner", "std"], "KEY=VALUE"),
+                      (["--planner", "foo=1"], "no setting 'foo'"),
+                      (["--planner", "noise_std=-1"], "planner.mppi.noise_std must be > 0")):  # fmt: skip
         refused = subprocess.run([*ladder, *bad], cwd=tmp_path, env=env, capture_output=True,
                                  text=True)  # fmt: skip
         assert refused.returncode == 2 and says in refused.stderr

@@ -13,6 +13,7 @@ def test_wilson_interval_known_values():
     lo, hi = wilson_interval(50, 100)
     assert lo == pytest.approx(0.4038, abs=1e-3) and hi == pytest.approx(0.5962, abs=1e-3)
     assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 1.0
+    assert wilson_interval(6, 6)[1] == 1.0, "exact, not 1 - 1e-16 (a negative plot error bar)"
 
 
 def test_correlations_match_scipy_including_ties():

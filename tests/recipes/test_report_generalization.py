@@ -12,7 +12,8 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import report_generalization as rg  # noqa: E402
 
 
-def _fake(runs: Path, split: str, approach: str, name: str, rate: float, ladder=None) -> None:
+def _fake(runs: Path, split: str, approach: str, name: str, rate: float, ladder=None,
+          report="ladder") -> None:  # fmt: skip
     run = runs / split / approach / name
     run.mkdir(parents=True)
     mpc = {"success_rate": rate, "success_ci95_low": rate - 0.1, "success_ci95_high": rate + 0.1,
@@ -23,7 +24,7 @@ def _fake(runs: Path, split: str, approach: str, name: str, rate: float, ladder=
     if ladder:
         rows = [{"row": f"{k} x", "success": v, "episodes": 50} for k, v in ladder.items()]
         (run / "diagnosis").mkdir()
-        (run / "diagnosis" / "ladder.json").write_text(json.dumps({"rows": rows}))
+        (run / "diagnosis" / f"{report}.json").write_text(json.dumps({"rows": rows}))
 
 
 def test_the_table_lists_every_finished_run_with_its_ladder(tmp_path):
@@ -75,6 +76,21 @@ def test_a_run_from_another_s_encoder_shows_the_source_s_row_c(tmp_path):
     text = (out / "generalization.md").read_text()
     assert "| wb-val | VF | wide | 0 | **0.68** [0.58, 0.78] | 0.82 (the source's) / – |" in text
     assert "| wb-val | VF | orphan | 0 | **0.30** [0.20, 0.40] | – |" in text
+
+
+def test_a_row_c_only_ladder_shows_row_c_beside_the_run_s_evaluation(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    _fake(runs, "wb-val", "VF", "long-seed0", 0.3, {"(c)": 0.78}, report=rg.ROW_C_REPORT)
+    _fake(runs, "wb-val", "VF", "few-seed0", 0.4, {"(c)": 0.7}, report=rg.ROW_C_REPORT)
+    few = runs / "wb-val" / "VF" / "few-seed0" / "diagnosis" / f"{rg.ROW_C_REPORT}.json"
+    few.write_text(few.read_text().replace('"episodes": 50', '"episodes": 25'))
+    _fake(runs, "wb-val", "VF", "other-seed0", 0.5, {"(c)": 0.9}, report="horizon")
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    assert "| wb-val | VF | long | 0 | **0.30** [0.20, 0.40] | 0.78 / 0.30 (50) |" in text
+    # other problems than the evaluation's: no row (d) to pair with it
+    assert "| wb-val | VF | few | 0 | **0.40** [0.30, 0.50] | 0.70 / – (25) |" in text
+    assert "| wb-val | VF | other | 0 | **0.50** [0.40, 0.60] | – |" in text
 
 
 def test_variants_of_several_seeds_are_pooled(tmp_path):

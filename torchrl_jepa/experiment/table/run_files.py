@@ -34,12 +34,14 @@ LADDER_ROWS: tuple[tuple[str, str], ...] = (
 )
 
 
-def load_ladder(run_dir: str | os.PathLike) -> dict[str, dict[str, Any]] | None:
-    """``{"(a)": row, ..., "(d)": row}`` of the run's ``diagnosis/ladder.json`` (each letter's
-    first row: the one at the run's own planner budget), or None when the run has no complete
-    ladder."""
+def ladder_rows(
+    run_dir: str | os.PathLike, name: str = "ladder"
+) -> dict[str, dict[str, Any]] | None:
+    """``{"(a)": row, ...}``: the rows of the run's ``diagnosis/<name>.json`` by letter (each
+    letter's first row: the one at the run's own planner budget), only the letters it has
+    (``--rows c`` writes only ``(c)``); None when the file is missing or malformed."""
     try:
-        rows = json.loads((Path(run_dir) / "diagnosis" / "ladder.json").read_text())["rows"]
+        rows = json.loads((Path(run_dir) / "diagnosis" / f"{name}.json").read_text())["rows"]
         by_letter = {}
         for row in rows:
             letter = str(row["row"]).split(" ", 1)[0]
@@ -51,7 +53,14 @@ def load_ladder(run_dir: str | os.PathLike) -> dict[str, dict[str, Any]] | None:
             by_letter.setdefault(letter, row)
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if any(letter not in by_letter for letter, _ in LADDER_ROWS):
+    return by_letter
+
+
+def load_ladder(run_dir: str | os.PathLike) -> dict[str, dict[str, Any]] | None:
+    """``{"(a)": row, ..., "(d)": row}`` of the run's ``diagnosis/ladder.json`` (see
+    :func:`ladder_rows`), or None when the run has no complete ladder."""
+    by_letter = ladder_rows(run_dir)
+    if by_letter is None or any(letter not in by_letter for letter, _ in LADDER_ROWS):
         return None
     return {letter: by_letter[letter] for letter, _ in LADDER_ROWS}
 
