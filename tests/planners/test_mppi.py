@@ -37,6 +37,7 @@ from torchrl_jepa.planners.mppi import (
     CEMPlanner,
     MPPIConfig,
     MPPIPlanner,
+    colored_noise,
     get_config,
     mppi_weights,
     shift_plan,
@@ -139,6 +140,8 @@ def test_presets_match_paper():
         ({"cost": "max"}, "cost"),
         ({"discount": 0.0}, "discount"),
         ({"pad": "mirror"}, "pad"),
+        ({"noise_beta": -1.0}, "noise_beta"),
+        ({"noise_beta": 5.0}, "noise_beta"),
     ],
 )
 def test_config_errors(kw, match):
@@ -373,6 +376,38 @@ def test_cost_modes_plan_towards_goal(cost):
     plan = planner.plan(start, goal)
     end = start + plan.sum(1)
     assert (_norm(end - goal) < _norm(start - goal)).all()
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 32])
+def test_colored_noise_keeps_unit_variance_and_correlates_steps_more_with_beta(n):
+    white = torch.randn(20_000, n, 2, generator=torch.Generator().manual_seed(0))
+    assert colored_noise(white, 0.0) is white
+    lag1 = []
+    for beta in (0.0, 1.0, 2.0):
+        y = colored_noise(white, beta)
+        assert y.shape == white.shape and y.dtype == white.dtype
+        assert torch.allclose(y.var(0), torch.ones(n, 2), atol=0.06), "unit variance per step"
+        if n > 1:
+            lag1.append(torch.corrcoef(torch.stack([y[:, 0, 0], y[:, 1, 0]]))[0, 1].item())
+    if n >= 7:  # white: uncorrelated; pink, red: ever more correlated neighbours
+        assert abs(lag1[0]) < 0.03 and lag1[0] + 0.3 < lag1[1] < lag1[2] - 0.1
+
+
+def test_red_noise_gives_smoother_candidates_and_still_plans_towards_goal():
+    """β = 2 candidates turn less between steps than white ones of the same std, and a
+    planner sampling them still plans towards the goal."""
+    white = torch.randn(4000, 16, 2, generator=torch.Generator().manual_seed(1))
+    turn = {b: (colored_noise(white, b).diff(dim=1).norm(dim=-1).mean()).item() for b in (0, 2)}
+    assert turn[2] < 0.5 * turn[0]
+    env = free_env()
+    start, goal = random_problems(8, seed=1)
+    red = MPPIPlanner(env, num_samples=128, horizon=6, noise_beta=2.0, seed=0)
+    plan = red.plan(start, goal)
+    assert (_norm(start + plan.sum(1) - goal) < _norm(start - goal)).all()
+    white_plan = MPPIPlanner(env, num_samples=128, horizon=6, seed=0).plan(start, goal)
+    assert not torch.equal(plan, white_plan)
+    same = MPPIPlanner(env, num_samples=128, horizon=6, noise_beta=0.0, seed=0).plan(start, goal)
+    assert torch.equal(same, white_plan), "beta 0 is today's white noise, bit for bit"
 
 
 def test_control_cost_option():

@@ -10,7 +10,7 @@ from torchrl_jepa.planners.config import (
     register_preset,
 )
 from torchrl_jepa.planners.mpc import MPCResult, evaluate
-from torchrl_jepa.planners.mppi import CEMPlanner, MPPIPlanner, shift_plan
+from torchrl_jepa.planners.mppi import CEMPlanner, MPPIPlanner, colored_noise, shift_plan
 from torchrl_jepa.planners.registry import PLANNERS, PlannerSpec, get_planner, register_planner
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "MPPIConfig",
     "MPPIPlanner",
     "PlannerSpec",
+    "colored_noise",
     "evaluate",
     "get_config",
     "get_planner",

@@ -46,6 +46,10 @@ class MPPIConfig:
         noise_sigma: PLDM's ``noise_sigma``, the noise **variance** in normalised action units
             (the paper's "standard deviation 12" / "5"). Converted with ``action_scale``.
         noise_std: the noise std directly in env units (exclusive with ``noise_sigma``).
+        noise_beta: β ≥ 0 of the noise's power spectrum ``∝ 1 / f^β`` along the horizon
+            (iCEM's coloured noise): 0 is white noise (classic MPPI), 1 pink, 2 red (Brownian-like:
+            smooth candidates whose direction drifts, like the data's walks). Every step keeps
+            the std; only the correlation between steps changes.
         action_scale: env units per normalised action unit (used with ``noise_sigma``, or as the
             std when neither noise field is set).
         min_std, max_std: clamp of the std after each iteration (and of the initial std);
@@ -73,6 +77,7 @@ class MPPIConfig:
     iterations: int = 1
     noise_sigma: float | None = None
     noise_std: float | None = None
+    noise_beta: float = 0.0
     action_scale: float = 1.0
     min_std: float = 0.05
     max_std: float | None = None
@@ -102,6 +107,10 @@ class MPPIConfig:
             raise ValueError(f"noise_sigma (a variance) must be > 0, got {self.noise_sigma}")
         if self.noise_std is not None and not self.noise_std > 0:
             raise ValueError(f"noise_std must be > 0, got {self.noise_std}")
+        if not (isinstance(self.noise_beta, (int, float)) and 0 <= self.noise_beta <= 4):
+            raise ValueError(
+                f"noise_beta must be in [0, 4] (0: white noise), got {self.noise_beta!r}"
+            )
         if not self.action_scale > 0:
             raise ValueError(f"action_scale must be > 0, got {self.action_scale}")
         if not self.min_std >= 0:

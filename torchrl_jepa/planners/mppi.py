@@ -5,8 +5,9 @@ Per call and per problem, with mean plan ``U [H, A]`` and std ``s [H, A]`` (``Σ
 1. warm start: ``U`` = the previous plan shifted by the number of executed steps and padded at the
    end (zeros, or its last action); a fresh ``U = 0`` without a previous plan. ``s`` starts at the
    configured noise std every call.
-2. ``I`` iterations of: ``K`` candidates ``a_k = proj(U + s * ε_k)``, ``ε_k ~ N(0, I)``, projected
-   onto the action set (norm ball); imagined through :meth:`LatentGoalEnv.imagine`; cost
+2. ``I`` iterations of: ``K`` candidates ``a_k = proj(U + s * ε_k)``, ``ε_k ~ N(0, I)`` (or,
+   with ``noise_beta`` β > 0, unit-variance noise coloured along the horizon, spectrum ∝ 1/f^β:
+   :func:`colored_noise`), projected onto the action set (norm ball); imagined through :meth:`LatentGoalEnv.imagine`; cost
    ``c_k = Σ_t d(z_{t+1}, z_g)`` (or the terminal distance only, or a discounted sum); weights
    ``w = softmax(-(c - min c) / λ)`` (optionally over the ``top_k`` best only); ``U ← Σ_k w_k a_k``
    and ``s ← clamp(sqrt(Σ_k w_k (a_k - U)²), min_std, max_std)``.
@@ -54,6 +55,7 @@ from torchrl_jepa.planners.config import (
 
 __all__ = [
     "CEMPlanner",
+    "colored_noise",
     "COST_MODES",
     "MPPIConfig",
     "MPPIPlanner",
@@ -96,6 +98,29 @@ def shift_plan(
         last = kept[..., -1:, :] if kept.shape[-2] else prev_plan[..., -1:, :]
         filler = last.expand(*last.shape[:-2], missing, last.shape[-1])
     return torch.cat([kept, filler], dim=-2)
+
+
+def colored_noise(white: torch.Tensor, beta: float, dim: int = -2) -> torch.Tensor:
+    """``white`` (i.i.d. N(0, 1)) filtered along ``dim`` to a power spectrum ``∝ 1 / f^β``, each
+    element still of unit variance (iCEM's coloured noise). ``beta = 0`` returns ``white``.
+
+    A circular filter of gain ``f^(-β/2)`` (the zero frequency gets the lowest nonzero one's gain):
+    ``y = h ⊛ x / ||h||``, so ``Var(y_t) = 1`` at every step and the correlation between steps
+    grows with β (β = 2: Brownian-like)."""
+    if beta == 0:
+        return white
+    n = white.shape[dim]
+    freqs = torch.fft.rfftfreq(n, device=white.device, dtype=torch.float64)
+    if len(freqs) > 1:
+        freqs[0] = freqs[1]
+    else:
+        freqs[0] = 1.0
+    gain = freqs.pow(-beta / 2)
+    kernel = torch.fft.irfft(gain, n=n)
+    gain = gain / kernel.norm()  # unit output variance: Var(y_t) = ||h||²
+    x = torch.movedim(white, dim, -1).double()
+    y = torch.fft.irfft(torch.fft.rfft(x) * gain, n=n)
+    return torch.movedim(y.to(white.dtype), -1, dim)
 
 
 def mppi_weights(costs: torch.Tensor, temperature: float, top_k: int | None = None) -> torch.Tensor:
@@ -314,6 +339,7 @@ class MPPIPlanner(MPCPlannerBase):
         noise = torch.empty((e, n_iter, k, horizon, a_dim), device=mean.device)
         for j in range(e):  # problem by problem: batched == sequential single-problem calls
             noise[j].normal_(generator=gen)
+        noise = colored_noise(noise, cfg.noise_beta, dim=-2)
         z_rows = z[:, None].expand(e, k, z.shape[-1]).reshape(e * k, -1)
         g_rows = goal[:, None].expand(e, k, goal.shape[-1]).reshape(e * k, -1)
         if cfg.cost == "discounted":
