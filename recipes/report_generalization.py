@@ -7,8 +7,8 @@ A run directory is ``RUNS/<split>/<approach>/<variant>-seed<k>`` (``split``: ``w
 selection split of ``task.layout=validation``; ``wb-random``, the held-out layouts), holding the
 recipe's ``metrics.json`` (and ``config.json``) and, when the ladder was run, ``diagnosis/
 ladder.json`` (or only its row (c), ``diagnose_planning.py --rows c --name ladder_c``: row (d)
-is then the run's own evaluation). The table (split, approach, variant, seed → success with its 95 % interval,
-ladder (c) / (d), the predictor's relative error on the evaluation / the data's layouts (the
+is then the run's own evaluation). The table (split, approach, variant, seed → success with its
+95 % interval, ladder (c) / (d), the predictor's relative error on the evaluation / the data's layouts (the
 recipe's ``prediction_quality``, or ``diagnosis/prediction_planner.json`` of
 ``recipes/measure_prediction.py --actions planner``), its one-step error on steps the middle
 wall stopped / on free steps, over a free step (``diagnosis/prediction_kinds.json`` of

@@ -58,10 +58,11 @@ def test_a_committed_config_keeps_its_identity(rel):
         return
     run = load_config({**compat.renamed_keys(stored), "device": "cpu"})
     value = run.train.loss.value
-    settings = dataclasses.asdict(run.planner.settings())
+    planner = run.planner.settings()
+    settings = dataclasses.asdict(planner)
     settings.pop("name")
     # a planner field added since the fixture (noise_beta) must read as its default: the same plans
-    defaults = {f.name: f.default for f in dataclasses.fields(run.planner.settings())}
+    defaults = {f.name: f.default for f in dataclasses.fields(planner)}
     for added in set(settings) - set(before["planner"]):
         assert settings.pop(added) == defaults[added], added
     assert run.task.label == before["label"] and run.approach.name == before["approach"]

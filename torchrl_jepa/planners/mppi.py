@@ -7,7 +7,8 @@ Per call and per problem, with mean plan ``U [H, A]`` and std ``s [H, A]`` (``Σ
    configured noise std every call.
 2. ``I`` iterations of: ``K`` candidates ``a_k = proj(U + s * ε_k)``, ``ε_k ~ N(0, I)`` (or,
    with ``noise_beta`` β > 0, unit-variance noise coloured along the horizon, spectrum ∝ 1/f^β:
-   :func:`colored_noise`), projected onto the action set (norm ball); imagined through :meth:`LatentGoalEnv.imagine`; cost
+   :func:`colored_noise`), projected onto the action set (norm ball); imagined through
+   :meth:`LatentGoalEnv.imagine`; cost
    ``c_k = Σ_t d(z_{t+1}, z_g)`` (or the terminal distance only, or a discounted sum); weights
    ``w = softmax(-(c - min c) / λ)`` (optionally over the ``top_k`` best only); ``U ← Σ_k w_k a_k``
    and ``s ← clamp(sqrt(Σ_k w_k (a_k - U)²), min_std, max_std)``.
@@ -111,10 +112,7 @@ def colored_noise(white: torch.Tensor, beta: float, dim: int = -2) -> torch.Tens
         return white
     n = white.shape[dim]
     freqs = torch.fft.rfftfreq(n, device=white.device, dtype=torch.float64)
-    if len(freqs) > 1:
-        freqs[0] = freqs[1]
-    else:
-        freqs[0] = 1.0
+    freqs[0] = freqs[1] if n > 1 else 1.0
     gain = freqs.pow(-beta / 2)
     kernel = torch.fft.irfft(gain, n=n)
     gain = gain / kernel.norm()  # unit output variance: Var(y_t) = ||h||²
