@@ -20,7 +20,7 @@ with its fixed layout at ``--scale`` (Table 2's budget):
 * **noise**: VF, VF_quasi (IQL), Regressive and pred_VCReg at ``task.noise`` σ in ``--noise`` px
   (Gaussian noise on every executed step, in the data and the evaluation alike), seed 0. σ = 0 is
   Table 2's own cells (``--table-runs``), never rerun.
-* **seeds**: seeds 1 and 2 of the four at the σ where their seed-0 successes are the furthest
+* **seeds**: seeds 1 and 2 of the four at the σ where their drops from σ = 0 are the furthest
   apart (:func:`separating_level`).
 * **door**: ``task.door_closed`` p (``--door``): the door is closed, unseen, in a fraction p of
   the trajectories and episodes. VF_quasi at the expectiles ``--expectiles`` and pred_VCReg; the
@@ -169,16 +169,23 @@ def noise_curves(records: list[dict]) -> dict[str, dict[float, list[dict]]]:
 
 
 def separating_level(records: list[dict]) -> float | None:
-    """The σ > 0 where the approaches' seed-0 successes are the furthest apart (max - min), of
-    the levels every approach has run; None before that."""
+    """The σ > 0 where the approaches' robustness differs most: the spread (max - min) of their
+    drops from σ = 0 (seed 0 at σ against σ = 0 pooled over seeds), of the levels every approach
+    has run; None before that. Drops, not successes: at σ = 0 the approaches already differ
+    (pred_VCReg's 0.60 against the VF family's 0.98), and that gap says nothing of the noise."""
     curves = noise_curves(records)
-    levels = set.intersection(*(set(curves[a]) for a in APPROACHES)) if curves else set()
+    if not curves or any(0.0 not in curves[a] for a in APPROACHES):
+        return None
+    levels = set.intersection(*(set(curves[a]) for a in APPROACHES))
     spread = {}
     for level in sorted(x for x in levels if x > 0):
         first = [[r for r in curves[a][level] if r["seed"] == 0] for a in APPROACHES]
         if all(first):
-            rates = [runs[0]["success"] for runs in first]
-            spread[level] = max(rates) - min(rates)
+            drops = [
+                drop_z(curves[a][0.0], runs[:1])[0]
+                for a, runs in zip(APPROACHES, first, strict=True)
+            ]
+            spread[level] = max(drops) - min(drops)
     return max(spread, key=lambda x: (spread[x], x)) if spread else None
 
 
@@ -561,7 +568,9 @@ def main(argv: list[str] | None = None) -> None:
         elif args.stage == "seeds":
             level = separating_level(records)
             if level is None:
-                raise SystemExit("stage seeds needs stage noise's seed-0 runs of all four first")
+                raise SystemExit(
+                    "stage seeds needs stage noise's seed-0 runs and the sigma = 0 cells of all four"
+                )
             print(f"the approaches separate most at sigma = {level:g}")
             launch(noise_jobs([level], [1, 2]), args)
         elif args.stage == "door":

@@ -81,15 +81,24 @@ def test_collect_keeps_the_experiments_runs_only(tmp_path):
     ]  # fmt: skip
 
 
-def test_separating_level_is_where_the_approaches_differ_most(tmp_path):
-    rates = {1.0: (0.9, 0.9, 0.8, 0.85), 2.0: (0.3, 0.4, 0.8, 0.7)}
+def test_separating_level_is_where_the_drops_differ_most(tmp_path):
+    clean = (1.0, 1.0, 0.6, 1.0)  # pred_VCReg is already behind at sigma = 0
+    # sigma 1: the successes are the furthest apart (0.4) but every drop is 0; sigma 2: drops
+    # 0.6, 0.5, 0.0, 0.3: the approaches' robustness differs
+    rates = {1.0: clean, 2.0: (0.4, 0.5, 0.6, 0.7)}
+    for approach, rate in zip(s.APPROACHES, clean, strict=True):
+        fake_run(tmp_path, s.Job(approach), rate)
     for level, by_approach in rates.items():
         for approach, rate in zip(s.APPROACHES, by_approach, strict=True):
             fake_run(tmp_path, s.Job(approach, noise=level), rate)
     assert s.separating_level(s.collect([tmp_path], "table")) == 2.0
     fake_run(tmp_path, s.Job("VF", noise=3.0), 0.0)  # a level not every approach has run
     assert s.separating_level(s.collect([tmp_path], "table")) == 2.0
+    fake_run(tmp_path, s.Job("VF", noise=2.0, seed=1), 1.0)  # the drop reads seed 0 at sigma
+    assert s.separating_level(s.collect([tmp_path], "table")) == 2.0
     assert s.separating_level([]) is None
+    no_clean = [r for r in s.collect([tmp_path], "table") if r["noise"] > 0]
+    assert s.separating_level(no_clean) is None  # no drop without the sigma = 0 cells
 
 
 def test_the_difference_of_drops_and_its_z():
