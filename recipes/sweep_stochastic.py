@@ -288,7 +288,8 @@ def write_markdown(
                          f" {g['gap']:+.2f}, z {g['z']:.2f}: {g['verdict']}")  # fmt: skip
         if not robustness_gaps(records):
             lines.append("Not checked yet: no pair has both σ = 0 and a σ > 0.")
-    lines += ["", *door_lines(records), *ladder_lines(records)]
+    lines += ["", *ceiling_share_lines(records, ceiling_rows)]
+    lines += [*door_lines(records), *ladder_lines(records)]
     lines.append(
         f"Made by `python recipes/sweep_stochastic.py --render-only` ({len(records)} runs)."
     )
@@ -504,6 +505,33 @@ def ceiling(levels: list[float], scale: str, episodes: int = 50) -> list[dict]:
                         "ci95": list(wilson_interval(k, episodes)), "episodes": episodes})  # fmt: skip
             print(f"  sigma {sigma:g}, {name}: success {k / episodes:.2f}")
     return out
+
+
+def ceiling_of(rows: list[dict] | None, noise: float) -> float | None:
+    """Row (a)'s success at σ: the expected-cost planner's where it ran, else the mean path's."""
+    at = {r["planner"]: r["success"] for r in rows or [] if r["noise"] == noise}
+    return at.get("expected cost", at.get("mean path"))
+
+
+def ceiling_share_lines(records: list[dict], rows: list[dict] | None) -> list[str]:
+    """Each approach's success over the planner's own ceiling at σ (row (a), true dynamics):
+    what the learned model loses beyond what the noise costs any planner."""
+    curves = noise_curves(records)
+    levels = sorted({x for c in curves.values() for x in c if ceiling_of(rows, x)})
+    if not levels:
+        return []
+    lines = ["## Success over the planner's ceiling (row (a) at the same σ)", "",
+             "1.00: the learned model loses nothing beyond what the noise costs the planner with"
+             " the true dynamics and the true geodesic.", "",
+             "| approach | " + " | ".join(f"σ = {x:g}" for x in levels) + " |",
+             "|---" * (len(levels) + 1) + "|"]  # fmt: skip
+    for a in APPROACHES:
+        cells = []
+        for x in levels:
+            k, n = pooled(curves[a][x]) if x in curves[a] else (0, 0)
+            cells.append(f"{k / n / ceiling_of(rows, x):.2f}" if n else "–")
+        lines.append(f"| {a} | {' | '.join(cells)} |")
+    return [*lines, ""]
 
 
 def ceiling_lines(rows: list[dict] | None) -> list[str]:

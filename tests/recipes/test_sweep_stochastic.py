@@ -178,3 +178,19 @@ def test_the_ceiling_stage_plans_with_the_true_dynamics_and_lands_in_the_report(
     assert rows[0]["success"] == 1.0  # the deterministic oracle reaches its goals
     md = s.write_markdown([], tmp_path / "stochastic.md", "table", rows).read_text()
     assert "## The planner's ceiling" in md and "| 1 | expected cost |" in md
+
+
+def test_success_over_the_ceiling_reads_the_expected_cost_planner_first(tmp_path):
+    rows = [
+        {"noise": 0.0, "planner": "mean path", "success": 1.0},
+        {"noise": 2.0, "planner": "mean path", "success": 0.9},
+        {"noise": 2.0, "planner": "expected cost", "success": 0.8},
+    ]
+    assert s.ceiling_of(rows, 2.0) == 0.8 and s.ceiling_of(rows, 1.0) is None
+    fake_run(tmp_path, s.Job("VF"), 0.98)
+    fake_run(tmp_path, s.Job("VF", noise=2.0), 0.76)
+    fake_run(tmp_path, s.Job("VF", noise=1.0), 0.9)  # no ceiling at sigma 1: no column
+    lines = s.ceiling_share_lines(s.collect([tmp_path], "table"), rows)
+    assert "| approach | σ = 0 | σ = 2 |" in lines
+    assert "| VF | 0.98 | 0.95 |" in lines and "| Regressive | – | – |" in lines
+    assert s.ceiling_share_lines(s.collect([tmp_path], "table"), None) == []
