@@ -316,6 +316,14 @@ def door_lines(records: list[dict]) -> list[str]:
         " side at the same geodesic: about 1 for the optimistic value, the expected cost's own"
         " (last column) for a value of the expected cost.",
         "",
+        "Reading it: the door's state is drawn once per trajectory (and episode) and never"
+        " shown, so a value over the frames meets the door as a fresh chance at every attempt,"
+        " and at any τ ≥ 0.5 can expect to pass after a retry or two. The expected cost's ratio is"
+        " that of the hidden door (closed for the whole episode), which no expectile of such a"
+        " value reaches. And HILP's action-free expectile mixes the data's actions with the"
+        " chance: a lower τ moves the value towards the data's random walk as well, not only"
+        " towards the expected outcome. So τ is expected to move the cross ratio little here.",
+        "",
     ]
     lines += ["| approach | τ | p | success | solvable success | Spearman open | Spearman expected"
               " | cross ratio | expected cost's |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
