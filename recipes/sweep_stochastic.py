@@ -141,6 +141,7 @@ def collect(roots: list[Path], scale: str) -> list[dict]:
                 "success": float(mpc["success_rate"]),
                 "episodes": int(mpc["episodes"]),
                 "success_solvable": mpc.get("success_rate_solvable"),
+                "solvable_fraction": mpc.get("solvable_fraction"),
                 "spearman": quality.get("spearman"),
                 "spearman_cross": quality.get("spearman_cross"),
                 "spearman_expected": quality.get("spearman_expected"),
@@ -338,7 +339,51 @@ def door_lines(records: list[dict]) -> list[str]:
         verdict = optimism(runs)
         if verdict:
             verdicts.append(f"- {a}, τ {tau_text}: {verdict}")
-    return [*lines, "", *verdicts, *([""] if verdicts else [])]
+    gaps = [
+        f"- p {g['door_closed']:g}: {g['iql']} (τ {g['expectile'] or 'default'}) vs"
+        f" {g['prediction']}: gap {g['gap']:+.2f}, z {g['z']:.2f}:"
+        f" {'within noise' if abs(g['z']) < Z_CRITICAL else 'beyond noise'}"
+        for g in door_gaps(records)
+    ]
+    if gaps:
+        gaps = ["The hypothesis at the door, on the solvable episodes: gap = the IQL approach's"
+                " drop from its door-open σ = 0 cell − the prediction-based one's (> 0: the"
+                " prediction-based one is the more robust); z over the four proportions.", "",
+                *gaps, ""]  # fmt: skip
+    return [*lines, "", *verdicts, *([""] if verdicts else []), *gaps]
+
+
+def solvable(runs: list[dict]) -> list[dict]:
+    """The runs restricted to their solvable episodes (``success``, ``episodes`` of those)."""
+    return [
+        {
+            "success": r["success_solvable"],
+            "episodes": round(r["solvable_fraction"] * r["episodes"]),
+        }
+        for r in runs
+        if r.get("success_solvable") is not None and r.get("solvable_fraction")
+    ]
+
+
+def door_gaps(records: list[dict]) -> list[dict]:
+    """Per door group of an IQL approach and of a prediction-based one (same p): the drop of
+    each from its own door-open σ = 0 cell on the solvable episodes (a closed door makes the
+    others unsolvable for everyone), the IQL one's minus the other's (``gap`` > 0: the
+    prediction-based one is the more robust) and its ``z``."""
+    curves, groups, out = noise_curves(records), door_runs(records), []
+    for (a, tau, p), iql_runs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
+        for (b, _, q), pred_runs in groups.items():
+            if a not in IQL or b not in PREDICTION or q != p:
+                continue
+            if not (0.0 in curves[a] and 0.0 in curves[b] and solvable(iql_runs)
+                    and solvable(pred_runs)):  # fmt: skip
+                continue
+            gap, z = difference_of_drops_z(
+                (curves[a][0.0], solvable(iql_runs)), (curves[b][0.0], solvable(pred_runs))
+            )
+            out.append({"iql": a, "expectile": tau, "prediction": b, "door_closed": p,
+                        "gap": gap, "z": z})  # fmt: skip
+    return out
 
 
 def optimism(runs: list[dict]) -> str | None:

@@ -194,3 +194,20 @@ def test_success_over_the_ceiling_reads_the_expected_cost_planner_first(tmp_path
     assert "| approach | σ = 0 | σ = 2 |" in lines
     assert "| VF | 0.98 | 0.95 |" in lines and "| Regressive | – | – |" in lines
     assert s.ceiling_share_lines(s.collect([tmp_path], "table"), None) == []
+
+
+def test_the_door_hypothesis_reads_the_solvable_episodes_against_each_door_open_cell(tmp_path):
+    fake_run(tmp_path, s.Job("VF_quasi"), 1.0)
+    fake_run(tmp_path, s.Job("pred_VCReg"), 0.6)
+    door = dict(door_closed=0.5)
+    fake_run(tmp_path, s.Job("VF_quasi", expectile=0.9, **door), 0.4,
+             success_rate_solvable=0.8, solvable_fraction=0.5)  # fmt: skip
+    fake_run(tmp_path, s.Job("pred_VCReg", **door), 0.3,
+             success_rate_solvable=0.6, solvable_fraction=0.5)  # fmt: skip
+    (gap,) = s.door_gaps(s.collect([tmp_path], "table"))
+    assert (gap["iql"], gap["expectile"], gap["prediction"]) == ("VF_quasi", 0.9, "pred_VCReg")
+    assert gap["gap"] == pytest.approx((1.0 - 0.8) - (0.6 - 0.6))  # 25 solvable episodes each
+    var = 0.0 + 0.8 * 0.2 / 25 + 0.6 * 0.4 / 50 + 0.6 * 0.4 / 25
+    assert gap["z"] == pytest.approx(gap["gap"] / math.sqrt(var))
+    md = s.write_markdown(s.collect([tmp_path], "table"), tmp_path / "s.md", "table").read_text()
+    assert "- p 0.5: VF_quasi (τ 0.9) vs pred_VCReg: gap +0.20" in md
