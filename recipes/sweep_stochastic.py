@@ -226,6 +226,9 @@ def robustness_gaps(records: list[dict]) -> list[dict]:
                     verdict = "within noise"
                 else:
                     verdict = "supports the hypothesis" if gap > 0 else "against the hypothesis"
+                    gain = -drop_z(curves[b][0.0], curves[b][level])[0]
+                    if gap > 0 and gain > 0:  # not the IQL value's loss: the other one's gain
+                        verdict += f"; {b} gains with the noise ({gain:+.2f})"
                 out.append({"noise": level, "iql": a, "prediction": b, "gap": gap, "z": z,
                             "verdict": verdict})  # fmt: skip
     return out

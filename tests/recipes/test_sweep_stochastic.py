@@ -211,3 +211,14 @@ def test_the_door_hypothesis_reads_the_solvable_episodes_against_each_door_open_
     assert gap["z"] == pytest.approx(gap["gap"] / math.sqrt(var))
     md = s.write_markdown(s.collect([tmp_path], "table"), tmp_path / "s.md", "table").read_text()
     assert "- p 0.5: VF_quasi (τ 0.9) vs pred_VCReg: gap +0.20" in md
+
+
+def test_a_gap_made_by_the_prediction_based_ones_gain_says_so(tmp_path):
+    for seed in range(3):
+        fake_run(tmp_path, s.Job("VF", seed=seed), 0.96)
+        fake_run(tmp_path, s.Job("pred_VCReg", seed=seed), 0.5)
+    fake_run(tmp_path, s.Job("VF", noise=2.0), 0.96)  # IQL loses nothing
+    fake_run(tmp_path, s.Job("pred_VCReg", noise=2.0), 0.9)  # the noise helps the other
+    (gap,) = s.robustness_gaps(s.collect([tmp_path], "table"))
+    assert gap["gap"] == pytest.approx(0.4)
+    assert gap["verdict"] == "supports the hypothesis; pred_VCReg gains with the noise (+0.40)"
