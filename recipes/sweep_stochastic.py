@@ -423,13 +423,18 @@ def ladder_lines(records: list[dict]) -> list[str]:
             "|---" * (len(LADDER_ROWS) + 1) + "|", *rows, ""]  # fmt: skip
 
 
-def plot(records: list[dict], path: Path) -> Path:
+def plot(records: list[dict], path: Path, ceiling_rows: list[dict] | None = None) -> Path:
     """Success and value quality against σ per approach (95 % Wilson interval of the pooled
-    episodes; Spearman's spread over seeds), and the door variant's success and Spearmans."""
+    episodes; Spearman's spread over seeds) beside the planner's ceiling (:func:`ceiling_of`),
+    and the door variant's success (all episodes, the solvable ones) and Spearmans."""
     from torchrl_jepa.tasks.plots import plt, save_figure
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     curves = noise_curves(records)
+    at = sorted({r["noise"] for r in ceiling_rows or []})
+    if at:
+        axes[0].plot(at, [ceiling_of(ceiling_rows, x) for x in at], ":", color="0.5", lw=2,
+                     label="ceiling (true model)")  # fmt: skip
     for a in APPROACHES:
         if not curves.get(a):
             continue
@@ -456,10 +461,11 @@ def plot(records: list[dict], path: Path) -> Path:
             ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
     groups = sorted(door_runs(records).items(), key=lambda kv: (kv[0][0], kv[0][1] or 0))
     names = [f"{a}\nτ {t:g}" if t is not None else a for (a, t, _), _ in groups]
-    width = 0.27
+    width = 0.2
     for i, (key, label) in enumerate(
         (
             ("success", "success"),
+            ("success_solvable", "success, solvable"),
             ("spearman", "Spearman open"),
             ("spearman_expected", "Spearman expected"),
         )
@@ -468,12 +474,12 @@ def plot(records: list[dict], path: Path) -> Path:
             sum(v) / len(v) if (v := [r[key] for r in runs if r.get(key) is not None]) else 0.0
             for _, runs in groups
         ]
-        axes[2].bar([j + (i - 1) * width for j in range(len(groups))], values, width, label=label)
+        axes[2].bar([j + (i - 1.5) * width for j in range(len(groups))], values, width, label=label)
     axes[2].set_xticks(range(len(groups)), names, fontsize=8)
-    axes[2].set_ylim(0, 1.02)
+    axes[2].set_ylim(0, 1.25)  # room for the legend above the bars
     axes[2].set_title("door closed, unseen" + (f" (p = {groups[0][0][2]:g})" if groups else ""))
     if groups:
-        axes[2].legend(fontsize=8)
+        axes[2].legend(fontsize=8, ncol=2, loc="upper center")
     else:
         axes[2].text(0.5, 0.5, "not run", ha="center", va="center", transform=axes[2].transAxes)
     fig.suptitle("Stochastic Wall (WB, fixed layout)")
@@ -669,7 +675,7 @@ def main(argv: list[str] | None = None) -> None:
     records = collect(roots, args.scale)
     rows = json.loads(ceiling_file.read_text())["rows"] if ceiling_file.exists() else None
     table = write_markdown(records, args.figure.with_suffix(".md"), args.scale, rows)
-    print(f"{len(records)} finished runs -> {plot(records, args.figure)}, {table}")
+    print(f"{len(records)} finished runs -> {plot(records, args.figure, rows)}, {table}")
 
 
 if __name__ == "__main__":

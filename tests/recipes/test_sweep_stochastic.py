@@ -136,6 +136,8 @@ def test_the_hypothesis_verdicts_and_the_report(tmp_path):
     assert "VF_quasi, τ 0.9: cross ratio 1.05, nearer the optimistic value's (1 against 1.60)" in md
     png = s.plot(records, tmp_path / "res" / "stochastic.png")
     assert png.read_bytes()[:8] == PNG
+    ceiling = [{"noise": x, "planner": "mean path", "success": 1.0 - x / 10} for x in (0.0, 2.0)]
+    assert s.plot(records, tmp_path / "res" / "c.png", ceiling).read_bytes()[:8] == PNG
     empty = s.write_markdown([], tmp_path / "res" / "empty.md", "table").read_text()
     assert "No finished run yet." in empty and "Not run yet." in empty
     assert s.plot([], tmp_path / "res" / "empty.png").read_bytes()[:8] == PNG
