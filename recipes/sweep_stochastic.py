@@ -419,7 +419,10 @@ def ladder_lines(records: list[dict]) -> list[str]:
     if not rows:
         return []
     head = " | ".join(letter for letter, _ in LADDER_ROWS)
-    return [f"## Ladders at σ = {top:g} (seed 0)", "", f"| approach | {head} |",
+    legend = ("(a) true dynamics + true geodesic, (b) + the optimal value of the run's γ, (c) true"
+              " dynamics + the learned distance, (d) the learned predictor + the learned distance"
+              " (the run's own loop); a row's drop from the one above is what that part costs.")  # fmt: skip
+    return [f"## Ladders at σ = {top:g} (seed 0)", "", legend, "", f"| approach | {head} |",
             "|---" * (len(LADDER_ROWS) + 1) + "|", *rows, ""]  # fmt: skip
 
 
