@@ -309,6 +309,60 @@ def door_runs(records: list[dict]) -> dict[tuple[str, float | None, float], list
     return groups
 
 
+def corridor_cross_ratios(
+    tau: float, p: float, gamma: float = 0.98, cells: int = 21
+) -> tuple[float, float]:
+    """What the door variant can show, on a corridor: ``(expectile's, hidden door's)``.
+
+    A random walk (±1, staying at the ends) on ``cells`` cells with a door after the middle cell,
+    closed w.p. ``p`` for a whole episode and unseen. A value over positions sees the door pass
+    w.p. 1 - p at *every* attempt; its exact τ-expectile value (cost 1[s ≠ g], V(g, g) = 0 as a
+    distance's) is iterated to its fixed point. Returns the cost of a goal ``d = cells // 2``
+    cells away across the door over that of one on the same side, for that value and for the
+    hidden door's expected cost (never reached when closed: 1 / (1 - γ))."""
+    import numpy as np
+
+    half = cells // 2  # the door is between cells half and half + 1
+    kernel = np.zeros((cells, cells))
+    for s in range(cells):
+        for t in (s - 1, s + 1):
+            t = min(max(t, 0), cells - 1)
+            if {s, t} == {half, half + 1}:
+                kernel[s, t] += 0.5 * (1 - p)
+                kernel[s, s] += 0.5 * p
+            else:
+                kernel[s, t] += 0.5
+    cost = 1.0 - np.eye(cells)  # [s, g]
+    value = np.zeros((cells, cells))  # V[s, g]
+    for _ in range(100_000):  # contraction γ; one weighted-mean step of the expectile per sweep
+        target = -cost[:, None, :] + gamma * value[None, :, :]  # [s, s', g]
+        weight = kernel[:, :, None] * np.where(target > value[:, None, :], tau, 1 - tau)
+        new = (weight * target).sum(1) / weight.sum(1)
+        np.fill_diagonal(new, 0.0)
+        done = np.abs(new - value).max() < 1e-10
+        value = new
+        if done:
+            break
+    d, start = half, half - half // 2
+    same, cross = -value[0, d], -value[start, start + d]
+    reach = (1 - gamma**d) / (1 - gamma)
+    return float(cross / same), float((p / (1 - gamma) + (1 - p) * reach) / reach)
+
+
+def corridor_lines(groups: dict[tuple[str, float | None, float], list[dict]]) -> list[str]:
+    """The corridor's exact expectile values (:func:`corridor_cross_ratios`) at the door runs'
+    expectiles and p."""
+    pairs = sorted({(tau, p) for (_, tau, p) in groups if tau is not None})
+    if not pairs:
+        return []
+    ratios = [(tau, p, *corridor_cross_ratios(tau, p)) for tau, p in pairs]
+    text = ", ".join(f"{r:.2f}× at τ {tau:g} (p {p:g})" for tau, p, r, _ in ratios)
+    hidden = ", ".join(sorted({f"{h:.2f}× (p {p:g})" for _, p, _, h in ratios}))
+    return [f"The same on a 21-cell corridor with a hidden door and random-walk data, exactly"
+            f" (`corridor_cross_ratios`, γ 0.98): the τ-expectile value charges a goal across"
+            f" the door {text}, the hidden door's expected cost {hidden}.", ""]  # fmt: skip
+
+
 def door_lines(records: list[dict]) -> list[str]:
     groups = door_runs(records)
     if not groups:
@@ -328,6 +382,7 @@ def door_lines(records: list[dict]) -> list[str]:
         " chance: a lower τ moves the value towards the data's random walk as well, not only"
         " towards the expected outcome. So τ is expected to move the cross ratio little here.",
         "",
+        *corridor_lines(groups),
     ]
     lines += ["| approach | τ | p | success | solvable success | Spearman open | Spearman expected"
               " | cross ratio | expected cost's |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip

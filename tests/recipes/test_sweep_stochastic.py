@@ -224,3 +224,16 @@ def test_a_gap_made_by_the_prediction_based_ones_gain_says_so(tmp_path):
     (gap,) = s.robustness_gaps(s.collect([tmp_path], "table"))
     assert gap["gap"] == pytest.approx(0.4)
     assert gap["verdict"] == "supports the hypothesis; pred_VCReg gains with the noise (+0.40)"
+
+
+def test_a_hidden_door_leaves_every_expectile_near_the_optimistic_value():
+    # the door variant's premise, exactly on a corridor: a value over positions meets a door
+    # closed for half the episodes (unseen) as a fresh chance at every attempt, at any τ
+    for tau in (0.6, 0.9):
+        ratio, hidden = s.corridor_cross_ratios(tau, 0.5)
+        assert 1.0 <= ratio < 1.2 and hidden > 3.0  # the hidden door's expected cost: 3.2x
+    assert s.corridor_cross_ratios(0.99, 0.5)[0] < s.corridor_cross_ratios(0.9, 0.5)[0] < 1.05
+    ratio, hidden = s.corridor_cross_ratios(0.9, 0.0)  # an open door: no cross-door cost
+    assert hidden == 1.0 and ratio == pytest.approx(1.0, abs=0.02)
+    ratio, hidden = s.corridor_cross_ratios(0.9, 1.0)  # a door always closed: the value sees it
+    assert ratio > 3.0 and hidden > 3.0
