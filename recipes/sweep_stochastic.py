@@ -325,8 +325,8 @@ def corridor_cross_ratios(
     half = cells // 2  # the door is between cells half and half + 1
     kernel = np.zeros((cells, cells))
     for s in range(cells):
-        for t in (s - 1, s + 1):
-            t = min(max(t, 0), cells - 1)
+        for move in (-1, 1):
+            t = min(max(s + move, 0), cells - 1)
             if {s, t} == {half, half + 1}:
                 kernel[s, t] += 0.5 * (1 - p)
                 kernel[s, s] += 0.5 * p
