@@ -301,12 +301,13 @@ def write_markdown(
 
 
 def door_runs(records: list[dict]) -> dict[tuple[str, float | None, float], list[dict]]:
-    """``{(approach, τ, p): [runs]}`` of the door variant (p > 0, no step noise)."""
+    """``{(approach, τ, p): [runs]}`` of the door variant (p > 0, no step noise), ordered by
+    approach, then τ (the default first)."""
     groups: dict[tuple[str, float | None, float], list[dict]] = defaultdict(list)
     for r in records:
         if r["door_closed"] > 0 and r["noise"] == 0:
             groups[(r["approach"], r["expectile"], r["door_closed"])].append(r)
-    return groups
+    return dict(sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)))
 
 
 def corridor_cross_ratios(
@@ -387,7 +388,7 @@ def door_lines(records: list[dict]) -> list[str]:
     lines += ["| approach | τ | p | success | solvable success | Spearman open | Spearman expected"
               " | cross ratio | expected cost's |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     verdicts = []
-    for (a, tau, p), runs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
+    for (a, tau, p), runs in groups.items():
         tau_text = "default" if tau is None else f"{tau:g}"
         lines.append(
             f"| {a} | {tau_text} | {p:g} | {_cell(runs)} | {_mean(runs, 'success_solvable')}"
@@ -429,7 +430,7 @@ def door_gaps(records: list[dict]) -> list[dict]:
     others unsolvable for everyone), the IQL one's minus the other's (``gap`` > 0: the
     prediction-based one is the more robust) and its ``z``."""
     curves, groups, out = noise_curves(records), door_runs(records), []
-    for (a, tau, p), iql_runs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
+    for (a, tau, p), iql_runs in groups.items():
         for (b, _, q), pred_runs in groups.items():
             if a not in IQL or b not in PREDICTION or q != p:
                 continue
@@ -517,7 +518,7 @@ def plot(records: list[dict], path: Path, ceiling_rows: list[dict] | None = None
             ax.legend(fontsize=8)
         else:
             ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
-    groups = sorted(door_runs(records).items(), key=lambda kv: (kv[0][0], kv[0][1] or 0))
+    groups = list(door_runs(records).items())
     names = [f"{a}\nτ {t:g}" if t is not None else a for (a, t, _), _ in groups]
     width = 0.2
     for i, (key, label) in enumerate(
