@@ -71,23 +71,32 @@ def source_ladder(run: Path, m: dict) -> dict | None:
     return load_ladder(run.parents[2].joinpath(*Path(source).parts[-3:]))
 
 
+def _rungs(run: Path, mpc: dict) -> dict | None:
+    """The run's ladder rows ``{"(c)": row, "(d)": row or None}`` (each ``success``,
+    ``episodes``): the full ladder's, or a row-(c)-only ladder's beside the run's own evaluation
+    as row (d) when both are on the same problems (the same number of episodes); None without a
+    ladder."""
+    if ladder := load_ladder(run):
+        return {"(c)": ladder["(c)"], "(d)": ladder["(d)"]}
+    row_c = (ladder_rows(run, ROW_C_REPORT) or {}).get("(c)")
+    if not row_c:
+        return None
+    own = row_c["episodes"] == mpc.get("episodes")
+    return {
+        "(c)": row_c,
+        "(d)": {"success": mpc["success_rate"], "episodes": mpc["episodes"]} if own else None,
+    }
+
+
 def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
     m = load_metrics(run)
     mpc, sec = m["mpc"], m["seconds"]
     variant, _, seed = name.rpartition("-seed")
-    ladder = load_ladder(run)
-    rungs = (
-        f"{ladder['(c)']['success']:.2f} / {ladder['(d)']['success']:.2f}"
-        f" ({ladder['(d)']['episodes']})"
-        if ladder
-        else "–"
-    )
-    if not ladder and (row_c := (ladder_rows(run, ROW_C_REPORT) or {}).get("(c)")):
-        # a row-(c)-only ladder: row (d) at the run's own budget is its evaluation
-        own = row_c["episodes"] == mpc.get("episodes")
-        d = f"{mpc['success_rate']:.2f}" if own else "–"
-        rungs = f"{row_c['success']:.2f} / {d} ({row_c['episodes']})"
-        ladder = {"(c)": row_c}
+    ladder = _rungs(run, mpc)
+    rungs = "–"
+    if ladder:
+        d = f"{ladder['(d)']['success']:.2f}" if ladder["(d)"] else "–"
+        rungs = f"{ladder['(c)']['success']:.2f} / {d} ({ladder['(c)']['episodes']})"
     if not ladder and (source := source_ladder(run, m)):
         rungs = f"{source['(c)']['success']:.2f} (the source's) / –"
     predicted = m.get("prediction_quality") or _read_json(run / "diagnosis" / PREDICTION_REPORT)
@@ -118,14 +127,24 @@ def _row(split: str, approach: str, name: str, run: Path) -> tuple[str, dict]:
 
 
 POOLED_HEADER = (
-    "| split | approach | variant | seeds | success, pooled [95 % CI] | per seed | ladder (d),"
-    " pooled |\n|---|---|---|---|---|---|---|"
+    "| split | approach | variant | seeds | success, pooled [95 % CI] | per seed"
+    " | ladder (c) / (d), pooled |\n|---|---|---|---|---|---|---|"
 )
+
+
+def _pooled_rate(rows: list[dict]) -> str:
+    """The success of ladder rows' episodes pooled, "–" without any."""
+    from torchrl_jepa.metrics import pooled_successes
+
+    if not rows:
+        return "–"
+    wins, episodes = pooled_successes(rows)
+    return f"{wins / episodes:.2f}"
 
 
 def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
     """One line per (split, approach, variant) with two seeds or more: the success of their
-    episodes pooled (95 % Wilson interval), each seed's, and the ladders' row (d) pooled."""
+    episodes pooled (95 % Wilson interval), each seed's, and the ladders' rows (c) and (d) pooled."""
     from collections import defaultdict
 
     from torchrl_jepa.metrics import pooled_successes, wilson_interval
@@ -142,11 +161,16 @@ def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
         wins, episodes = pooled_successes(mpcs, rate="success_rate")
         low, high = wilson_interval(wins, episodes)
         each = ", ".join(f"{m['success_rate']:.2f}" for m in mpcs)
-        ladders = [ladder["(d)"] for _, run in seeded if (ladder := load_ladder(run))]
+        ladders = [
+            rungs for (_, run), m in zip(seeded, mpcs, strict=True) if (rungs := _rungs(run, m))
+        ]
         rung = "–"
         if ladders:
-            d_wins, d_episodes = pooled_successes(ladders)
-            rung = f"{d_wins / d_episodes:.2f} ({len(ladders)} seeds)"
+            rung = " / ".join(
+                _pooled_rate([ladder[row] for ladder in ladders if ladder[row]])
+                for row in ("(c)", "(d)")
+            )
+            rung += f" ({len(ladders)} seed{'s' if len(ladders) > 1 else ''})"
         lines.append(
             f"| {split} | {approach} | {variant} | {len(seeded)} | **{wins / episodes:.2f}**"
             f" [{low:.2f}, {high:.2f}] | {each} | {rung} |"

@@ -101,9 +101,25 @@ def test_variants_of_several_seeds_are_pooled(tmp_path):
     rg.main(["--runs", str(runs), "--out", str(out)])
     text = (out / "generalization.md").read_text()
     assert (
-        "| wb-val | VF | stream | 2 | **0.45** [0.36, 0.55] | 0.56, 0.34 | 0.43 (2 seeds) |" in text
+        "| wb-val | VF | stream | 2 | **0.45** [0.36, 0.55] | 0.56, 0.34 | 0.75 / 0.43 (2 seeds) |"
+        in text
     )
     assert "| wb-val | VF | base | 1 |" not in text  # one seed: the main table only
+
+
+def test_row_c_only_ladders_pool_with_the_runs_evaluations_as_row_d(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    for seed, (rate, c) in enumerate([(0.52, 0.82), (0.48, 0.80), (0.56, 0.72)]):
+        _fake(runs, "wb-random", "VF", f"held-seed{seed}", rate, {"(c)": c}, report=rg.ROW_C_REPORT)
+    _fake(runs, "wb-random", "VF_quasi", "held-seed0", 0.4, {"(c)": 0.7}, report=rg.ROW_C_REPORT)
+    _fake(runs, "wb-random", "VF_quasi", "held-seed1", 0.3)  # no ladder yet
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    assert (
+        "| wb-random | VF | held | 3 | **0.52** [0.44, 0.60] | 0.52, 0.48, 0.56 | 0.78 / 0.52 (3 seeds) |"
+        in text
+    )
+    assert "| 0.40, 0.30 | 0.70 / 0.40 (1 seed) |" in text
 
 
 def test_no_finished_run_is_an_error(tmp_path):
