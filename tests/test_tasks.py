@@ -64,6 +64,34 @@ def test_validation_split_is_carved_from_the_train_layouts_only():
     assert task.dataset_name(10, 64, 0) != get_task("wb", layout="random").dataset_name(10, 64, 0)
 
 
+def test_train_layouts_draws_the_data_from_a_nested_subset_of_the_train_pool(tmp_path):
+    """``train_layouts`` N (PLDM's "training maps" curve): the data's layouts are N fixed train
+    layouts (a smaller N's among a larger one's), the evaluation layouts are unchanged, and N
+    names the dataset, its meta and the run."""
+    small, large = (get_task("wb", layout="validation", train_layouts=n) for n in (10, 40))
+    full = get_task("wb", layout="validation")
+    assert len(small.layouts("train")) == 10 and len(large.layouts("train")) == 40
+    assert _layout_set(small.layouts("train")) < _layout_set(large.layouts("train"))
+    assert _layout_set(large.layouts("train")) < _layout_set(full.layouts("train"))
+    assert torch.equal(small.layouts("eval"), full.layouts("eval"))
+    data, meta = small.generate(60, seed=0, progress=False)
+    seen = _layout_set(data["layout"])
+    assert seen <= _layout_set(small.layouts("train")) and len(seen) > 5  # 6 per layout
+    assert (
+        meta["train_layouts"] == 10
+        and "train_layouts" not in full.generate(2, seed=0, length=4, progress=False)[1]
+    )
+    assert small.label == "wb-validation-train_layouts10" and full.label == "wb-validation"
+    assert small.dataset_name(60, 64, 0) != full.dataset_name(60, 64, 0)
+    path = save_dataset(data, meta, tmp_path / "d")
+    with pytest.raises(ValueError, match="train_layouts 10 \\(want 40\\)"):
+        large.check_meta(load_dataset(path).meta, path)
+    with pytest.raises(ValueError, match="train_layouts needs layout random or validation"):
+        get_task("wb", layout="fixed", train_layouts=5)
+    with pytest.raises(ValueError, match="train_layouts must lie in \\[0, 718\\], got 719"):
+        get_task("wb", layout="validation", train_layouts=719)
+
+
 def test_fixed_mode_uses_one_layout_for_data_problems_and_value_quality():
     task = get_task("wb", layout="fixed")
     data, meta = task.generate(40, seed=3, progress=False)

@@ -58,6 +58,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "data.source": "disk",
     "task.noise": 0.0,
     "task.door_closed": 0.0,
+    "task.train_layouts": 0,
     "task.split": "test",
     "train.loss.value.random_goals": "dataset",
     "train.loss.prediction.distance_coeff": 0.0,

@@ -33,6 +33,10 @@ WALL_WS = register_preset(
 WALL_WB = register_preset(WALL_WS.replace(name="wall_wb", horizon=64, action_scale=1.5))
 
 
+#: the seed of the order in which ``train_layouts`` takes its layouts from the train pool
+TRAIN_LAYOUTS_SEED = 38
+
+
 @dataclass(frozen=True)
 class WallTask(Task):
     """Wall WS / WB: a 64 x 64 arena split by a wall with a door (see :mod:`~torchrl_jepa.tasks.wall.sim`).
@@ -50,6 +54,12 @@ class WallTask(Task):
     and the run (:attr:`label`, e.g. ``wb-fixed-noise0.5``). The ladder's oracles plan the
     expected cost over the noise (:meth:`planning_oracles`); value quality adds the expected
     value where a door may be closed (:meth:`value_quality`).
+
+    ``train_layouts`` N > 0 (``random`` / ``validation``) draws the data from N of the train
+    layouts only (PLDM's "training maps" curve: the same trajectories over fewer layouts, more of
+    them per layout): the first N of a fixed seeded order of the train pool, so that a smaller N's
+    layouts are among a larger one's. The evaluation layouts do not change; N names the dataset
+    and the run (``wb-random-train_layouts100``).
     """
 
     layout: str = "fixed"
@@ -58,7 +68,8 @@ class WallTask(Task):
     )
     noise: float = 0.0  # σ (px) of the Gaussian noise added to each executed step
     door_closed: float = 0.0  # probability that an episode's door is closed (a solid wall)
-    identity_options: ClassVar[tuple[str, ...]] = ("noise", "door_closed")
+    train_layouts: int = 0  # the data's layouts: N of the train pool (0: all of them)
+    identity_options: ClassVar[tuple[str, ...]] = ("noise", "door_closed", "train_layouts")
     distance_unit: ClassVar[str] = "px"
     layout_key: ClassVar[str | None] = "layout"  # [wall x, door y], fixed layout too
     layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
@@ -78,6 +89,16 @@ class WallTask(Task):
             )
         check_range("noise", self.noise, 0)
         check_range("door_closed", self.door_closed, 0, 1)
+        check_range("train_layouts", self.train_layouts, 0)
+        if self.train_layouts:
+            if self.layout == "fixed":
+                raise FieldError(
+                    "train_layouts",
+                    "train_layouts needs layout random or validation (the fixed layout is one),"
+                    f" got {self.train_layouts} with layout 'fixed'",
+                )
+            pool = len(wall.layout_pool(self.layout, "train"))
+            check_range("train_layouts", self.train_layouts, 0, pool)
 
     @property
     def mode(self) -> str:
@@ -88,8 +109,15 @@ class WallTask(Task):
         return wall.get_preset(self.arena or self.name)
 
     def layouts(self, split: str) -> torch.Tensor:
-        """``long [P, 2]``: the data (``"train"``) or evaluation (``"eval"``) layouts."""
-        return wall.layout_pool(self.layout, split)
+        """``long [P, 2]``: the data (``"train"``: :attr:`train_layouts` of the pool when set)
+        or evaluation (``"eval"``) layouts."""
+        pool = wall.layout_pool(self.layout, split)
+        if split != "train" or not self.train_layouts:
+            return pool
+        order = torch.randperm(
+            len(pool), generator=torch.Generator().manual_seed(TRAIN_LAYOUTS_SEED)
+        )
+        return pool[order[: self.train_layouts].sort().values]
 
     def generate(self, num_trajectories, seed, length=None, progress=True, workers=2):
         from torchrl_jepa.tasks.wall.collect import generate_wall_trajectories
