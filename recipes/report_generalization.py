@@ -13,7 +13,7 @@ recipe's ``prediction_quality``, or ``diagnosis/prediction_planner.json`` of
 ``recipes/measure_prediction.py --actions planner``), its one-step error on steps the middle
 wall stopped / on free steps, over a free step (``diagnosis/prediction_kinds.json`` of
 ``measure_prediction.py --name prediction_kinds``: the data's walks), Spearman, probe R² of the
-position, CPU minutes) goes between the markers
+position, CPU minutes) and the data curves (:func:`data_curves`) go between the markers
 ``<!-- ablation:begin -->`` / ``<!-- ablation:end -->`` of ``OUT/generalization.md``; the figure
 (success per variant and split, with the ladder's (c) beside it) is ``OUT/generalization.png``.
 """
@@ -24,6 +24,12 @@ import argparse
 import json
 from pathlib import Path
 
+from torchrl_jepa.experiment.identity import (
+    ADDED_KEY_DEFAULTS,
+    STREAM_DATA_KEYS,
+    is_under,
+    result_config,
+)
 from torchrl_jepa.experiment.table.run_files import ladder_rows, load_ladder, load_metrics
 from torchrl_jepa.io import atomic_write, atomic_write_bytes
 
@@ -41,6 +47,15 @@ PREDICTION_REPORT = "prediction_planner.json"
 KINDS_REPORT = "prediction_kinds.json"
 #: a row-(c)-only ladder (``diagnose_planning.py RUN --rows c --name ladder_c``)
 ROW_C_REPORT = "ladder_c"
+#: the settings a data curve varies: runs of a split and approach that agree on every other
+#: setting (the seeds aside) are the points of one curve
+CURVE_KEYS = ("task.train_layouts", "data.num_trajectories", "data.source",
+              *STREAM_DATA_KEYS)  # fmt: skip
+CURVE_HEADER = (
+    "| split | approach | variants | layouts in the data's pool | trajectories (distinct) |"
+    " per layout | seeds | success, pooled [95 % CI] | ladder (c) / (d), pooled |"
+    "\n|---|---|---|---|---|---|---|---|---|"
+)
 
 
 def _runs(root: Path) -> list[tuple[str, str, str, Path]]:
@@ -178,6 +193,63 @@ def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
     return lines
 
 
+def _data_pool(config: dict) -> int:
+    """The number of layouts a run's data is drawn from: ``task.train_layouts``, or the whole
+    train pool of its layout mode."""
+    from torchrl_jepa.tasks import get_task
+
+    task = config["task"]
+    if task.get("train_layouts"):
+        return int(task["train_layouts"])
+    return len(get_task(task["name"], layout=task.get("layout", "fixed")).layouts("train"))
+
+
+def data_curves(runs: list[tuple[str, str, str, Path]]) -> list[str]:
+    """The data curves (PLDM's training-maps curve): the runs of one split and approach whose
+    settings differ only in :data:`CURVE_KEYS` (and the seeds), one line per data setting with
+    two settings or more: the layouts the data is drawn from, the distinct trajectories of the
+    run, the trajectories per layout, success and the ladders pooled over its seeds."""
+    from collections import defaultdict
+
+    from torchrl_jepa.metrics import pooled_successes, wilson_interval
+
+    curves: dict[tuple, dict[tuple, list]] = defaultdict(lambda: defaultdict(list))
+    for split, approach, name, run in runs:
+        m = load_metrics(run)
+        if "config" not in m:
+            continue
+        flat = {**ADDED_KEY_DEFAULTS, **result_config(m["config"])}
+        rest = sorted((k, json.dumps(v)) for k, v in flat.items()
+                      if not is_under(k, (*CURVE_KEYS, "seed", "data.seed")))  # fmt: skip
+        data = m["config"]["data"]
+        trajectories = (m.get("budget") or {}).get("distinct_trajectories")
+        if trajectories is None and data.get("source", "disk") == "disk":
+            trajectories = data["num_trajectories"]  # runs from before the budget said it
+        if trajectories is None:
+            continue
+        point = (_data_pool(m["config"]), int(trajectories))
+        curves[(split, approach, tuple(rest))][point].append((name, run, m["mpc"]))
+    lines = []
+    for (split, approach, _), points in sorted(curves.items(), key=lambda kv: kv[0][:2]):
+        if len(points) < 2:
+            continue
+        for (pool, trajectories), seeded in sorted(points.items()):
+            wins, episodes = pooled_successes([m for *_, m in seeded], rate="success_rate")
+            low, high = wilson_interval(wins, episodes)
+            ladders = [rungs for _, run, m in seeded if (rungs := _rungs(run, m))]
+            rung = " / ".join(
+                _pooled_rate([ladder[row] for ladder in ladders if ladder[row]])
+                for row in ("(c)", "(d)")
+            ) if ladders else "–"  # fmt: skip
+            variants = ", ".join(sorted({name.rpartition("-seed")[0] for name, *_ in seeded}))
+            lines.append(
+                f"| {split} | {approach} | {variants} | {pool} | {trajectories}"
+                f" | {trajectories / pool:.1f} | {len(seeded)} | **{wins / episodes:.2f}**"
+                f" [{low:.2f}, {high:.2f}] | {rung} |"
+            )
+    return lines
+
+
 def _figure(points: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -227,6 +299,10 @@ def main(argv: list[str] | None = None) -> None:
     if pooled:
         table += "\n\nPooled over seeds (the variants run with two seeds or more):\n\n"
         table += "\n".join([POOLED_HEADER, *pooled])
+    curves = data_curves(runs)
+    if curves:
+        table += "\n\nData curves (runs that differ only in their data; seeds pooled):\n\n"
+        table += "\n".join([CURVE_HEADER, *curves])
     report = args.out / "generalization.md"
     text = report.read_text() if report.exists() else f"# Generalisation\n\n{BEGIN}\n{END}\n"
     if BEGIN not in text or END not in text:

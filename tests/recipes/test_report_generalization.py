@@ -13,13 +13,16 @@ import report_generalization as rg  # noqa: E402
 
 
 def _fake(runs: Path, split: str, approach: str, name: str, rate: float, ladder=None,
-          report="ladder") -> None:  # fmt: skip
+          report="ladder", config=None, trajectories=None) -> None:  # fmt: skip
     run = runs / split / approach / name
     run.mkdir(parents=True)
     mpc = {"success_rate": rate, "success_ci95_low": rate - 0.1, "success_ci95_high": rate + 0.1,
            "episodes": 50}  # fmt: skip
     metrics = {"mpc": mpc, "seconds": {"train": 600, "eval": 120},
                "value_quality": {"spearman": 0.5}, "latent_probe": {"position_r2": 0.8}}  # fmt: skip
+    if config is not None:
+        metrics["config"] = config
+        metrics["budget"] = {"distinct_trajectories": trajectories}
     (run / "metrics.json").write_text(json.dumps(metrics))
     if ladder:
         rows = [{"row": f"{k} x", "success": v, "episodes": 50} for k, v in ladder.items()]
@@ -120,6 +123,37 @@ def test_row_c_only_ladders_pool_with_the_runs_evaluations_as_row_d(tmp_path):
         in text
     )
     assert "| 0.40, 0.30 | 0.70 / 0.40 (1 seed) |" in text
+
+
+def _config(seed=0, train_layouts=0, source="disk", lr=1e-3):
+    return {"seed": seed, "task": {"name": "wb", "layout": "validation", "train_layouts": train_layouts},
+            "data": {"seed": 0, "num_trajectories": 1000, "source": source},
+            "train": {"lr": lr}}  # fmt: skip
+
+
+def test_runs_that_differ_only_in_their_data_make_a_data_curve(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    _fake(runs, "wb-val", "VF", "gen-seed0", 0.4, config=_config(), trajectories=1000)
+    _fake(runs, "wb-val", "VF", "gen-seed1", 0.3, config=_config(seed=1), trajectories=1000)
+    _fake(runs, "wb-val", "VF", "gen-tl100-seed0", 0.6, {"(c)": 0.9}, report=rg.ROW_C_REPORT,
+          config=_config(train_layouts=100), trajectories=1000)  # fmt: skip
+    _fake(runs, "wb-val", "VF", "stream-seed0", 0.5, config=_config(source="stream"),
+          trajectories=7500)  # fmt: skip
+    # another setting than the data's: not a point of that curve, and alone: no curve
+    _fake(runs, "wb-val", "VF", "lr-seed0", 0.9, config=_config(lr=3e-4), trajectories=1000)
+    _fake(runs, "wb-val", "VF_quasi", "gen-seed0", 0.2, config=_config(), trajectories=1000)
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    curve = text[text.index("Data curves") :]
+    assert (
+        "| wb-val | VF | gen-tl100 | 100 | 1000 | 10.0 | 1 | **0.60** [0.46, 0.72] | 0.90 / 0.60 |"
+        in curve
+    )
+    assert "| wb-val | VF | gen | 718 | 1000 | 1.4 | 2 | **0.35** [0.26, 0.45] | – |" in curve
+    assert "| wb-val | VF | stream | 718 | 7500 | 10.4 | 1 | **0.50** [0.37, 0.63] | – |" in curve
+    assert "lr" not in curve and "VF_quasi" not in curve
+    # rows in the order of the layouts, then the trajectories
+    assert curve.index("gen-tl100") < curve.index("| gen |") < curve.index("stream")
 
 
 def test_no_finished_run_is_an_error(tmp_path):
