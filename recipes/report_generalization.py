@@ -147,14 +147,19 @@ POOLED_HEADER = (
 )
 
 
-def _pooled_rate(rows: list[dict]) -> str:
-    """The success of ladder rows' episodes pooled, "–" without any."""
+def _pooled_rungs(ladders: list[dict]) -> str:
+    """Rows (c) / (d) of :func:`_rungs` ladders, each with its episodes pooled over the
+    ladders that have it ("–" for a row none has; "–" without a ladder)."""
     from torchrl_jepa.metrics import pooled_successes
 
-    if not rows:
+    if not ladders:
         return "–"
-    wins, episodes = pooled_successes(rows)
-    return f"{wins / episodes:.2f}"
+    rates = []
+    for row in ("(c)", "(d)"):
+        rows = [ladder[row] for ladder in ladders if ladder[row]]
+        wins, episodes = pooled_successes(rows) if rows else (0, 0)
+        rates.append(f"{wins / episodes:.2f}" if episodes else "–")
+    return " / ".join(rates)
 
 
 def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
@@ -179,12 +184,8 @@ def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
         ladders = [
             rungs for (_, run), m in zip(seeded, mpcs, strict=True) if (rungs := _rungs(run, m))
         ]
-        rung = "–"
+        rung = _pooled_rungs(ladders)
         if ladders:
-            rung = " / ".join(
-                _pooled_rate([ladder[row] for ladder in ladders if ladder[row]])
-                for row in ("(c)", "(d)")
-            )
             rung += f" ({len(ladders)} seed{'s' if len(ladders) > 1 else ''})"
         lines.append(
             f"| {split} | {approach} | {variant} | {len(seeded)} | **{wins / episodes:.2f}**"
@@ -237,10 +238,7 @@ def data_curves(runs: list[tuple[str, str, str, Path]]) -> list[str]:
             wins, episodes = pooled_successes([m for *_, m in seeded], rate="success_rate")
             low, high = wilson_interval(wins, episodes)
             ladders = [rungs for _, run, m in seeded if (rungs := _rungs(run, m))]
-            rung = " / ".join(
-                _pooled_rate([ladder[row] for ladder in ladders if ladder[row]])
-                for row in ("(c)", "(d)")
-            ) if ladders else "–"  # fmt: skip
+            rung = _pooled_rungs(ladders)
             variants = ", ".join(sorted({name.rpartition("-seed")[0] for name, *_ in seeded}))
             lines.append(
                 f"| {split} | {approach} | {variants} | {pool} | {trajectories}"
