@@ -79,7 +79,7 @@ def test_task_yaml_holds_only_options_of_the_task(task):
     options = set(OmegaConf.load(CONFIG_DIR / "task" / f"{task}.yaml")) - {"name"}
     fields = {f.name for f in dataclasses.fields(TASKS[task]())}
     assert options <= fields
-    assert options <= {"layout", "episode_length", "noise", "door_closed", "split"}
+    assert options <= {"layout", "episode_length", "noise", "door_closed", "train_layouts", "split"}
 
 
 @pytest.mark.parametrize("scale", ["smoke", "default", "cpu", "paper"])
