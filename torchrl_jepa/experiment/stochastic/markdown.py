@@ -40,7 +40,7 @@ def _mean(runs: list[dict], key: str) -> str:
 def write_markdown(
     records: list[dict], path: Path, scale: str, ceiling_rows: list[dict] | None = None
 ) -> Path:
-    """``results/stochastic.md``: the planner's ceiling (:func:`ceiling`), the noise sweep, the
+    """``results/stochastic.md``: the planner's ceiling (``sweep_stochastic.py --stage ceiling``'s rows), the noise sweep, the
     drops, the hypothesis, the door variant and the ladders."""
     curves = noise_curves(records)
     levels = sorted({x for c in curves.values() for x in c})
