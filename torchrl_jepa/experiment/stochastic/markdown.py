@@ -40,8 +40,9 @@ def _mean(runs: list[dict], key: str) -> str:
 def write_markdown(
     records: list[dict], path: Path, scale: str, ceiling_rows: list[dict] | None = None
 ) -> Path:
-    """``results/stochastic.md``: the planner's ceiling (``sweep_stochastic.py --stage ceiling``'s rows), the noise sweep, the
-    drops, the hypothesis, the door variant and the ladders."""
+    """``results/stochastic.md``: the planner's ceiling (the rows of ``sweep_stochastic.py
+    --stage ceiling``), the noise sweep, the drops, the hypothesis, the door variant and the
+    ladders."""
     curves = noise_curves(records)
     levels = sorted({x for c in curves.values() for x in c})
     lines = [f"# Stochastic Wall (WB, fixed layout, scale={scale})", ""]
