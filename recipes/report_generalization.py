@@ -195,14 +195,12 @@ def _pooled(runs: list[tuple[str, str, str, Path]]) -> list[str]:
 
 
 def _data_pool(config: dict) -> int:
-    """The number of layouts a run's data is drawn from: ``task.train_layouts``, or the whole
-    train pool of its layout mode."""
+    """The number of layouts (Wall) or mazes a run's data is drawn from: its task's
+    ``layouts("train")``, built from the run's stored task options."""
     from torchrl_jepa.tasks import get_task
 
-    task = config["task"]
-    if task.get("train_layouts"):
-        return int(task["train_layouts"])
-    return len(get_task(task["name"], layout=task.get("layout", "fixed")).layouts("train"))
+    options = {k: v for k, v in config["task"].items() if k != "name"}
+    return len(get_task(config["task"]["name"], **options).layouts("train"))
 
 
 def data_curves(runs: list[tuple[str, str, str, Path]]) -> list[str]:

@@ -156,6 +156,18 @@ def test_runs_that_differ_only_in_their_data_make_a_data_curve(tmp_path):
     assert curve.index("gen-tl100") < curve.index("| gen |") < curve.index("stream")
 
 
+def test_a_maze_data_curve_counts_the_mazes_of_its_split(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    for n, rate in ((1000, 0.4), (3000, 0.5)):
+        config = {"seed": 0, "task": {"name": "maze", "split": "validation"},
+                  "data": {"seed": 0, "num_trajectories": n, "source": "disk"}}  # fmt: skip
+        _fake(runs, "maze-val", "VF", f"n{n}-seed0", rate, config=config, trajectories=n)
+    rg.main(["--runs", str(runs), "--out", str(out)])
+    text = (out / "generalization.md").read_text()
+    assert "| maze-val | VF | n1000 | 4 | 1000 | 250.0 | 1 |" in text  # 4 training mazes
+    assert "| maze-val | VF | n3000 | 4 | 3000 | 750.0 | 1 |" in text
+
+
 def test_no_finished_run_is_an_error(tmp_path):
     with pytest.raises(SystemExit, match="no finished run"):
         rg.main(["--runs", str(tmp_path), "--out", str(tmp_path)])
