@@ -118,6 +118,89 @@ def test_spatial_predictor_learns_the_wall_step(one_thread):
     assert error < 0.25 * copy and error < 6e-4, (error, copy)
 
 
+def test_layout_channels_are_the_pooled_walls_and_the_predictor_passes_them_on(one_thread):
+    """``layout_grid=g``: the map's last ``g * g`` channels are the wall channel's fractions over
+    each cell's ``g x g`` squares (not learned, blind to the agent), and a predictor step copies
+    them bit for bit while it changes the learned ones."""
+    layouts = torch.tensor([[24, 20], [40, 44]])
+    positions = torch.tensor([[10.0, 30.0], [50.0, 12.0]])
+    pixels = wall.render(positions, layouts)
+    enc = SpatialEncoder(
+        in_channels=2, widths=(8, 8, 8), map_channels=4, map_size=8, layout_channel=1, layout_grid=4
+    )
+    assert enc.latent_shape == (20, 8, 8) and enc.layout_channels == 16
+    z = enc.eval()(pixels).reshape(2, 20, 8, 8)
+    fractions = F.avg_pool2d(pixels[:, 1:].float() / 255, 2)  # 32x32: a 4x4 grid per 8x8 cell
+    torch.testing.assert_close(z[:, 4:], F.pixel_unshuffle(fractions, 4), rtol=0, atol=0)
+    assert z[0, 4:, 0, 3].sum() > 0 and z[0, 4:, 3, 5].sum() == 0  # layout 0's wall, free cell
+    moved = enc(wall.render(positions.flip(0), layouts)).reshape(2, 20, 8, 8)
+    assert torch.equal(moved[:, 4:], z[:, 4:]) and not torch.equal(moved[:, :4], z[:, :4])
+    for residual in (True, False):
+        pred = SpatialPredictor(enc.latent_shape, 2, 8, residual=residual, static_channels=16)
+        assert pred.net[-1].out_channels == 4  # only the learned channels are predicted
+        step = pred(z.flatten(1), torch.ones(2, 2)).reshape(2, 20, 8, 8)
+        assert torch.equal(step[:, 4:], z[:, 4:]) and not torch.equal(step[:, :4], z[:, :4])
+    with pytest.raises(ValueError, match=r"layout_grid must be 0 or a power of 2 up to .* \(8\)"):
+        SpatialEncoder(map_size=8, layout_channel=1, layout_grid=3)
+    with pytest.raises(ValueError, match="layout_grid=2 needs layout_channel"):
+        SpatialEncoder(map_size=8, layout_grid=2)
+    with pytest.raises(ValueError, match=r"static_channels must lie in \[0, 4\)"):
+        SpatialPredictor((4, 8, 8), static_channels=4)
+
+
+def _near_wall_steps(n: int, generator: torch.Generator, split: str):
+    """Steps of the Wall dynamics on random layouts of ``split`` (``train`` or the held-out
+    ``eval`` pool) that start 2-4 px from the middle wall and head at it: most are stopped
+    there or pass the door, so where the agent ends depends on the layout."""
+    layouts = wall.sample_layouts(n, generator, wall.layout_pool("random", split))
+    side = torch.where(torch.rand(n, generator=generator) < 0.5, -1.0, 1.0)
+    x = layouts[:, 0] + side * (2 + 2 * torch.rand(n, generator=generator))
+    start = torch.stack([x, 4 + 56 * torch.rand(n, generator=generator)], -1)
+    free = wall.is_free(start, layouts)
+    start, layouts, side = start[free], layouts[free], side[free]
+    angle = 0.4 * torch.randn(len(start), generator=generator) + torch.pi * (side > 0)
+    norm = 2.5 + 1.1 * torch.rand(len(start), generator=generator)
+    action = torch.stack([angle.cos(), angle.sin()], -1) * norm[:, None]
+    end = wall.step_positions(start, action, layouts, 3.6)
+    return start, end, action, layouts, wall.step_kinds(start, end, action, layouts)
+
+
+def test_layout_channels_let_the_predictor_stop_the_agent_at_unseen_walls(one_thread):
+    """The agent alone on the map (its channel pooled 4x4), the walls of random layouts decide
+    the step: without the layout the predictor cannot know where the agent stops, with the
+    layout channels (``layout_grid=2``) it learns it, and on *held-out* layouts its error on
+    the wall's steps is a fraction of the blind one's (measured: 0.28-0.35 over seeds 0-2, 600
+    Adam steps each, ~3 s)."""
+    layout_map = SpatialEncoder(map_size=16, layout_channel=1, layout_grid=2).layout_map
+    g = torch.Generator().manual_seed(0)
+    train, held_out = _near_wall_steps(4096, g, "train"), _near_wall_steps(2048, g, "eval")
+    assert (held_out[4] == 2).float().mean() > 0.5  # most steps are stopped by the wall
+
+    def encode(positions, layouts, with_layout):
+        pixels = wall.render(positions, layouts)
+        z = 4 * F.avg_pool2d(pixels[:, :1].float() / 255, 4)
+        return torch.cat([z, layout_map(pixels)] if with_layout else [z], 1).flatten(1)
+
+    wall_error = {}
+    for with_layout in (False, True):
+        z, z_next = (encode(p, train[3], with_layout) for p in train[:2])
+        torch.manual_seed(0)
+        k = 4 if with_layout else 0
+        pred = SpatialPredictor((1 + k, 16, 16), 2, hidden_channels=16, static_channels=k)
+        optim = torch.optim.Adam(pred.parameters(), lr=2e-3)
+        for _ in range(600):
+            i = torch.randint(len(z), (32,), generator=g)
+            loss = F.mse_loss(pred(z[i], train[2][i] / 3.6), z_next[i])
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+        zt, zt_next = (encode(p, held_out[3], with_layout) for p in held_out[:2])
+        with torch.no_grad():
+            error = (pred(zt, held_out[2] / 3.6) - zt_next)[:, :256].square().mean(1)
+        wall_error[with_layout] = error[held_out[4] == 2].mean().item()
+    assert wall_error[True] < 0.5 * wall_error[False], wall_error
+
+
 def test_config_kind_and_spatial_fields_are_validated():
     assert ModelConfig().kind == "flat" and ModelConfig().latent_size == 512
     assert ModelConfig(kind="spatial", map_size=8).latent_size == 16 * 8 * 8
@@ -127,6 +210,11 @@ def test_config_kind_and_spatial_fields_are_validated():
         ModelConfig(map_size=4)
     with pytest.raises(ValueError, match="spatial_head_dim must be >= 1"):
         ModelConfig(spatial_head_dim=0)
+    assert ModelConfig(kind="spatial", map_size=8, spatial_layout_grid=4).latent_size == 32 * 64
+    with pytest.raises(
+        ValueError, match=r"spatial_layout_grid must be 0 \(off\) or one of \[1, 2, 4\]"
+    ):
+        ModelConfig(map_size=16, spatial_layout_grid=8)
 
 
 def test_predictor_depth_is_an_option_that_keeps_the_three_layer_checkpoints():
@@ -240,6 +328,23 @@ def test_spatial_refuses_what_it_cannot_build_before_any_work():
         _run("approach=two_level", "model.kind=spatial", "device=cpu")
     with pytest.raises(ConfigError, match=r"model.spatial_head_dim \(100\) must be a multiple"):
         _run("approach=VF_quasi", "model.kind=spatial", "model.spatial_head_dim=100")
+    with pytest.raises(ConfigError, match="spatial_layout_grid=2 .* needs model.kind=spatial"):
+        _run("model.spatial_layout_grid=2")
+    with pytest.raises(ConfigError, match="task 'maze' has none"):
+        _run("task=maze", "model.kind=spatial", "model.map_size=8", "model.spatial_layout_grid=2")
+
+
+def test_layout_grid_builds_and_keeps_the_identity_of_runs_before_it(one_thread):
+    run = _run("task=wb", "+experiment=generalize", "model.spatial_layout_grid=4", "device=cpu")
+    models = make_models(run)
+    assert models.encoder.latent_shape == (32, 8, 8) and models.predictor.static_channels == 16
+    assert models.encoder.layout_channel == 1 and run.model.latent_size == 2048
+    now = {"approach": {"name": "VF"}, "model": ModelConfig(kind="spatial").__dict__}
+    stored = result_config(now)
+    stored.pop("model.spatial_layout_grid")  # a run stored before the option
+    assert differing_keys(stored, result_config(now)) == []
+    grid = {**now, "model": ModelConfig(kind="spatial", spatial_layout_grid=2).__dict__}
+    assert differing_keys(stored, result_config(grid)) == ["model.spatial_layout_grid"]
 
 
 def test_smoke_recipe_runs_with_the_spatial_model(tmp_path):

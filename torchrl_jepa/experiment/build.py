@@ -172,7 +172,13 @@ def _make_spatial_models(run: RunConfig) -> Models:
     distance (and so the VF family's planning distance) measured on a head over the map."""
     m, task, approach = run.model, run.task, run.approach  # combinations: checked by load_config
     encoder = SpatialEncoder(
-        task.in_channels, ENCODER_SIZES[m.encoder], m.map_channels, m.map_size, task.proprio_dim
+        task.in_channels,
+        ENCODER_SIZES[m.encoder],
+        m.map_channels,
+        m.map_size,
+        task.proprio_dim,
+        layout_channel=task.layout_channel,
+        layout_grid=m.spatial_layout_grid,
     )
     shape = encoder.latent_shape
     value_distance = None
@@ -192,6 +198,7 @@ def _make_spatial_models(run: RunConfig) -> Models:
         m.spatial_predictor_channels,
         residual=m.predictor_residual,
         layers=m.spatial_predictor_layers,
+        static_channels=encoder.layout_channels,
     )
     return Models(encoder, predictor, value_distance, planning_distance).to(run.device)
 

@@ -96,8 +96,11 @@ class ModelConfig:
     map_size x map_size`` map, flattened, so ``latent_dim`` is unused and :attr:`latent_size`
     is the map's size; a conv predictor of ``spatial_predictor_layers`` 3x3 convolutions with
     ``spatial_predictor_channels`` hidden channels; the
-    value distance on a ``spatial_head_dim`` head over the map). The ``encoder`` size gives the
-    spatial encoder's conv widths too; ``predictor_hidden`` is the flat model's only.
+    value distance on a ``spatial_head_dim`` head over the map). ``spatial_layout_grid`` g > 0
+    appends ``g * g`` fixed channels to the map, the task's layout channel pooled to a ``g x g``
+    grid per cell (the Wall's walls; ``SpatialEncoder``), which the predictor reads and never
+    changes. The ``encoder`` size gives the spatial encoder's conv widths too;
+    ``predictor_hidden`` is the flat model's only.
     """
 
     encoder: str = "small"
@@ -112,6 +115,7 @@ class ModelConfig:
     spatial_predictor_channels: int = 32
     spatial_predictor_layers: int = 3
     spatial_head_dim: int = 512
+    spatial_layout_grid: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "predictor_hidden", tuple(self.predictor_hidden))
@@ -134,13 +138,19 @@ class ModelConfig:
                 f"map_size must be one of {list(SPATIAL_MAP_SIZES)} (64x64 frames), got"
                 f" {self.map_size!r}"
             )
+        grids = [2**k for k in range((64 // self.map_size).bit_length())]
+        if self.spatial_layout_grid and self.spatial_layout_grid not in grids:
+            raise ValueError(
+                f"spatial_layout_grid must be 0 (off) or one of {grids} (a power of 2 up to 64 /"
+                f" map_size), got {self.spatial_layout_grid!r}"
+            )
 
     @property
     def latent_size(self) -> int:
         """D, the size of the flat latent: ``latent_dim``, or the spatial map's
-        ``map_channels * map_size**2``."""
+        ``(map_channels + spatial_layout_grid**2) * map_size**2``."""
         if self.kind == "spatial":
-            return self.map_channels * self.map_size**2
+            return (self.map_channels + self.spatial_layout_grid**2) * self.map_size**2
         return self.latent_dim
 
 
@@ -369,7 +379,7 @@ def _load_config(cfg: Any) -> RunConfig:
     _check_wall_weight(train, task)
     _check_encoder_from(train, approach)
     model = _group("model", ModelConfig, raw["model"])
-    _check_model(model, approach)
+    _check_model(model, approach, task)
     evaluation = _group("eval", EvalConfig, raw["eval"])
     longest = max(train.steps, predictor_updates(train))
     beyond = [s for s in evaluation.curve_steps if s > longest]
@@ -488,8 +498,19 @@ def _check_encoder_from(train: TrainConfig, approach: Approach) -> None:
         )
 
 
-def _check_model(model: ModelConfig, approach: Approach) -> None:
-    """The combinations of ``model`` and ``approach`` a spatial model cannot build."""
+def _check_model(model: ModelConfig, approach: Approach, task: Task) -> None:
+    """The combinations of ``model``, ``approach`` and ``task`` a model cannot build."""
+    if model.spatial_layout_grid and model.kind != "spatial":
+        raise ValueError(
+            f"model.spatial_layout_grid={model.spatial_layout_grid} adds layout channels to the"
+            f" spatial model's map: it needs model.kind=spatial, got {model.kind!r}"
+        )
+    if model.spatial_layout_grid and task.layout_channel is None:
+        raise ValueError(
+            f"model.spatial_layout_grid={model.spatial_layout_grid} reads the layout from an"
+            f" image channel that holds only the layout, and task {task.name!r} has none"
+            " (Task.layout_channel): use model.spatial_layout_grid=0"
+        )
     if model.kind != "spatial":
         return
     if approach.two_level:

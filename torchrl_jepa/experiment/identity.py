@@ -65,6 +65,7 @@ ADDED_KEY_DEFAULTS: dict[str, Any] = {
     "train.encoder_from": None,
     "model.spatial_predictor_layers": 3,
     "train.loss.prediction.wall_weight": 1.0,
+    "model.spatial_layout_grid": 0,
 }
 
 # settings that only the predictor phase of a Sep approach, planning or evaluation read (beside
@@ -99,6 +100,7 @@ SPATIAL_MODEL_KEYS = (
     "model.spatial_predictor_channels",
     "model.spatial_predictor_layers",
     "model.spatial_head_dim",
+    "model.spatial_layout_grid",
 )
 
 

@@ -4,7 +4,11 @@
 map_size x map_size`` feature map (default 16 x 16 x 16 = 4096 numbers), returned flattened as
 ``z [..., D]`` with ``D = map_channels * map_size**2``. :class:`SpatialPredictor` reshapes ``z``
 to the map, appends the action as constant channels and predicts the map's increment with three
-3x3 convolutions. Both keep the flat interface of :class:`~torchrl_jepa.models.StateEncoder` and
+3x3 convolutions. With ``layout_grid`` the map also carries the frame's *layout channel* (the
+Wall's walls) as fixed channels: each cell holds its ``layout_grid x layout_grid`` grid of wall
+fractions, which the predictor reads and passes on unchanged (``static_channels``), so the layout
+that decides a step at the wall is in its input exactly, not only as far as the learned channels
+keep it. Both keep the flat interface of :class:`~torchrl_jepa.models.StateEncoder` and
 :class:`~torchrl_jepa.models.Predictor`, so the losses, VCReg, ``LatentGoalEnv`` and MPPI work on
 the flat view unchanged. :class:`SpatialHead` maps the map to a small flat vector on which a value
 distance is measured (``MappedDistance(SpatialHead(...), distance)``), since a Euclidean or IQE
@@ -24,6 +28,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from torchrl_jepa.models.encoders import ENCODER_SIZES, ResBlock, StateEncoder, check_conv_args
@@ -70,12 +75,17 @@ class SpatialEncoder(nn.Module):
             tiled over the map as ``proprio_dim`` constant channels and concatenated with the
             features before the last ``ResBlock``, so it reaches every map cell through a
             nonlinearity.
+        layout_channel: the image channel that holds only the layout (the Wall's walls, 1), or
+            None. Needed by ``layout_grid``.
+        layout_grid: 0 (off), or g: ``g * g`` fixed channels appended to the learned ones, the
+            layout channel average-pooled to a ``map_size * g`` square (fractions in [0, 1])
+            and each cell's ``g x g`` block moved to channels (``pixel_unshuffle``); not learned.
         image_size, pixel_mean, pixel_std, channels_last: as in ``StateEncoder``.
 
     Shapes:
         ``pixels: uint8 or float in [0, 255], [..., C, H, W]``, ``proprio: float [..., P]``
-        -> ``z: float32 [..., D]`` with ``D = latent_dim = map_channels * map_size**2`` (the map
-        ``latent_shape = (map_channels, map_size, map_size)`` flattened C-major). Pixel contract
+        -> ``z: float32 [..., D]`` with ``D = latent_dim = (map_channels + layout_grid**2) *
+        map_size**2`` (the map ``latent_shape`` flattened C-major, the layout channels last). Pixel contract
         and errors as in ``StateEncoder``.
 
     Example:
@@ -101,6 +111,8 @@ class SpatialEncoder(nn.Module):
         pixel_mean: Sequence[float] | None = None,
         pixel_std: Sequence[float] | None = None,
         channels_last: bool = True,
+        layout_channel: int | None = None,
+        layout_grid: int = 0,
     ) -> None:
         super().__init__()
         widths = check_conv_args(in_channels, widths, proprio_dim)
@@ -112,14 +124,18 @@ class SpatialEncoder(nn.Module):
                 f"map_size must be image_size ({image_size}) / 2**k with k >= 1 (e.g. "
                 f"{image_size // 4} or {image_size // 8}), got {map_size}"
             )
+        _check_layout_args(in_channels, layout_channel, layout_grid, ratio)
         blocks = ratio.bit_length() - 2  # stride-2 ResBlocks after the stem
         widths = widths[: blocks + 1] + (widths[-1],) * max(0, blocks + 1 - len(widths))
         self.in_channels = in_channels
         self.widths = widths
         self.map_channels = map_channels
         self.map_size = map_size
-        self.latent_shape = (map_channels, map_size, map_size)
-        self.latent_dim = map_channels * map_size * map_size
+        self.layout_channel = layout_channel
+        self.layout_grid = layout_grid
+        self.layout_channels = layout_grid**2  # the fixed channels, last in the map
+        self.latent_shape = (map_channels + self.layout_channels, map_size, map_size)
+        self.latent_dim = math.prod(self.latent_shape)
         self.out_dim = self.latent_dim
         self.proprio_dim = proprio_dim
         self.image_size = image_size
@@ -160,7 +176,35 @@ class SpatialEncoder(nn.Module):
             p = proprio.reshape(-1, self.proprio_dim, 1, 1).to(h.dtype)
             h = torch.cat([h, p.expand(-1, -1, *h.shape[-2:])], dim=1)
         z = self.head(self.mix(h)).float()
+        if self.layout_grid:
+            z = torch.cat([z, self.layout_map(pixels.reshape(-1, *pixels.shape[-3:]))], dim=1)
         return z.reshape(*batch_shape, self.latent_dim)
+
+    def layout_map(self, pixels: torch.Tensor) -> torch.Tensor:
+        """The fixed layout channels: ``pixels [N, C, H, W]`` -> ``float32 [N, g*g, m, m]``, the
+        layout channel's wall fraction over each ``(H / (m g))``-pixel square, cell by cell."""
+        walls = pixels[:, self.layout_channel : self.layout_channel + 1].float() / 255.0
+        kernel = self.image_size // (self.map_size * self.layout_grid)
+        if kernel > 1:
+            walls = F.avg_pool2d(walls, kernel)
+        return F.pixel_unshuffle(walls, self.layout_grid)
+
+
+def _check_layout_args(
+    in_channels: int, layout_channel: int | None, layout_grid: int, ratio: int
+) -> None:
+    if layout_grid == 0:
+        return
+    if layout_grid < 0 or layout_grid & (layout_grid - 1) or layout_grid > ratio:
+        raise ValueError(
+            f"layout_grid must be 0 or a power of 2 up to image_size / map_size ({ratio}), got"
+            f" {layout_grid}"
+        )
+    if layout_channel is None or not 0 <= layout_channel < in_channels:
+        raise ValueError(
+            f"layout_grid={layout_grid} needs layout_channel, the image channel of the layout in"
+            f" [0, {in_channels}), got {layout_channel}"
+        )
 
 
 class SpatialPredictor(nn.Module):
@@ -177,6 +221,8 @@ class SpatialPredictor(nn.Module):
         hidden_channels: width of the hidden conv layers.
         residual: predict the increment (default) instead of the next map.
         layers: the number of convolutions (>= 2).
+        static_channels: the map's last channels that a step never changes
+            (``SpatialEncoder.layout_channels``; 0: none).
         channels_last: run the convolutions on channels-last maps, oneDNN's faster layout on
             CPU (one AVX2 core, ``benchmarks/bench_spatial_planning.py --memory-format``: an MPPI
             replan of 10 problems 1.30x / 1.65x faster with 32 / 64 hidden channels, of one
@@ -201,6 +247,7 @@ class SpatialPredictor(nn.Module):
         residual: bool = True,
         layers: int = 3,
         channels_last: bool = True,
+        static_channels: int = 0,
     ) -> None:
         super().__init__()
         self.latent_shape = _check_latent_shape(latent_shape)
@@ -211,12 +258,17 @@ class SpatialPredictor(nn.Module):
         if layers < 2:
             raise ValueError(f"layers must be >= 2, got {layers}")
         c = self.latent_shape[0]
+        if not 0 <= static_channels < c:
+            raise ValueError(
+                f"static_channels must lie in [0, {c}) (the map's channels), got {static_channels}"
+            )
+        self.static_channels = static_channels
         self.latent_dim = math.prod(self.latent_shape)
         self.action_dim = action_dim
         self.hidden_channels = hidden_channels
         self.residual = residual
         self.channels_last = channels_last
-        widths = [c + action_dim] + [hidden_channels] * (layers - 1) + [c]
+        widths = [c + action_dim] + [hidden_channels] * (layers - 1) + [c - static_channels]
         modules: list[nn.Module] = []
         for cin, cout in zip(widths[:-1], widths[1:], strict=True):
             modules += [nn.Conv2d(cin, cout, 3, 1, 1), nn.ReLU(inplace=True)]
@@ -236,9 +288,12 @@ class SpatialPredictor(nn.Module):
         x = torch.cat([x, a], dim=1)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        out = self.net(x).float().reshape(z.shape)
+        out = self.net(x).float().reshape(*z.shape[:-1], -1)  # the dynamic channels, flat
+        moving = z[..., : out.shape[-1]].float()
         if self.residual:
-            out = z.float() + out
+            out = moving + out
+        if self.static_channels:
+            out = torch.cat([out, z[..., out.shape[-1] :].float()], dim=-1)
         return out
 
     #: open-loop rollout ``z0 [..., D]``, ``actions [..., T, A]`` -> ``[..., T, D]`` (Predictor's)

@@ -102,6 +102,9 @@ class Task:
     #: the frame key of the offline data that names a trajectory's layout (constant along it),
     #: None where the data has none; ``train.loss.value.random_goals=layout`` reads it
     layout_key: ClassVar[str | None] = None
+    #: the image channel that holds the layout alone (the Wall's walls), None where no channel
+    #: does; ``model.spatial_layout_grid`` reads it
+    layout_channel: ClassVar[int | None] = None
 
     def __post_init__(self):
         check_types(self)

@@ -72,6 +72,7 @@ class WallTask(Task):
     identity_options: ClassVar[tuple[str, ...]] = ("noise", "door_closed", "train_layouts")
     distance_unit: ClassVar[str] = "px"
     layout_key: ClassVar[str | None] = "layout"  # [wall x, door y], fixed layout too
+    layout_channel: ClassVar[int | None] = 1  # pixels[1]: the border and the wall
     layout_modes: ClassVar[tuple[str, ...]] = wall.LAYOUT_MODES
     streamable: ClassVar[bool] = True  # batched torch: data.source=stream
     #: the paper's protocol (200 problems, replanning every step); cpu: replanning every 2 steps
