@@ -5,7 +5,9 @@ Every model is built by the recipe's own builders (``make_models``, ``make_plann
 conv encoder into 512-d, MLP predictor 1.3M parameters) or ``model.kind=spatial`` with
 ``model.map_size`` 16 (16 x 16 x 16 = 4096-d map) and 8 (16 x 8 x 8 = 1024-d), and on the 8 x 8
 map the wider or deeper conv predictors of issue #38 (``--models spatial8 spatial8-c64
-spatial8-l5 spatial8-c64-l4``: hidden channels 64, five or four convolutions). Two costs:
+spatial8-l5 spatial8-c64-l4``: hidden channels 64, five or four convolutions), and the 64-channel
+one with the layout's 16 fixed channels on the map (``spatial8-c64-lg4``:
+``model.spatial_layout_grid=4``, the map 32 x 8 x 8). Two costs:
 
 * ``replan``: one ``MPPIPlanner.plan`` call of the table's planner (K = 200 samples, H = 32,
   1 iteration; ``planner.bf16=false`` as at ``scale=table``) for E problems at once, with the
@@ -62,6 +64,12 @@ MODELS = {
         "model.map_size=8",
         "model.spatial_predictor_channels=64",
         "model.spatial_predictor_layers=4",
+    ],
+    "spatial8-c64-lg4": [
+        "model.kind=spatial",
+        "model.map_size=8",
+        "model.spatial_predictor_channels=64",
+        "model.spatial_layout_grid=4",
     ],
 }
 DEFAULT_MODELS = ("flat", "spatial16", "spatial8")
