@@ -347,8 +347,10 @@ def test_layout_grid_builds_and_keeps_the_identity_of_runs_before_it(one_thread)
     assert differing_keys(stored, result_config(grid)) == ["model.spatial_layout_grid"]
 
 
-def test_smoke_recipe_runs_with_the_spatial_model(tmp_path):
-    """``model.kind=spatial`` through the main recipe at smoke scale (~10 s, no plots)."""
+@pytest.mark.parametrize("layout_grid", [0, 4])
+def test_smoke_recipe_runs_with_the_spatial_model(tmp_path, layout_grid):
+    """``model.kind=spatial`` (and its layout channels) through the main recipe at smoke scale
+    (~5 s each, no plots)."""
     import json
     import sys
 
@@ -367,6 +369,7 @@ def test_smoke_recipe_runs_with_the_spatial_model(tmp_path):
                 "logger=none",
                 "model.kind=spatial",
                 "model.map_size=8",
+                f"model.spatial_layout_grid={layout_grid}",
                 "eval.plots=false",
                 f"run_dir={run_dir}",
                 f"data.root={tmp_path / 'data'}",
@@ -376,3 +379,4 @@ def test_smoke_recipe_runs_with_the_spatial_model(tmp_path):
     assert 0.0 <= metrics["mpc"]["success_rate"] <= 1.0
     stored = json.loads((run_dir / "config.json").read_text())
     assert stored["model.kind"] == "spatial" and stored["model.map_size"] == 8
+    assert stored["model.spatial_layout_grid"] == layout_grid
