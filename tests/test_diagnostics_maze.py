@@ -147,6 +147,45 @@ def test_distance_table_is_exact_on_the_grid_with_velocity_and_close_between(env
             bad(_latent(pts, vel), gz.expand(3, -1))
 
 
+def test_distance_table_tabulates_the_velocity_of_an_encoder_not_affine_in_it(env):
+    """``velocity_step``: an encoder whose velocity goes through a nonlinearity (the spatial
+    one's ResBlock; ``v**2`` here) gets a grid over position and velocity, exact on its points
+    and close between; an affine encoder keeps the exact velocity term."""
+    encoder = _tiny_encoder()
+
+    def not_affine(pixels, velocity):
+        with torch.no_grad():
+            return encoder(pixels, velocity**2 / 4)
+
+    table = oracles.LearnedMazeDistanceTable(
+        not_affine, EuclideanDistance(), velocity_step=1.0, velocity_grid_step=0.5, max_speed=4
+    )
+    goal = torch.tensor(maze.cell_center(np.argwhere(CELLS)[-1])).float()
+    gz = _latent(goal[None], torch.zeros(1, 2))
+    exact_goal = not_affine(torch.from_numpy(env.frame_at(goal.numpy()))[None], torch.zeros(1, 2))
+    pts = torch.tensor(maze.cell_center(np.argwhere(CELLS)[:3])).float() + 0.5  # grid points
+    vel = torch.tensor([[1.0, -2.0], [3.0, 0.0], [-4.0, 4.0]])  # velocity grid points
+    frames = torch.from_numpy(np.stack([env.frame_at(p) for p in pts.numpy()]))
+    exact = EuclideanDistance()(not_affine(frames, vel), exact_goal)
+    got = table(_latent(pts, vel), gz.expand(3, -1))
+    assert table.velocity_mode == "grid" and len(table.velocity_coords) == 9
+    torch.testing.assert_close(got, exact, rtol=1e-4, atol=1e-4)
+    between = table(_latent(pts, vel + 0.5), gz.expand(3, -1))  # off the velocity grid
+    assert not torch.allclose(between, got)
+    err = table.interpolation_error(torch.tensor(CELLS), goal, num=40)
+    assert err["velocity"] == "grid" and err["mean_abs_error"] < 0.25 * err["mean_distance"]
+
+    def affine(pixels, velocity):
+        with torch.no_grad():
+            return encoder(pixels, velocity)
+
+    kept = oracles.LearnedMazeDistanceTable(affine, EuclideanDistance(), velocity_step=1.0)
+    kept(_latent(pts, vel), gz.expand(3, -1))
+    assert kept.velocity_mode == "affine"
+    with pytest.raises(ValueError, match="velocity_step must be > 0"):
+        oracles.LearnedMazeDistanceTable(affine, EuclideanDistance(), velocity_step=0.0)
+
+
 def test_distance_table_of_a_bf16_encoder_needs_the_bf16_tolerance():
     encoder = _tiny_encoder()
 

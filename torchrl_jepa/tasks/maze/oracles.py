@@ -15,7 +15,8 @@ position, used when the observation is a goal.
 * :class:`MazeDiscountedValueCost` — the optimal discounted value of the reaching cost;
 * :class:`LearnedMazeDistanceTable` — a learned ``d(E(render(s), v), E(render(g), 0))`` on true
   states: the latents of a position grid per layout, bilinear, plus the encoder's (affine,
-  checked) velocity term, so it is affordable inside MPPI.
+  checked) velocity term — or, for an encoder not affine in the velocity (the spatial one), a
+  grid over position and velocity, quadrilinear — so it is affordable inside MPPI.
 """
 
 from __future__ import annotations
@@ -254,10 +255,15 @@ class LearnedMazeDistanceTable(nn.Module):
 
     For each layout the frames of a position grid (``grid_step`` world units over the 4×4
     interior) are encoded once at rest; a state's latent is their bilinear interpolation at its
-    position plus ``J v``, the encoder's velocity term. The encoder must be affine in the velocity
-    (:class:`~torchrl_jepa.models.encoders.StateEncoder` is: the velocity enters the final
-    Linear); that is checked on the first table, to ``affine_rtol`` of the latents' largest
-    magnitude, and a ``ValueError`` raised otherwise. Goals are encoded exactly from their own frame.
+    position plus ``J v``, the encoder's velocity term. That needs an encoder affine in the
+    velocity (:class:`~torchrl_jepa.models.encoders.StateEncoder` is: the velocity enters the
+    final Linear), checked on the first table to ``affine_rtol`` of the latents' largest
+    magnitude. An encoder that is not (:class:`~torchrl_jepa.models.spatial.SpatialEncoder`: the
+    velocity enters a ResBlock) raises a ``ValueError`` unless ``velocity_step`` is given: then
+    the frames of a ``velocity_grid_step`` position grid are encoded at every velocity of a
+    ``velocity_step`` grid over ``[-max_speed, max_speed]²`` and a state's latent is the
+    quadrilinear interpolation (velocities clamped to the grid); :attr:`velocity_mode` says which
+    (``"affine"`` / ``"grid"``). Goals are encoded exactly from their own frame.
 
     Args:
         encode: ``(pixels uint8 [N, 3, 64, 64], velocity [N, 2]) -> z [N, D]``.
@@ -267,6 +273,12 @@ class LearnedMazeDistanceTable(nn.Module):
         affine_rtol: tolerance of the affinity check. fp32 encoders are affine to ~1e-7; a bf16
             autocast encoder only to its rounding (~6e-3 measured): pass ``BF16_AFFINE_RTOL`` for one (a
             velocity through a nonlinearity, e.g. ``v**2``, errs by ~1).
+        velocity_step: None (an encoder not affine in the velocity is refused), or the spacing of
+            the velocity grid used for one.
+        velocity_grid_step: the position grid's spacing when the velocity is tabulated (coarser
+            than ``grid_step``: the table holds ``(4 / step + 1)² (2 max_speed / velocity_step +
+            1)²`` latents per layout).
+        max_speed: the velocity grid's bound per axis (the Maze's target-speed bound, 5).
     """
 
     def __init__(
@@ -276,20 +288,37 @@ class LearnedMazeDistanceTable(nn.Module):
         grid_step: float = 0.1,
         render: Callable = render_positions,
         affine_rtol: float = FP32_AFFINE_RTOL,
+        velocity_step: float | None = None,
+        velocity_grid_step: float = 0.25,
+        max_speed: float = 5.0,
     ):
         super().__init__()
-        if grid_step <= 0:
-            raise ValueError(f"grid_step must be > 0, got {grid_step}")
-        if affine_rtol <= 0:
-            raise ValueError(f"affine_rtol must be > 0, got {affine_rtol}")
+        for name, value in (
+            ("grid_step", grid_step),
+            ("affine_rtol", affine_rtol),
+            ("velocity_step", 1.0 if velocity_step is None else velocity_step),
+            ("velocity_grid_step", velocity_grid_step),
+            ("max_speed", max_speed),
+        ):
+            if value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
         self.affine_rtol = float(affine_rtol)
         self.encode, self.distance, self.render = encode, distance, render
         self.grid_step = float(grid_step)
-        half = maze.GRID / 2
-        self.coords = torch.arange(-half, half + 1e-6, self.grid_step)
+        self.velocity_step = velocity_step
+        self.velocity_grid_step = float(velocity_grid_step)
+        self.max_speed = float(max_speed)
+        self.velocity_mode: str | None = None  # "affine" / "grid", set by the first table
+        self._set_coords(self.grid_step)
+        self.velocity_coords = torch.arange(-max_speed, max_speed + 1e-6, velocity_step or 1.0)
         self._grids: dict[bytes, torch.Tensor] = {}
         self._goals: dict[tuple, torch.Tensor] = {}
         self._velocity_term: torch.Tensor | None = None  # J^T [2, D]
+
+    def _set_coords(self, step: float) -> None:
+        half = maze.GRID / 2
+        self.coords = torch.arange(-half, half + 1e-6, step)
+        self.step = step
 
     def _encode(self, pixels: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
         out = [
@@ -298,8 +327,9 @@ class LearnedMazeDistanceTable(nn.Module):
         ]
         return torch.cat(out)
 
-    def _check_affine(self, pixels: torch.Tensor) -> torch.Tensor:
-        """``J^T [2, D]`` from two frames, after checking ``E(p, v) = E(p, 0) + J v``."""
+    def _check_affine(self, pixels: torch.Tensor) -> torch.Tensor | None:
+        """``J^T [2, D]`` from two frames, after checking ``E(p, v) = E(p, 0) + J v``; None for
+        an encoder that is not affine when ``velocity_step`` allows a velocity grid."""
         frames = pixels[[0, -1]].repeat_interleave(4, 0)
         gen = torch.Generator().manual_seed(0)
         velocity = torch.zeros(8, 2)
@@ -310,21 +340,35 @@ class LearnedMazeDistanceTable(nn.Module):
         predicted = z[:, 0] + torch.einsum("fa,fad->fd", velocity[3::4], jac)
         scale = z.abs().amax().clamp_min(1e-6)
         error = max((predicted - z[:, 3]).abs().amax(), (jac[0] - jac[1]).abs().amax()) / scale
+        if error > self.affine_rtol and self.velocity_step is not None:
+            return None
         if error > self.affine_rtol:
             raise ValueError(
                 "the learned-distance table needs an encoder affine in the velocity "
                 f"(E(p, v) = E(p, 0) + J v); this encoder is not: relative error {float(error):.2g}"
-                f" > affine_rtol {self.affine_rtol:g} (a bf16 encoder needs ~{BF16_AFFINE_RTOL:g})"
+                f" > affine_rtol {self.affine_rtol:g} (a bf16 encoder needs ~{BF16_AFFINE_RTOL:g};"
+                " velocity_step tabulates the velocity instead)"
             )
         return jac[0]
 
+    def _choose_velocity_mode(self, cells: np.ndarray) -> None:
+        """Check the encoder's affinity on two frames of ``cells`` and pick the table's mode."""
+        centers = np.stack([maze.cell_center(c) for c in np.argwhere(cells)[[0, -1]]])
+        self._velocity_term = self._check_affine(self.render(cells, centers))
+        self.velocity_mode = "affine" if self._velocity_term is not None else "grid"
+        if self.velocity_mode == "grid":
+            self._set_coords(self.velocity_grid_step)
+
     def _grid(self, open_cells: torch.Tensor) -> torch.Tensor:
-        """float [G, G, D]: at-rest latents of the grid ``(x_i, y_j)`` of a layout."""
+        """float [G, G, D] (or [G, G, V, V, D] with the velocity grid): the latents of the grid
+        ``(x_i, y_j[, vx_k, vy_l])`` of a layout (at rest when the velocity is affine)."""
         key = open_cells.bool().numpy().tobytes()
         if key not in self._grids:
+            cells = open_cells.bool().reshape(maze.GRID, maze.GRID).numpy()
+            if self.velocity_mode is None:
+                self._choose_velocity_mode(cells)
             xx, yy = torch.meshgrid(self.coords, self.coords, indexing="ij")
             grid = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
-            cells = open_cells.bool().reshape(maze.GRID, maze.GRID).numpy()
             # only the points of (the closure of) open cells: a free ball's bilinear neighbours
             points = grid.double().numpy()
             near = np.zeros(len(points), dtype=bool)
@@ -332,12 +376,21 @@ class LearnedMazeDistanceTable(nn.Module):
                 near |= maze.is_free(points + np.array(corner), cells)
             near = torch.from_numpy(near)
             pixels = self.render(cells, grid[near].double().numpy())
-            if self._velocity_term is None:
-                self._velocity_term = self._check_affine(pixels)
-            z = self._encode(pixels, torch.zeros(len(pixels), 2))
-            table = torch.zeros(len(grid), z.shape[-1])
-            table[near] = z
-            self._grids[key] = table.reshape(len(self.coords), len(self.coords), -1)
+            g = len(self.coords)
+            if self.velocity_mode == "affine":
+                z = self._encode(pixels, torch.zeros(len(pixels), 2))
+                table = torch.zeros(len(grid), z.shape[-1])
+                table[near] = z
+                self._grids[key] = table.reshape(g, g, -1)
+            else:
+                vx, vy = torch.meshgrid(self.velocity_coords, self.velocity_coords, indexing="ij")
+                velocity = torch.stack([vx.reshape(-1), vy.reshape(-1)], -1)  # [V*V, 2]
+                m = len(velocity)
+                z = self._encode(pixels.repeat_interleave(m, 0), velocity.repeat(len(pixels), 1))
+                table = torch.zeros(len(grid), m, z.shape[-1])
+                table[near] = z.reshape(len(pixels), m, -1)
+                v = len(self.velocity_coords)
+                self._grids[key] = table.reshape(g, g, v, v, -1)
         return self._grids[key]
 
     def _goal(self, goal: torch.Tensor) -> torch.Tensor:
@@ -349,18 +402,33 @@ class LearnedMazeDistanceTable(nn.Module):
             self._goals[key] = self._encode(pixels, torch.zeros(1, 2))
         return self._goals[key]
 
+    @staticmethod
+    def _corners(x: torch.Tensor, coords: torch.Tensor, step: float):
+        """Per axis of ``x [N, A]``: the lower / upper grid index ``[N, A]`` and the weight of
+        the upper one ``[N, A]`` (clamped to the grid)."""
+        n = len(coords)
+        u = ((x - coords[0]) / step).clamp(0, n - 1 - 1e-6)
+        i0 = u.floor().long()
+        return i0, (i0 + 1).clamp_max(n - 1), u - i0
+
     def latent(self, z: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
         """The learned latent [N, D] of oracle states ``z [N, 44]`` of one layout."""
-        n = len(self.coords)
-        u = ((z[:, :2] - self.coords[0]) / self.grid_step).clamp(0, n - 1 - 1e-6)
-        i0 = u.floor().long()
-        f = u - i0
-        x0, y0 = i0[:, 0], i0[:, 1]
-        x1, y1 = (x0 + 1).clamp_max(n - 1), (y0 + 1).clamp_max(n - 1)
-        fx, fy = f[:, :1], f[:, 1:]
-        top = grid[x0, y0] * (1 - fx) + grid[x1, y0] * fx
-        bottom = grid[x0, y1] * (1 - fx) + grid[x1, y1] * fx
-        return top * (1 - fy) + bottom * fy + z[:, 2:4] @ self._velocity_term
+        lo, hi, f = self._corners(z[:, :2], self.coords, self.step)
+        if self.velocity_mode == "affine":
+            x0, y0, x1, y1, fx, fy = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1], f[:, :1], f[:, 1:]
+            top = grid[x0, y0] * (1 - fx) + grid[x1, y0] * fx
+            bottom = grid[x0, y1] * (1 - fx) + grid[x1, y1] * fx
+            return top * (1 - fy) + bottom * fy + z[:, 2:4] @ self._velocity_term
+        step = float(self.velocity_coords[1] - self.velocity_coords[0])
+        vlo, vhi, vf = self._corners(z[:, 2:4], self.velocity_coords, step)
+        lo, hi, f = torch.cat([lo, vlo], 1), torch.cat([hi, vhi], 1), torch.cat([f, vf], 1)
+        out = torch.zeros(len(z), grid.shape[-1])
+        for corner in range(16):  # the 2**4 corners of the cell of (x, y, vx, vy)
+            upper = torch.tensor([(corner >> axis) & 1 for axis in range(4)], dtype=torch.bool)
+            i = torch.where(upper, hi, lo)
+            weight = torch.where(upper, f, 1 - f).prod(1, keepdim=True)
+            out += weight * grid[i[:, 0], i[:, 1], i[:, 2], i[:, 3]]
+        return out
 
     @torch.no_grad()
     def forward(self, z: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
@@ -400,4 +468,5 @@ class LearnedMazeDistanceTable(nn.Module):
             "max_abs_error": float(err.max()),
             "mean_distance": float(exact.mean()),
             "positions": num,
+            "velocity": self.velocity_mode,
         }

@@ -149,7 +149,9 @@ class MazeTask(Task):
     ):
         """The ball's exact free-space step with walls as sliding contacts (MuJoCo's contacts to
         first order), the path through the doorways' midpoints, the mean free-space step as the
-        step length, and a table of the learned latents over a position grid (0.1 units)."""
+        step length, and a table of the learned latents over a position grid (0.1 units; for an
+        encoder not affine in the velocity, the spatial one, a grid of 0.25 units x a velocity
+        grid of 1.25)."""
         from torchrl_jepa.tasks.maze import oracles
         from torchrl_jepa.tasks.maze.env import MazeEnv
 
@@ -158,7 +160,7 @@ class MazeTask(Task):
         env.close()
         rtol = oracles.BF16_AFFINE_RTOL if bf16 else oracles.FP32_AFFINE_RTOL
         table = oracles.LearnedMazeDistanceTable(
-            encode, distance, grid_step=grid_step or 0.1, affine_rtol=rtol
+            encode, distance, grid_step=grid_step or 0.1, affine_rtol=rtol, velocity_step=1.25
         )
         return Oracles(
             oracles.read_maze_state,
