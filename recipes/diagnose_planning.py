@@ -80,6 +80,14 @@ from torchrl_jepa.planners.registry import BUDGET_FIELDS, get_planner
 from torchrl_jepa.tasks import Oracles
 
 
+def _interpolation(table_error: dict) -> str:
+    """How the row (c) table interpolates (the Maze's velocity grid for a non-affine encoder)."""
+    if table_error.get("velocity") == "grid":
+        step = table_error["velocity_step"]
+        return f"x a velocity grid of {step:g} per axis, quadrilinear"
+    return "bilinear"
+
+
 def oracles_of(run, encode, distance, gamma: float, grid_step: float | None) -> Oracles:
     """The run's task's oracles (:meth:`~torchrl_jepa.tasks.Task.planning_oracles`); ``grid_step``
     None: the task's default."""
@@ -283,7 +291,7 @@ def write_report(
         lines += [
             "",
             f"Row (c) table: grid {next(r['grid_step'] for r in rows if 'grid_step' in r)} {units},"
-            f" bilinear; |table − exact| mean {err['mean_abs_error']:.3f}, max"
+            f" {_interpolation(err)}; |table − exact| mean {err['mean_abs_error']:.3f}, max"
             f" {err['max_abs_error']:.3f} at a mean learned distance of {err['mean_distance']:.2f}"
             f" ({err['positions']} random free positions, first problem's goal).",
         ]

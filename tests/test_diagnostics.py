@@ -172,7 +172,10 @@ def test_ladder_script_runs_every_row_on_a_smoke_run(smoke_run):
         check=True, cwd=tmp_path, env=env, capture_output=True,
     )  # fmt: skip
     data = json.loads((run_dir / "diagnosis" / "ladder_data.json").read_text())
-    assert data["layouts"] == "data" and [r["row"][:3] for r in data["rows"]] == ["(d)"]
+    # row (d), and its fp32 twin where the run's planner imagines in bf16 (AMX / AVX-512 BF16)
+    assert data["layouts"] == "data" and [r["row"][:3] for r in data["rows"]] == ["(d)"] * (
+        1 + bf16
+    )
     assert same_checkout(data["code"])  # the code that computed it, not the run's
     assert "layouts of its data" in (run_dir / "diagnosis" / "ladder_data.md").read_text()
     # other planner settings for every row, recorded in the report

@@ -304,12 +304,11 @@ class LearnedMazeDistanceTable(nn.Module):
                 raise ValueError(f"{name} must be > 0, got {value}")
         self.affine_rtol = float(affine_rtol)
         self.encode, self.distance, self.render = encode, distance, render
-        self.grid_step = float(grid_step)
         self.velocity_step = velocity_step
         self.velocity_grid_step = float(velocity_grid_step)
         self.max_speed = float(max_speed)
         self.velocity_mode: str | None = None  # "affine" / "grid", set by the first table
-        self._set_coords(self.grid_step)
+        self._set_coords(float(grid_step))  # grid_step; velocity_grid_step in the grid mode
         self.velocity_coords = torch.arange(-max_speed, max_speed + 1e-6, velocity_step or 1.0)
         self._grids: dict[bytes, torch.Tensor] = {}
         self._goals: dict[tuple, torch.Tensor] = {}
@@ -318,7 +317,7 @@ class LearnedMazeDistanceTable(nn.Module):
     def _set_coords(self, step: float) -> None:
         half = maze.GRID / 2
         self.coords = torch.arange(-half, half + 1e-6, step)
-        self.step = step
+        self.grid_step = step
 
     def _encode(self, pixels: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
         out = [
@@ -413,7 +412,7 @@ class LearnedMazeDistanceTable(nn.Module):
 
     def latent(self, z: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
         """The learned latent [N, D] of oracle states ``z [N, 44]`` of one layout."""
-        lo, hi, f = self._corners(z[:, :2], self.coords, self.step)
+        lo, hi, f = self._corners(z[:, :2], self.coords, self.grid_step)
         if self.velocity_mode == "affine":
             x0, y0, x1, y1, fx, fy = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1], f[:, :1], f[:, 1:]
             top = grid[x0, y0] * (1 - fx) + grid[x1, y0] * fx
@@ -469,4 +468,5 @@ class LearnedMazeDistanceTable(nn.Module):
             "mean_distance": float(exact.mean()),
             "positions": num,
             "velocity": self.velocity_mode,
+            "velocity_step": self.velocity_step if self.velocity_mode == "grid" else None,
         }
