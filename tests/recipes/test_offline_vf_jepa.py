@@ -131,6 +131,25 @@ def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(data_root, tmp
     _check_outputs(run_dir, approach, "wb")
 
 
+def test_the_generalize_wall_experiment_is_generalize_with_the_layout_channels():
+    """``+experiment=generalize_wall``: everything of ``generalize`` plus the Wall's layout
+    channels on the map; the Maze, whose frame has no layout channel, is refused."""
+    from torchrl_jepa.experiment import load_config
+    from torchrl_jepa.experiment.config import ConfigError
+
+    from omegaconf import OmegaConf
+
+    base = OmegaConf.to_container(_compose("+experiment=generalize", "task=wb", "scale=smoke"))
+    wall = OmegaConf.to_container(_compose("+experiment=generalize_wall", "task=wb", "scale=smoke"))
+    assert wall["model"].pop("spatial_layout_grid") == 4
+    assert base["model"].pop("spatial_layout_grid") == 0 and wall == base
+    assert load_config(_compose("+experiment=generalize_wall", "task=wb")).model.latent_size == (
+        32 * 8 * 8
+    )
+    with pytest.raises(ConfigError, match="task 'maze' has none"):
+        load_config(_compose("+experiment=generalize_wall", "task=maze"))
+
+
 def test_two_level_runs_end_to_end_at_smoke_scale(data_root, tmp_path):
     """approach=two_level: at P = E three phases (joint, planning, map: on both encoders'
     cached latents), planning cost through h."""
