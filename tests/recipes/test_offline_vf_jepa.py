@@ -134,10 +134,10 @@ def test_the_generalize_experiment_runs_end_to_end_at_smoke_scale(data_root, tmp
 def test_the_generalize_wall_experiment_is_generalize_with_the_layout_channels():
     """``+experiment=generalize_wall``: everything of ``generalize`` plus the Wall's layout
     channels on the map; the Maze, whose frame has no layout channel, is refused."""
+    from omegaconf import OmegaConf
+
     from torchrl_jepa.experiment import load_config
     from torchrl_jepa.experiment.config import ConfigError
-
-    from omegaconf import OmegaConf
 
     base = OmegaConf.to_container(_compose("+experiment=generalize", "task=wb", "scale=smoke"))
     wall = OmegaConf.to_container(_compose("+experiment=generalize_wall", "task=wb", "scale=smoke"))
