@@ -40,6 +40,10 @@ OFF_MAP = 100.0  # extra cost of a position outside the open cells
 # the affinity check's tolerance: fp32 encoders are affine to ~1e-7, bf16 autocast ones only to
 # their rounding (~6e-3 measured); a velocity through a nonlinearity errs by ~1
 FP32_AFFINE_RTOL, BF16_AFFINE_RTOL = 1e-3, 5e-2
+# the corners of a cell of the (x, y, vx, vy) grid: True where the corner takes the upper index
+_CORNERS = torch.tensor(
+    [[(c >> axis) & 1 for axis in range(4)] for c in range(16)], dtype=torch.bool
+)
 
 PORTALS = [((r, c), (r, c + 1)) for r in range(maze.GRID) for c in range(maze.GRID - 1)] + [
     ((r, c), (r + 1, c)) for r in range(maze.GRID - 1) for c in range(maze.GRID)
@@ -422,8 +426,7 @@ class LearnedMazeDistanceTable(nn.Module):
         vlo, vhi, vf = self._corners(z[:, 2:4], self.velocity_coords, step)
         lo, hi, f = torch.cat([lo, vlo], 1), torch.cat([hi, vhi], 1), torch.cat([f, vf], 1)
         out = torch.zeros(len(z), grid.shape[-1])
-        for corner in range(16):  # the 2**4 corners of the cell of (x, y, vx, vy)
-            upper = torch.tensor([(corner >> axis) & 1 for axis in range(4)], dtype=torch.bool)
+        for upper in _CORNERS:  # the 2**4 corners of the cell of (x, y, vx, vy)
             i = torch.where(upper, hi, lo)
             weight = torch.where(upper, f, 1 - f).prod(1, keepdim=True)
             out += weight * grid[i[:, 0], i[:, 1], i[:, 2], i[:, 3]]
